@@ -1,0 +1,43 @@
+"""The `pipebolt` command. Each subcommand lives in its own module with `register(subparsers)`."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# module name -> it defines register(subparsers) that adds its parser and sets `func(args) -> int`
+SUBCOMMANDS = [
+    "pipebolt.demo_cmd",
+    "pipebolt.calibrate_cmd",
+    "pipebolt.campaign_cmd",
+    "pipebolt.serve_cmd",
+    "pipebolt.bench_cmd",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="pipebolt",
+        description="Force-controlled pipeline bolt fastening: simulator, controller, console.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in SUBCOMMANDS:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:  # subcommand not built yet
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
