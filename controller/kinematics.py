@@ -1,0 +1,344 @@
+"""Kinematics: forward kinematics, Jacobians and damped-least-squares IK on Pinocchio.
+
+One `Kinematics` object owns the Pinocchio `model` and `data` of one arm and answers every
+kinematic query. Poses follow docs/conventions.md: `oMframe` is the pose of `frame` in the base
+frame `o`, Jacobians map joint velocities [rad/s] to twists `[v; w]` in [m/s; rad/s].
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike
+from scipy.linalg import lapack
+
+from controller.errors import ConfigError, FrameNotFoundError, IKError
+
+SIGMA_SINGULAR = 0.05  # smallest singular value [m/rad or rad/rad] below which damping grows
+DAMPING_SINGULAR = 0.05**2  # damping added at an exact singularity [same unit as sigma^2]
+_EYE6 = np.eye(6)
+
+
+class Kinematics:
+    """Kinematics of one serial arm loaded from a URDF.
+
+    urdf_path: the robot's URDF. Frame names are parameters so any URDF works; they must be
+    link names. `sensor_frame` and `tool_frame` must sit on the same (last) moving body.
+    """
+
+    def __init__(
+        self,
+        urdf_path: str | Path,
+        *,
+        base_frame: str = "base_link",
+        flange_frame: str = "flange",
+        sensor_frame: str = "ft_sensor",
+        tool_frame: str = "bolt_tip",
+    ) -> None:
+        self.urdf_path = Path(urdf_path)
+        self.model = pin.buildModelFromUrdf(str(self.urdf_path))
+        self.data = self.model.createData()
+        model = self.model
+        if model.nq != model.nv:
+            raise ConfigError(
+                f"{self.urdf_path}: nq={model.nq} != nv={model.nv}; only revolute and "
+                "prismatic joints with limits are supported (no continuous or floating joints)"
+            )
+        self.nq: int = model.nq
+        self.joint_names: list[str] = list(model.names)[1:]
+        self.lower: np.ndarray = model.lowerPositionLimit.copy()
+        self.upper: np.ndarray = model.upperPositionLimit.copy()
+        self.velocity_limit: np.ndarray = model.velocityLimit.copy()
+        self.effort_limit: np.ndarray = model.effortLimit.copy()
+        self._frame_ids = {
+            f.name: i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY
+        }
+        self.frames: list[str] = list(self._frame_ids)
+        self._frame_on_joint = {
+            i: (f.parentJoint, pin.SE3(f.placement)) for i, f in enumerate(model.frames)
+        }
+        self.base_frame, self.flange_frame = base_frame, flange_frame
+        self.sensor_frame, self.tool_frame = sensor_frame, tool_frame
+        for name in (base_frame, flange_frame, sensor_frame, tool_frame):
+            self.frame_id(name)
+        self._setup_base()
+        self._setup_tool()
+        self.q_home: np.ndarray | None = None
+        self.calibration_poses: np.ndarray = np.zeros((0, self.nq))
+
+    @classmethod
+    def from_robot_dir(cls, path: str | Path, **frames: str) -> Kinematics:
+        """Load `<path>/robot.urdf` and, if present, `<path>/home.toml`.
+
+        home.toml holds `q_home = [...]` [rad] and `calibration_poses = [[...], ...]` [rad].
+        """
+        path = Path(path)
+        kin = cls(path / "robot.urdf", **frames)
+        home_file = path / "home.toml"
+        if home_file.exists():
+            home = tomllib.loads(home_file.read_text())
+            if "q_home" in home:
+                kin.q_home = kin._checked_q(home["q_home"], f"{home_file}: q_home")
+            poses = home.get("calibration_poses", [])
+            kin.calibration_poses = np.array(
+                [
+                    kin._checked_q(p, f"{home_file}: calibration_poses[{i}]")
+                    for i, p in enumerate(poses)
+                ]
+            ).reshape(-1, kin.nq)
+        return kin
+
+    # ---- frames and poses -------------------------------------------------------------------
+    def frame_id(self, frame: str) -> int:
+        """Pinocchio frame index of a link name; raises FrameNotFoundError listing the frames."""
+        try:
+            return self._frame_ids[frame]
+        except KeyError:
+            raise FrameNotFoundError(
+                f"frame {frame!r} not found; frames are: {', '.join(self.frames)}"
+            ) from None
+
+    def frame_pose(self, q: ArrayLike, frame: str) -> pin.SE3:
+        """oMframe: pose of `frame` in the base frame at joint positions q [rad]."""
+        fid = self.frame_id(frame)
+        pin.forwardKinematics(self.model, self.data, np.asarray(q, dtype=float))
+        return self._oMf(fid)
+
+    def jacobian(
+        self, q: ArrayLike, frame: str, reference: pin.ReferenceFrame = pin.LOCAL_WORLD_ALIGNED
+    ) -> np.ndarray:
+        """(6, nq) Jacobian of `frame`: twist [v; w] = J @ dq.
+
+        reference: pin.LOCAL_WORLD_ALIGNED (default) gives the velocity of the frame's origin and
+        the angular velocity, both in base-frame axes; pin.LOCAL gives both in the frame's own
+        axes; pin.WORLD gives the spatial twist in the base frame (velocity of the point at the
+        base origin).
+        """
+        fid = self.frame_id(frame)
+        J = self._forward(np.asarray(q, dtype=float), fid)
+        if reference == pin.LOCAL:
+            return J
+        oMf = self._oMf(fid)
+        if reference == pin.LOCAL_WORLD_ALIGNED:
+            R = oMf.rotation
+            return np.vstack((R @ J[:3], R @ J[3:]))
+        if reference == pin.WORLD:
+            return oMf.toActionMatrix() @ J
+        raise ValueError(
+            f"reference must be pin.LOCAL, pin.LOCAL_WORLD_ALIGNED or pin.WORLD, got {reference!r}"
+        )
+
+    def tool_state(self, q: np.ndarray) -> tuple[pin.SE3, pin.SE3, np.ndarray]:
+        """Hot path, one forward pass: (oMtool, oMsensor, J_tool) with J_tool in LOCAL (tool axes).
+
+        q: joint positions [rad], a float64 array of shape (nq,).
+        """
+        J = self._forward(q, self._tool_id)
+        oMj = self.data.oMi[self._tool_joint]
+        if self._base_is_universe:
+            return oMj * self._jMtool, oMj * self._jMsensor, J
+        oMj = self._baseMo * oMj
+        return oMj * self._jMtool, oMj * self._jMsensor, J
+
+    def sensor_M_tool(self) -> pin.SE3:
+        """Fixed pose of the tool frame in the sensor frame."""
+        return self._jMsensor.actInv(self._jMtool)
+
+    # ---- joint space helpers ----------------------------------------------------------------
+    def joint_limits_margin(self, q: ArrayLike) -> np.ndarray:
+        """Per joint, distance [rad] to the nearest position limit; negative outside the limits."""
+        q = np.asarray(q, dtype=float)
+        return np.minimum(q - self.lower, self.upper - q)
+
+    def within_limits(self, q: ArrayLike, tol: float = 1e-9) -> bool:
+        """True when every joint is inside its limits (tol [rad] of slack)."""
+        return bool(np.all(self.joint_limits_margin(q) >= -tol))
+
+    def clamp(self, q: ArrayLike) -> np.ndarray:
+        """q clipped into the joint limits."""
+        return np.clip(np.asarray(q, dtype=float), self.lower, self.upper)
+
+    def manipulability(self, q: ArrayLike, frame: str | None = None) -> float:
+        """Yoshikawa's manipulability sqrt(det(J J^T)) of the LOCAL Jacobian (m and rad mixed)."""
+        J = self.jacobian(q, frame or self.tool_frame, pin.LOCAL)
+        return float(np.sqrt(max(np.linalg.det(J @ J.T), 0.0)))
+
+    def min_singular_value(self, q: ArrayLike, frame: str | None = None) -> float:
+        """Smallest singular value of the LOCAL Jacobian (0 at a singularity)."""
+        J = self.jacobian(q, frame or self.tool_frame, pin.LOCAL)
+        return float(np.linalg.svd(J, compute_uv=False)[-1])
+
+    # ---- inverse kinematics -----------------------------------------------------------------
+    def ik_step(
+        self,
+        q: np.ndarray,
+        oMtarget: pin.SE3,
+        frame: str | None = None,
+        damping: float = 1e-3,
+        max_step: float = 0.05,
+    ) -> np.ndarray:
+        """One damped-least-squares step from q [rad] towards oMtarget; the result is in limits.
+
+        damping: lambda^2 added to the diagonal of A A^T (A = error Jacobian); it grows by up to
+        DAMPING_SINGULAR as the smallest singular value of A drops below SIGMA_SINGULAR.
+        max_step: largest joint change [rad]; the whole step is scaled down to honour it.
+        """
+        fid = self._tool_id if frame is None else self.frame_id(frame)
+        return self._ik_step(np.asarray(q, dtype=float), oMtarget, fid, damping, max_step)[0]
+
+    def solve_ik(
+        self,
+        oMtarget: pin.SE3,
+        q0: ArrayLike,
+        frame: str | None = None,
+        tol: float = 1e-6,
+        max_iter: int = 200,
+        *,
+        damping: float = 1e-6,
+        max_step: float = 0.3,
+    ) -> np.ndarray:
+        """Joint positions [rad] inside the limits that put `frame` at oMtarget, starting at q0.
+
+        tol: norm of the LOCAL error log6(oMframe^-1 * oMtarget) ([m] and [rad] mixed).
+        Raises IKError with the residual, the iterations and the joints stopped at a limit.
+        """
+        name = frame or self.tool_frame
+        fid = self.frame_id(name)
+        q = self.clamp(q0)
+        at_limit = np.zeros(self.nq, dtype=bool)
+        for _ in range(max_iter):
+            q_next, err, at_limit = self._ik_step(q, oMtarget, fid, damping, max_step)
+            if np.linalg.norm(err) < tol:
+                return q
+            q = q_next
+        err = self._error(q, oMtarget, fid)
+        if np.linalg.norm(err) < tol:
+            return q
+        raise IKError(self._ik_failure(name, err, max_iter, tol, q, at_limit))
+
+    # ---- internals --------------------------------------------------------------------------
+    def _setup_base(self) -> None:
+        base = self.model.frames[self.frame_id(self.base_frame)]
+        if base.parentJoint != 0:
+            raise ConfigError(f"base frame {self.base_frame!r} must be fixed to the world")
+        self._baseMo = base.placement.inverse()
+        self._base_is_universe = bool(base.placement.isIdentity())
+
+    def _setup_tool(self) -> None:
+        frames = self.model.frames
+        self._tool_id = self.frame_id(self.tool_frame)
+        tool = frames[self._tool_id]
+        sensor = frames[self.frame_id(self.sensor_frame)]
+        if tool.parentJoint != sensor.parentJoint:
+            raise ConfigError(
+                f"tool frame {self.tool_frame!r} and sensor frame {self.sensor_frame!r} "
+                "must be on the same moving body"
+            )
+        self._tool_joint = tool.parentJoint
+        self._jMtool = pin.SE3(tool.placement)
+        self._jMsensor = pin.SE3(sensor.placement)
+
+    def _forward(self, q: np.ndarray, fid: int) -> np.ndarray:
+        """One forward pass: joint placements data.oMi and the LOCAL Jacobian of frame fid.
+
+        Not pin.computeFrameJacobian: it leaves data.oMi stale (checked on Pinocchio 4.1), so the
+        placements read after it would belong to the previous q.
+        """
+        pin.computeJointJacobians(self.model, self.data, q)
+        return pin.getFrameJacobian(self.model, self.data, fid, pin.LOCAL)
+
+    def _oMf(self, fid: int) -> pin.SE3:
+        """Pose of frame fid in the base frame from data.oMi (forward kinematics already run)."""
+        joint, jMf = self._frame_on_joint[fid]
+        oMf = self.data.oMi[joint] * jMf
+        return oMf if self._base_is_universe else self._baseMo * oMf
+
+    def _error(self, q: np.ndarray, oMtarget: pin.SE3, fid: int) -> np.ndarray:
+        pin.forwardKinematics(self.model, self.data, q)
+        return pin.log6(self._oMf(fid).actInv(oMtarget)).vector  # in the frame (LOCAL)
+
+    def _ik_step(
+        self, q: np.ndarray, oMtarget: pin.SE3, fid: int, damping: float, max_step: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Returns (q_next, error before the step, joints clipped at a limit)."""
+        J = self._forward(q, fid)
+        fMtarget = self._oMf(fid).actInv(oMtarget)
+        err = pin.log6(fMtarget).vector  # in the frame (LOCAL)
+        # err(q + dq) ~ err - Jlog6(targetMf) J dq: A maps dq to the decrease of err
+        A = pin.Jlog6(fMtarget.inverse()) @ J
+        dq = _dls(A, err, damping)
+        q_free = q + _limit_step(dq, max_step)
+        q_next = np.minimum(np.maximum(q_free, self.lower), self.upper)
+        clipped = q_next != q_free
+        if clipped.any():
+            # hold the joints that hit a limit there and let the others make up for them
+            step_held = q_next[clipped] - q[clipped]
+            A_free = A.copy()
+            A_free[:, clipped] = 0.0
+            dq = _dls(A_free, err - A[:, clipped] @ step_held, damping)
+            dq[clipped] = 0.0
+            q_next = q + _limit_step(dq, max_step)
+            q_next[clipped] += step_held
+            q_next = np.minimum(np.maximum(q_next, self.lower), self.upper)
+        return q_next, err, clipped
+
+    def _ik_failure(
+        self,
+        name: str,
+        err: np.ndarray,
+        iters: int,
+        tol: float,
+        q: np.ndarray,
+        at_limit: np.ndarray,
+    ) -> str:
+        limited = []
+        for i in np.flatnonzero(at_limit | (self.joint_limits_margin(q) < 1e-6)):
+            side = "lower" if q[i] - self.lower[i] < self.upper[i] - q[i] else "upper"
+            value = self.lower[i] if side == "lower" else self.upper[i]
+            limited.append(f"{self.joint_names[i]} ({side} limit {value:+.3f} rad)")
+        residual_mm = 1e3 * np.linalg.norm(err[:3])
+        residual_deg = np.degrees(np.linalg.norm(err[3:]))
+        return (
+            f"IK for frame {name!r} did not converge in {iters} iterations: residual "
+            f"{residual_mm:.3f} mm, {residual_deg:.3f} deg "
+            f"(|err| = {np.linalg.norm(err):.2e}, tol {tol:.1e}); "
+            + (f"joints at a limit: {', '.join(limited)}" if limited else "no joint at a limit")
+        )
+
+    def _checked_q(self, values: ArrayLike, what: str) -> np.ndarray:
+        q = np.asarray(values, dtype=float)
+        if q.shape != (self.nq,):
+            raise ConfigError(f"{what}: expected {self.nq} joint positions, got shape {q.shape}")
+        if not self.within_limits(q):
+            bad = [
+                j
+                for j, m in zip(self.joint_names, self.joint_limits_margin(q), strict=True)
+                if m < 0
+            ]
+            raise ConfigError(f"{what}: outside the joint limits of {', '.join(bad)}")
+        return q
+
+
+def _dls(A: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
+    """Damped least squares dq = A^T (A A^T + lambda^2 I)^-1 err, lambda^2 growing near
+    singularities (Maciejewski & Klein): + DAMPING_SINGULAR * (1 - (sigma_min/SIGMA_SINGULAR)^2).
+    """
+    AAt = A @ A.T
+    sigma2_min = lapack.dsyev(AAt, compute_v=0)[0][0]
+    lam2 = damping
+    if sigma2_min < SIGMA_SINGULAR**2:
+        lam2 += DAMPING_SINGULAR * (1.0 - max(sigma2_min, 0.0) / SIGMA_SINGULAR**2)
+    AAt += lam2 * _EYE6 if AAt.shape == (6, 6) else lam2 * np.eye(len(AAt))
+    _, x, info = lapack.dposv(AAt, err)
+    if info != 0:  # only with NaN in A: no step rather than garbage
+        return np.zeros(A.shape[1])
+    return A.T @ x
+
+
+def _limit_step(dq: np.ndarray, max_step: float) -> np.ndarray:
+    """dq scaled down (direction kept) so that no joint moves more than max_step [rad]."""
+    largest = np.abs(dq).max()
+    return dq * (max_step / largest) if largest > max_step else dq
