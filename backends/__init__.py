@@ -1,0 +1,1 @@
+"""Backends: implementations of controller.backend.Backend (simulator now, EtherCAT next)."""

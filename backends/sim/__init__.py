@@ -1,0 +1,5 @@
+"""The simulator backend: joints with servo lag, an F/T sensor model, a plate with a threaded hole."""
+
+from .backend import SimBackend
+
+__all__ = ["SimBackend"]

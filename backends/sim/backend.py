@@ -1,0 +1,188 @@
+"""The simulator behind the Backend interface. Lockstep: `write(q_cmd)` advances one period.
+
+Deterministic for a given seed: every random draw (hole pose, bias, drift, noise) comes from
+one numpy Generator seeded from SimConfig.seed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from controller.backend import BackendState, Measurement
+from controller.errors import BackendError
+from controller.gravity import PayloadParams
+from controller.kinematics import Kinematics
+
+from .config import SimConfig
+from .hole import HoleContact
+from .joints import ServoJoints
+from .sensor import FTSensorModel
+
+
+def hole_frame(position_base, normal_base) -> pin.SE3:
+    """oMhole with z = the plate normal (out of the plate); x chosen horizontal when possible."""
+    z = np.asarray(normal_base, dtype=float)
+    z = z / np.linalg.norm(z)
+    ref = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    x = np.cross(ref, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return pin.SE3(np.column_stack([x, y, z]), np.asarray(position_base, dtype=float))
+
+
+@dataclass(frozen=True)
+class HoleTruth:
+    oMhole: pin.SE3  # the real hole
+    offset_m: tuple[float, float]  # real - nominal, in the nominal hole plane
+    tilt_rad: float
+
+
+def draw_hole(nominal: pin.SE3, cfg: SimConfig, rng: np.random.Generator) -> HoleTruth:
+    u = cfg.uncertainty
+    if u.hole_offset_m is not None:
+        dx, dy = u.hole_offset_m[0], u.hole_offset_m[1]
+        rng.uniform(size=2)  # keep the stream identical whether or not an offset is given
+    else:
+        r = u.offset_radius_m * math.sqrt(rng.uniform())
+        a = rng.uniform(0, 2 * math.pi)
+        dx, dy = r * math.cos(a), r * math.sin(a)
+    tilt = math.radians(u.tilt_deg if u.tilt_deg is not None else rng.uniform(0, u.max_tilt_deg))
+    tilt_axis = rng.uniform(0, 2 * math.pi)
+    tilt_rot = pin.exp3(np.array([math.cos(tilt_axis), math.sin(tilt_axis), 0.0]) * tilt)
+    oMhole = nominal * pin.SE3(tilt_rot, np.array([dx, dy, 0.0]))
+    return HoleTruth(oMhole, (dx, dy), tilt)
+
+
+class SimBackend:
+    name = "sim"
+
+    def __init__(
+        self,
+        cfg: SimConfig,
+        kinematics: Kinematics,
+        q_start: np.ndarray,
+        hole_nominal: pin.SE3,
+        payload_nominal: tuple[float, np.ndarray],
+        dt: float = 0.001,
+    ):
+        self.cfg = cfg
+        self.kin = kinematics
+        self.dt = dt
+        self.q_start = np.asarray(q_start, dtype=float)
+        self.hole_nominal = hole_nominal
+        self.payload_nominal = payload_nominal
+        self.state = BackendState.UNCONFIGURED
+        self.t = 0.0
+
+    # ---- lifecycle -------------------------------------------------------------------------
+    def configure(self) -> None:
+        if self.state not in (BackendState.UNCONFIGURED, BackendState.INACTIVE):
+            raise BackendError(f"configure() needs state unconfigured or inactive, not {self.state.value}")
+        cfg = self.cfg
+        rng = np.random.default_rng(cfg.seed)
+        self.hole = draw_hole(self.hole_nominal, cfg, rng)
+        self.hMo = self.hole.oMhole.inverse()
+        m0, c0 = self.payload_nominal
+        slope = math.radians(cfg.payload.floor_slope_deg)
+        az = math.radians(cfg.payload.floor_slope_azimuth_deg)
+        g_dir = np.array([math.sin(slope) * math.cos(az), math.sin(slope) * math.sin(az), -math.cos(slope)])
+        self.payload_true = PayloadParams(
+            mass_kg=m0 * (1 + cfg.payload.mass_error),
+            com_m=np.asarray(c0) + np.asarray(cfg.payload.com_error_m),
+            force_bias_N=np.zeros(3),
+            torque_bias_Nm=np.zeros(3),
+            gravity_dir_base=g_dir,
+        )
+        self.sensor = FTSensorModel(cfg.sensor, self.payload_true, rng)
+        self.contact = HoleContact(cfg.hole, cfg.contact, cfg.faults)
+        k = self.kin
+        self.joints = ServoJoints(
+            self.q_start, k.lower, k.upper, k.velocity_limit * cfg.servo.velocity_scale,
+            cfg.servo.time_constant_s, self.dt,
+        )
+        self.sMt = k.sensor_M_tool()
+        self.t = 0.0
+        self.theta = 0.0
+        self._wrench_hole = np.zeros(6)
+        self._update_world(first=True)
+        self.state = BackendState.INACTIVE
+
+    def activate(self) -> None:
+        if self.state not in (BackendState.INACTIVE, BackendState.FAULT):
+            raise BackendError(f"activate() needs state inactive or fault, not {self.state.value}")
+        self.state = BackendState.ACTIVE
+
+    def deactivate(self) -> None:
+        if self.state == BackendState.ACTIVE:
+            self.state = BackendState.INACTIVE
+
+    def close(self) -> None:
+        self.state = BackendState.CLOSED
+
+    # ---- cycle -----------------------------------------------------------------------------
+    def read(self) -> Measurement:
+        if self.state != BackendState.ACTIVE:
+            raise BackendError(f"read() needs state active, not {self.state.value}; call activate()")
+        return Measurement(
+            t=self.t,
+            q=self.joints.q,
+            dq=self.joints.dq,
+            wrench_raw=self.sensor.reading,
+            wrench_fresh=self.sensor.fresh,
+        )
+
+    def write(self, q_cmd: np.ndarray) -> None:
+        if self.state != BackendState.ACTIVE:
+            raise BackendError(f"write() needs state active, not {self.state.value}; call activate()")
+        if q_cmd.shape != self.joints.q.shape or not np.all(np.isfinite(q_cmd)):
+            self.state = BackendState.FAULT
+            raise BackendError(f"q_cmd must be {self.joints.q.shape[0]} finite numbers, got {q_cmd!r}")
+        self.joints.step(q_cmd)
+        self.t += self.dt
+        self._update_world()
+
+    def _update_world(self, first: bool = False) -> None:
+        oMtool, oMsensor, _ = self.kin.tool_state(self.joints.q)
+        hMt = self.hMo * oMtool
+        p = hMt.translation
+        R = hMt.rotation
+        rot_tool = oMtool.rotation
+        if first:
+            self._p_prev = p.copy()
+            self._rot_prev = rot_tool.copy()
+        omega = pin.log3(self._rot_prev.T @ rot_tool)[2] / self.dt
+        self.theta += omega * self.dt
+        v = (p - self._p_prev) / self.dt
+        self._p_prev = p.copy()
+        self._rot_prev = rot_tool.copy()
+        w = self.contact.step(
+            (p[0], p[1], p[2]), (v[0], v[1], v[2]), (R[0, 2], R[1, 2], R[2, 2]), self.theta, omega
+        )
+        self._wrench_hole[:] = w
+        # env-on-bolt wrench at the tip: hole frame -> tool frame -> sensor frame and origin
+        f_tool = R.T @ self._wrench_hole[:3]
+        m_tool = R.T @ self._wrench_hole[3:]
+        reaction = self.sMt.act(pin.Force(f_tool, m_tool)).vector
+        self.sensor.sample(self.t, oMsensor.rotation, reaction)
+        self.oMtool = oMtool
+
+    # ---- ground truth for tests, plots and the 3D view (never used for control) -----------
+    def truth(self) -> dict:
+        s = self.contact.state
+        return {
+            "oMhole": self.hole.oMhole,
+            "hole_offset_m": self.hole.offset_m,
+            "hole_tilt_rad": self.hole.tilt_rad,
+            "contact_regime": s.regime,
+            "engaged": s.engaged,
+            "cross_threaded": s.cross_threaded,
+            "thread_depth_m": s.depth,
+            "wrench_on_bolt_hole": self._wrench_hole.copy(),
+            "bolt_theta_rad": self.theta,
+            "payload": self.payload_true,
+            "bias": self.sensor.bias(self.t),
+        }

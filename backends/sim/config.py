@@ -1,0 +1,104 @@
+"""Simulator configuration: plant, sensor, plate and hole, uncertainty, injected faults."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from controller.config import NonNegative, Positive, Strict, Vec3
+
+
+class ServoConfig(Strict):
+    time_constant_s: Positive = Field(0.002, description="first-order lag of each position loop")
+    velocity_scale: Positive = Field(1.0, description="multiplies the URDF velocity limits")
+
+
+class SensorConfig(Strict):
+    """ATI Axia80-like defaults (SI-500-20 calibration ranges, EtherCAT at ~1 kHz)."""
+
+    rate_hz: Positive = Field(1000.0, description="sample rate; sample-and-hold between samples")
+    noise_force_N: NonNegative = Field(0.03, description="white noise std per force axis [N]")
+    noise_torque_Nm: NonNegative = Field(0.001, description="white noise std per torque axis")
+    quantum_force_N: NonNegative = Field(1 / 64, description="force resolution [N]")
+    quantum_torque_Nm: NonNegative = Field(1 / 2000, description="torque resolution [N*m]")
+    bias_force_N: NonNegative = Field(1.0, description="initial bias, uniform in +-this [N]")
+    bias_torque_Nm: NonNegative = Field(0.05, description="initial bias, uniform in +-this")
+    drift_force_N_per_s: NonNegative = Field(
+        2e-3, description="bias drift rate (constant direction, from the seed) [N/s]"
+    )
+    drift_torque_Nm_per_s: NonNegative = Field(5e-5, description="bias drift rate [N*m/s]")
+    range_force_N: Positive = Field(500.0, description="saturation of the force axes [N]")
+    range_torque_Nm: Positive = Field(20.0, description="saturation of the torque axes [N*m]")
+
+
+class PayloadTruth(Strict):
+    mass_error: float = Field(
+        0.0, ge=-0.5, le=0.5, description="true tool mass = URDF mass * (1 + this)"
+    )
+    com_error_m: Vec3 = Field([0.0, 0.0, 0.0], description="true CoM - URDF CoM, sensor frame")
+    floor_slope_deg: float = Field(
+        0.0, ge=0, le=15, description="roadway slope: gravity tilted in the base frame by [deg]"
+    )
+    floor_slope_azimuth_deg: float = Field(0.0, description="direction of the slope [deg]")
+
+
+class HoleGeometry(Strict):
+    """M12x1.75 tapped hole with a 90 degree countersink; dimensions in m."""
+
+    thread_pitch_m: Positive = 1.75e-3
+    minor_diameter_m: Positive = 10.106e-3
+    countersink_diameter_m: Positive = 14.0e-3
+    bolt_tip_diameter_m: Positive = 9.8e-3
+    pitch_diameter_m: Positive = 10.863e-3
+    depth_m: Positive = 0.02
+    centre_blend_m: Positive = Field(5e-5, description="rounds the countersink bottom edge")
+
+
+class ContactModel(Strict):
+    plate_stiffness_N_m: Positive = Field(2.0e4, description="effective contact stiffness")
+    plate_damping_Ns_m: NonNegative = Field(20.0)
+    friction: NonNegative = Field(0.15, description="Coulomb coefficient bolt/plate")
+    friction_speed_mps: Positive = Field(1e-3, description="tanh smoothing speed of friction")
+    thread_axial_stiffness_N_m: Positive = Field(2.0e4)
+    thread_axial_play_m: NonNegative = Field(1e-4)
+    thread_lateral_stiffness_N_m: Positive = Field(2.0e4, description="flanks centre the bolt")
+    thread_radial_play_m: NonNegative = Field(2e-5)
+    thread_tilt_stiffness_Nm_rad: Positive = Field(6.0, description="once a full turn is in")
+    thread_friction: NonNegative = Field(0.15)
+    binding: NonNegative = Field(
+        0.6, description="resisting torque per unit (r*|lateral force| + |tilt moment|)"
+    )
+    rotation_speed_rad_s: Positive = Field(0.05, description="tanh smoothing of thread friction")
+
+
+class Uncertainty(Strict):
+    hole_offset_m: Vec3 | None = Field(
+        None, description="true - nominal hole position in the hole plane [m]; None: random"
+    )
+    offset_radius_m: NonNegative = Field(
+        0.005, description="random offset uniform in a disc of this radius [m]"
+    )
+    tilt_deg: float | None = Field(None, ge=0, le=10, description="hole axis tilt; None: random")
+    max_tilt_deg: NonNegative = Field(1.0, description="random tilt uniform in [0, this]")
+
+
+class Faults(Strict):
+    cross_thread: bool = Field(False, description="the thread starts in the wrong groove")
+    jam: bool = Field(False, description="the thread seizes after jam_after_rad of rotation")
+    jam_after_rad: Positive = 1.0
+    no_hole: bool = Field(False, description="blind plate: there is no hole to find")
+    cross_thread_lead_ratio: float = Field(0.15, gt=0, lt=1)
+    cross_thread_torque_Nm_rad: Positive = Field(0.1, description="resisting torque growth")
+
+
+class SimConfig(Strict):
+    seed: int = 0
+    servo: ServoConfig = ServoConfig()
+    sensor: SensorConfig = SensorConfig()
+    payload: PayloadTruth = PayloadTruth()
+    hole: HoleGeometry = HoleGeometry()
+    contact: ContactModel = ContactModel()
+    uncertainty: Uncertainty = Uncertainty()
+    faults: Faults = Faults()
+    start: Literal["home"] = "home"

@@ -1,0 +1,426 @@
+"""The assembly state machine: approach -> contact -> search -> hole_found -> screw_in ->
+end_of_screwing -> screw_out -> retract -> done.
+
+Pure: each cycle it takes the measured tool pose and the compensated, filtered wrench (tool
+frame, applied convention) and returns what the admittance loop should do this cycle: a
+reference pose, a mode per axis and a desired wrench. It never throws in `update`; a failure
+sets a result code and leads to a safe retract (unscrewing first when the bolt is in the thread).
+
+Axis modes (control = tool frame):
+- POSITION: not selected, the arm follows the reference stiffly;
+- SPRING:   admittance with the configured stiffness (compliant about the reference);
+- FORCE:    admittance with zero stiffness: the axis moves until the measured wrench equals the
+            desired one (force / torque control, the paper's "virtual force").
+
+The *task frame* is frozen at contact: origin at the tip where it touched the plate, axes of the
+reference orientation, so its z points into the hole. Axial travel `s` is the tip's z in it.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from .config import ControllerConfig
+from .spiral import ArchimedeanSpiral, ConstantSpeedSpiral, check_pitch
+
+TWO_PI = 2 * math.pi
+
+
+class Phase(str, enum.Enum):
+    IDLE = "idle"
+    APPROACH = "approach"
+    CONTACT = "contact"
+    SEARCH = "search"
+    HOLE_FOUND = "hole_found"
+    SCREW_IN = "screw_in"
+    END_OF_SCREWING = "end_of_screwing"
+    SCREW_OUT = "screw_out"
+    RETRACT = "retract"
+    DONE = "done"
+
+
+PHASE_CODES = {p: i for i, p in enumerate(Phase)}
+
+
+class Result(str, enum.Enum):
+    NONE = ""
+    OK = "ok"
+    HOLE_NOT_FOUND = "hole_not_found"
+    CROSS_THREAD = "cross_thread"
+    JAM = "jam"
+    FORCE_LIMIT = "force_limit"
+    TIMEOUT = "timeout"
+    JOINT_LIMIT = "joint_limit"
+    SENSOR_FAULT = "sensor_fault"
+    TRACKING_ERROR = "tracking_error"
+    STOPPED = "stopped"
+
+
+POSITION, SPRING, FORCE = 0, 1, 2
+_ALL_POSITION = (POSITION,) * 6
+_SEEK = (SPRING, SPRING, FORCE, SPRING, SPRING, SPRING)
+_CENTRE = (FORCE, FORCE, FORCE, SPRING, SPRING, SPRING)
+_SCREW = (FORCE,) * 6
+_RETRACT = (FORCE, FORCE, POSITION, FORCE, FORCE, SPRING)
+THREADED = (Phase.SCREW_IN, Phase.END_OF_SCREWING)
+
+
+_UNIT_SCALE = (1.0,) * 6
+
+
+@dataclass
+class PhaseOutput:
+    oMref: pin.SE3
+    modes: tuple[int, ...] = _ALL_POSITION
+    wrench_desired: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    # mass and damping multipliers per axis (same factor on both: the discrete stability,
+    # which depends on dt*B/M and dt^2*K/M, is unchanged when K = 0)
+    inertia_scale: tuple[float, ...] = _UNIT_SCALE
+
+
+@dataclass
+class PhaseRecord:
+    name: str
+    t_start: float
+    t_end: float | None = None
+
+
+def _smoothstep(u: float) -> float:
+    u = min(max(u, 0.0), 1.0)
+    return u * u * (3 - 2 * u)
+
+
+class AssemblyStateMachine:
+    def __init__(self, cfg: ControllerConfig, oMhole_nominal: pin.SE3, wrist_limits: tuple[float, float]):
+        self.cfg = cfg
+        self.oMhole = oMhole_nominal
+        self.wrist_lower, self.wrist_upper = wrist_limits
+        s = cfg.search
+        if s.spiral == "constant_speed":
+            self.spiral = ConstantSpeedSpiral(s.pitch_m, s.path_speed_mps)
+        else:
+            v = s.pitch_m * s.angular_speed_rad_s / TWO_PI
+            self.spiral = ArchimedeanSpiral(v, s.angular_speed_rad_s)
+        check_pitch(self.spiral, s.capture_radius_m)
+        k = cfg.screw.compliance_slowdown
+        self._screw_scale = (k, k, 1.0, k, k, 1.0)
+        self.phase = Phase.IDLE
+        self.result = Result.NONE
+        self.reason = ""
+        self.history: list[PhaseRecord] = []
+        self.out = PhaseOutput(pin.SE3.Identity())
+        self.metrics: dict[str, float] = {}
+        self.turned = 0.0
+        self.oMtask: pin.SE3 | None = None
+        self.located_hole_task: tuple[float, float] | None = None
+        self.omega_z = 0.0
+
+    # ---- public ----------------------------------------------------------------------------
+    @property
+    def finished(self) -> bool:
+        return self.phase == Phase.DONE
+
+    @property
+    def success(self) -> bool:
+        return self.result == Result.OK
+
+    def start(self, t: float, oMtool: pin.SE3) -> None:
+        self.result, self.reason = Result.NONE, ""
+        self.history.clear()
+        self.metrics = {"search_time_s": float("nan"), "turns": 0.0, "spiral_radius_m": 0.0}
+        self.oMtask = None
+        self.located_hole_task = None
+        self.turned = 0.0
+        self._abort_pending: tuple[Result, str] | None = None
+        self._rot_prev = oMtool.rotation.copy()
+        self._enter(Phase.APPROACH, t, oMtool)
+
+    def abort(self, t: float, result: Result, reason: str, oMcmd: pin.SE3) -> None:
+        """Fail with `result`; the bolt is backed out of the thread first, then retracted."""
+        if self.phase in (Phase.DONE, Phase.IDLE):
+            return
+        if self.result == Result.NONE:
+            self.result, self.reason = result, reason
+        if self.phase in THREADED and abs(self.turned) > 0.05:
+            self._enter(Phase.SCREW_OUT, t, oMcmd)
+        elif self.phase != Phase.RETRACT:
+            self._enter(Phase.RETRACT, t, oMcmd)
+        else:  # already retracting: stop where we are
+            self._enter(Phase.DONE, t, oMcmd)
+
+    def hold(self, t: float, result: Result, reason: str, oMcmd: pin.SE3) -> None:
+        """Fail and hold in place (no retract): the sensor or the drives cannot be trusted."""
+        if self.phase in (Phase.DONE, Phase.IDLE):
+            return
+        if self.result == Result.NONE:
+            self.result, self.reason = result, reason
+        self._enter(Phase.DONE, t, oMcmd)
+
+    def stop(self, t: float, oMcmd: pin.SE3) -> None:
+        if self.phase not in (Phase.DONE, Phase.IDLE):
+            self.result, self.reason = Result.STOPPED, "stopped by the operator"
+            self._enter(Phase.DONE, t, oMcmd)
+
+    def axial(self, oMtool: pin.SE3) -> float:
+        """Tip travel along the task z (into the hole) since contact [m]."""
+        if self.oMtask is None:
+            return 0.0
+        d = oMtool.translation - self.oMtask.translation
+        return float(self.oMtask.rotation[:, 2] @ d)
+
+    def task_xy(self, oMtool: pin.SE3) -> tuple[float, float]:
+        if self.oMtask is None:
+            return 0.0, 0.0
+        d = self.oMtask.rotation.T @ (oMtool.translation - self.oMtask.translation)
+        return float(d[0]), float(d[1])
+
+    def update(self, t: float, oMtool: pin.SE3, oMcmd: pin.SE3, wrench: np.ndarray, q: np.ndarray) -> PhaseOutput:
+        """One cycle. wrench: compensated, filtered, tool frame, applied convention."""
+        rot = oMtool.rotation
+        self.omega_z = float(pin.log3(self._rot_prev.T @ rot)[2]) / self.cfg.dt
+        self._rot_prev = rot.copy()
+        if self.phase in (Phase.SCREW_IN, Phase.END_OF_SCREWING, Phase.SCREW_OUT):
+            self.turned += self.omega_z * self.cfg.dt
+            self.metrics["turns"] = max(self.metrics["turns"], self.turned / TWO_PI)
+        handler = getattr(self, "_" + self.phase.value)
+        elapsed = t - self.t_phase
+        timeout = getattr(self.cfg.timeouts, self.phase.value + "_s", None)
+        if timeout is not None and elapsed > timeout:
+            self.abort(t, Result.TIMEOUT, f"{self.phase.value} took longer than {timeout:g} s", oMcmd)
+            return self.out
+        handler(t, elapsed, oMtool, oMcmd, wrench, q)
+        return self.out
+
+    # ---- transitions -----------------------------------------------------------------------
+    def _enter(self, phase: Phase, t: float, oMcmd: pin.SE3) -> None:
+        if self.history and self.history[-1].t_end is None:
+            self.history[-1].t_end = t
+        self.history.append(PhaseRecord(phase.value, t))
+        if phase == Phase.DONE:
+            self.history[-1].t_end = t
+            if self.result == Result.NONE:
+                self.result = Result.OK
+        self.phase = phase
+        self.t_phase = t
+        self.out = PhaseOutput(oMcmd.copy())
+        self._hold_since = None
+        getattr(self, "_enter_" + phase.value, lambda t, oMcmd: None)(t, oMcmd)
+
+    def _wrench(self, fz: float = 0.0, tz: float = 0.0) -> np.ndarray:
+        w = np.zeros(6)
+        w[2], w[5] = fz, tz
+        return w
+
+    def _held(self, condition: bool, t: float, hold_s: float) -> bool:
+        """True once `condition` has held continuously for hold_s."""
+        if not condition:
+            self._hold_since = None
+            return False
+        if self._hold_since is None:
+            self._hold_since = t
+        return t - self._hold_since >= hold_s
+
+    # ---- approach: position move to the standoff above the nominal hole ---------------------
+    def _enter_approach(self, t, oMcmd):
+        n = self.oMhole.rotation[:, 2]
+        z_tool = -n
+        x0 = oMcmd.rotation[:, 0]
+        x_tool = x0 - (x0 @ z_tool) * z_tool
+        if np.linalg.norm(x_tool) < 1e-6:
+            x_tool = np.cross(oMcmd.rotation[:, 1], z_tool)
+        x_tool /= np.linalg.norm(x_tool)
+        rot_goal = np.column_stack([x_tool, np.cross(z_tool, x_tool), z_tool])
+        p_goal = self.oMhole.translation + n * self.cfg.task.standoff_m
+        self._start = oMcmd.copy()
+        self._goal = pin.SE3(rot_goal, p_goal)
+        self._dlog = pin.log3(self._start.rotation.T @ rot_goal)
+        dist = float(np.linalg.norm(p_goal - oMcmd.translation))
+        ang = float(np.linalg.norm(self._dlog))
+        self._duration = max(0.5, 1.5 * dist / self.cfg.task.approach_speed_mps, 1.5 * ang / 0.5)
+
+    def _approach(self, t, elapsed, oMtool, oMcmd, wrench, q):
+        u = _smoothstep(elapsed / self._duration)
+        self.out.oMref = pin.SE3(
+            self._start.rotation @ pin.exp3(self._dlog * u),
+            self._start.translation + u * (self._goal.translation - self._start.translation),
+        )
+        if float(np.linalg.norm(wrench[:3])) > 2 * self.cfg.gains.desired_wrench[2] + 5.0:
+            self.abort(t, Result.FORCE_LIMIT, "unexpected contact during the approach", oMcmd)
+        elif elapsed > self._duration + 0.2:
+            self._enter(Phase.CONTACT, t, self._goal)
+
+    # ---- contact: seek the contact force along tool z --------------------------------------
+    def _enter_contact(self, t, oMcmd):
+        self.out.modes = _SEEK
+        self.out.wrench_desired = self._wrench(fz=self.cfg.gains.desired_wrench[2])
+        self._contact_start = oMcmd.translation.copy()
+
+    def _contact(self, t, elapsed, oMtool, oMcmd, wrench, q):
+        c = self.cfg.contact
+        fz_goal = self.cfg.gains.desired_wrench[2]
+        if self._held(wrench[2] >= c.detect_fraction * fz_goal, t, c.hold_s):
+            self.oMtask = pin.SE3(self.out.oMref.rotation, oMtool.translation.copy())
+            self._enter(Phase.SEARCH, t, oMcmd)
+        elif np.linalg.norm(oMcmd.translation - self._contact_start) > c.max_travel_m:
+            self.abort(t, Result.TIMEOUT, f"no contact within {c.max_travel_m * 1e3:g} mm", oMcmd)
+
+    # ---- search: spiral in the task plane, keep fz; a held drop in z is the hole -----------
+    def _enter_search(self, t, oMcmd):
+        self.out.modes = _SEEK
+        self.out.wrench_desired = self._wrench(fz=self.cfg.gains.desired_wrench[2])
+        self.out.oMref = self.oMtask.copy()
+        self._tau = 0.0  # spiral time; stops while a drop is being confirmed
+        self._t_last = t
+        self._search_t0 = t
+
+    def _search(self, t, elapsed, oMtool, oMcmd, wrench, q):
+        s = self.cfg.search
+        drop = self.axial(oMtool)
+        dt = t - self._t_last
+        self._t_last = t
+        if drop <= 0.5 * s.drop_m:
+            self._tau += dt
+        if self._held(drop > s.drop_m, t, s.hold_s):
+            self.metrics["search_time_s"] = t - self._search_t0
+            self.located_hole_task = self.task_xy(oMtool)
+            self._enter(Phase.HOLE_FOUND, t, oMcmd)
+            return
+        x, y = self.spiral.position(self._tau)
+        r = math.hypot(x, y)
+        self.metrics["spiral_radius_m"] = r
+        if r > s.max_radius_m:
+            self.abort(t, Result.HOLE_NOT_FOUND, f"no hole within {s.max_radius_m * 1e3:g} mm", oMcmd)
+            return
+        if math.hypot(wrench[0], wrench[1]) > s.lateral_force_cap_N:
+            self.abort(t, Result.FORCE_LIMIT, "lateral force cap exceeded during the search", oMcmd)
+            return
+        ref = self.out.oMref
+        ref.translation = self.oMtask.translation + self.oMtask.rotation[:, 0] * x + self.oMtask.rotation[:, 1] * y
+
+    # ---- hole found: X/Y free so the chamfer centres the bolt; wait until it is seated -----
+    def _enter_hole_found(self, t, oMcmd):
+        self.out.modes = _CENTRE
+        self.out.wrench_desired = self._wrench(fz=self.cfg.gains.desired_wrench[2])
+        self._s_prev = None
+        self._speed_f = 1.0
+
+    def _hole_found(self, t, elapsed, oMtool, oMcmd, wrench, q):
+        h = self.cfg.hole_found
+        s = self.axial(oMtool)
+        speed = 0.0 if self._s_prev is None else abs(s - self._s_prev) / self.cfg.dt
+        self._s_prev = s
+        self._speed_f = 0.98 * self._speed_f + 0.02 * speed
+        if self._held(self._speed_f < h.settle_speed_mps and elapsed > 0.1, t, h.settle_s):
+            self._enter(Phase.SCREW_IN, t, oMcmd)
+
+    # ---- screw in: push and turn, everything else compliant; judge progress per turn -------
+    def _enter_screw_in(self, t, oMcmd):
+        w = np.asarray(self.cfg.gains.desired_wrench, dtype=float)
+        self.out.modes = _SCREW
+        self.out.inertia_scale = self._screw_scale
+        self.out.wrench_desired = w.copy()
+        self.turned = 0.0
+        self._s_seat = None
+        self._next_check = self.cfg.screw.progress_check_rad
+        self.end_reason = ""
+
+    def _screw_in(self, t, elapsed, oMtool, oMcmd, wrench, q):
+        sc = self.cfg.screw
+        s = self.axial(oMtool)
+        if self._s_seat is None:
+            self._s_seat = s
+        if self.turned >= self._next_check:
+            self._next_check += sc.progress_check_rad
+            expected = sc.thread_pitch_m * self.turned / TWO_PI
+            advance = s - self._s_seat
+            self.metrics["advance_ratio"] = advance / expected
+            if advance < sc.min_progress_ratio * expected:
+                self.abort(
+                    t, Result.CROSS_THREAD,
+                    f"advanced {advance * 1e3:.2f} mm in {self.turned / TWO_PI:.2f} turns, "
+                    f"expected {expected * 1e3:.2f} mm",
+                    oMcmd,
+                )
+                return
+        if self.turned >= sc.target_turns * TWO_PI:
+            self.end_reason = "target_turns"
+            self._enter(Phase.END_OF_SCREWING, t, oMcmd)
+            return
+        if q[-1] >= self.wrist_upper - sc.wrist_margin_rad:
+            if self.turned >= sc.min_turns * TWO_PI:
+                self.end_reason = "wrist_limit"
+                self._enter(Phase.END_OF_SCREWING, t, oMcmd)
+            else:
+                self.abort(
+                    t, Result.JOINT_LIMIT,
+                    f"wrist joint limit after {self.turned / TWO_PI:.2f} turns "
+                    f"(< min_turns {sc.min_turns:g})",
+                    oMcmd,
+                )
+            return
+        if self._held(abs(self.omega_z) < sc.stall_speed_rad_s, t, sc.stall_s):
+            self.abort(
+                t, Result.JAM,
+                f"rotation stalled after {self.turned / TWO_PI:.2f} turns with torque applied",
+                oMcmd,
+            )
+
+    # ---- end of screwing: torque off, keep the push, then reverse --------------------------
+    def _enter_end_of_screwing(self, t, oMcmd):
+        self.out.modes = _SCREW
+        self.out.inertia_scale = self._screw_scale
+        self.out.wrench_desired = self._wrench(fz=self.cfg.gains.desired_wrench[2])
+
+    def _end_of_screwing(self, t, elapsed, oMtool, oMcmd, wrench, q):
+        if elapsed >= self.cfg.screw.dwell_s:
+            self._enter(Phase.SCREW_OUT, t, oMcmd)
+
+    # ---- screw out: pull and turn back until the thread lets go -----------------------------
+    def _enter_screw_out(self, t, oMcmd):
+        w = np.asarray(self.cfg.gains.desired_wrench, dtype=float)
+        self.out.modes = _SCREW
+        self.out.inertia_scale = self._screw_scale
+        self.out.wrench_desired = -w
+        self._turned_in = self.turned
+
+    def _screw_out(self, t, elapsed, oMtool, oMcmd, wrench, q):
+        sc = self.cfg.screw
+        s = self.axial(oMtool)
+        seat = self._s_seat if getattr(self, "_s_seat", None) is not None else s
+        if s < seat - sc.release_margin_m and self.turned < 0.25 * TWO_PI:
+            self._enter(Phase.RETRACT, t, oMcmd)
+            return
+        if self.turned < -sc.reverse_turn_margin * TWO_PI:
+            self.abort(t, Result.JAM, "the bolt did not come out of the thread", oMcmd)
+        elif q[-1] <= self.wrist_lower + sc.wrist_margin_rad:
+            self.abort(t, Result.JOINT_LIMIT, "wrist joint limit while screwing out", oMcmd)
+
+    # ---- retract: back away along -tool z, lateral axes free --------------------------------
+    def _enter_retract(self, t, oMcmd):
+        self.out.modes = _RETRACT
+        self.out.wrench_desired = np.zeros(6)
+        self._retract_start = oMcmd.copy()
+        self._retract_T = self.cfg.retract.distance_m / self.cfg.retract.speed_mps
+
+    def _retract(self, t, elapsed, oMtool, oMcmd, wrench, q):
+        r = self.cfg.retract
+        u = min(elapsed / self._retract_T, 1.0)
+        start = self._retract_start
+        self.out.oMref = pin.SE3(start.rotation, start.translation - start.rotation[:, 2] * (r.distance_m * u))
+        if elapsed > self._retract_T + 0.2:
+            self._enter(Phase.DONE, t, oMcmd)
+
+    def _done(self, t, elapsed, oMtool, oMcmd, wrench, q):
+        self.out.modes = _ALL_POSITION
+
+    def _idle(self, t, elapsed, oMtool, oMcmd, wrench, q):
+        self.out.oMref = oMcmd
+
+    # ---- summary ---------------------------------------------------------------------------
+    def phases(self) -> list[dict]:
+        return [{"name": h.name, "t_start": h.t_start, "t_end": h.t_end} for h in self.history]

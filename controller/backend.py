@@ -1,0 +1,60 @@
+"""What every backend (simulator, EtherCAT) implements. No I/O here: just the interface.
+
+Lifecycle, as in ros2_control's hardware components::
+
+    UNCONFIGURED --configure()--> INACTIVE --activate()--> ACTIVE --deactivate()--> INACTIVE
+          any state --close()--> CLOSED;  an error while ACTIVE --> FAULT (activate() again recovers)
+
+`read()` and `write()` are only valid when ACTIVE. A backend never blocks longer than one period
+in `read()`; pacing (real time or as fast as possible) is the runner's job, except that a
+fieldbus backend may wait for its distributed clock there.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+class BackendState(enum.Enum):
+    UNCONFIGURED = "unconfigured"
+    INACTIVE = "inactive"
+    ACTIVE = "active"
+    FAULT = "fault"
+    CLOSED = "closed"
+
+
+@dataclass
+class Measurement:
+    """One cycle's input. Arrays are owned by the backend and may be reused next cycle."""
+
+    t: float  # robot time [s]
+    q: np.ndarray  # joint positions [rad]
+    dq: np.ndarray  # joint velocities [rad/s]
+    wrench_raw: np.ndarray  # raw F/T reading, ATI load convention (docs/conventions.md) [N, N*m]
+    wrench_fresh: bool = True  # a new sensor sample arrived since the last read
+    ok: bool = True  # drives enabled and sensor healthy
+    fault: str = ""  # reason when not ok
+    extra: dict = field(default_factory=dict)  # backend-specific diagnostics (never control input)
+
+
+@runtime_checkable
+class Backend(Protocol):
+    name: str
+    dt: float
+    state: BackendState
+
+    def configure(self) -> None: ...
+
+    def activate(self) -> None: ...
+
+    def read(self) -> Measurement: ...
+
+    def write(self, q_cmd: np.ndarray) -> None: ...
+
+    def deactivate(self) -> None: ...
+
+    def close(self) -> None: ...

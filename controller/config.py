@@ -1,0 +1,209 @@
+"""Typed, validated controller configuration. Units and bounds live in the field descriptions.
+
+The files in config/ are loaded into these models (see pipebolt.settings); tests and the README
+use those same files.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Annotated, Literal
+
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+
+
+def _finite(values: list[float]) -> list[float]:
+    for i, v in enumerate(values):
+        if not math.isfinite(v):
+            raise ValueError(f"element {i} is {v}; every element must be a finite number")
+    return values
+
+
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3), AfterValidator(_finite)]
+Vec6 = Annotated[list[float], Field(min_length=6, max_length=6), AfterValidator(_finite)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+
+AXES = ("x", "y", "z", "rx", "ry", "rz")
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class GainsConfig(Strict):
+    """Admittance gains in the control (tool) frame: x, y, z, then rx, ry, rz."""
+
+    mass: Vec6 = Field(
+        [2.0, 2.0, 2.0, 0.01, 0.01, 0.002],
+        description="virtual mass [kg] (x,y,z) and inertia [kg*m^2] (rx,ry,rz), > 0",
+    )
+    damping: Vec6 = Field(
+        [400.0, 400.0, 400.0, 0.5, 0.5, 0.1],
+        description="virtual damping [N*s/m], [N*m*s/rad], > 0",
+    )
+    stiffness: Vec6 = Field(
+        [5000.0, 5000.0, 5000.0, 20.0, 20.0, 20.0],
+        description=(
+            "virtual stiffness [N/m], [N*m/rad], >= 0, used on spring axes; force-controlled "
+            "axes of a phase use 0"
+        ),
+    )
+    desired_wrench: Vec6 = Field(
+        [0.0, 0.0, 5.0, 0.0, 0.0, 0.1],
+        description=(
+            "wrench the tool applies while screwing in [N, N*m]: fz is the contact force of "
+            "contact, search and screwing; tz the screwing torque (screw_out uses -fz, -tz)"
+        ),
+    )
+    filter_cutoff_hz: Positive = Field(
+        50.0, description="cut-off of the first-order wrench low-pass [Hz], < 1/(2 dt)"
+    )
+
+
+class RobotConfig(Strict):
+    dir: str = Field(
+        "config/robots/rgm6",
+        description="folder with robot.urdf and home.toml, relative to the repo root",
+    )
+    base_frame: str = "base_link"
+    flange_frame: str = "flange"
+    sensor_frame: str = "ft_sensor"
+    tool_frame: str = "bolt_tip"
+
+
+class TaskConfig(Strict):
+    hole_position_base: Vec3 = Field(
+        [0.58, 0.0, 0.40], description="nominal hole centre on the plate surface, base frame [m]"
+    )
+    hole_normal_base: Vec3 = Field(
+        [-1.0, 0.0, 0.0],
+        description="nominal plate normal, pointing out of the plate towards the robot (unit)",
+    )
+    standoff_m: Positive = Field(0.01, description="approach ends this far above the plate [m]")
+    approach_speed_mps: Positive = Field(0.05, description="approach path speed [m/s]")
+
+
+class PhaseTimeouts(Strict):
+    approach_s: Positive = 10.0
+    contact_s: Positive = 5.0
+    search_s: Positive = 90.0
+    hole_found_s: Positive = 5.0
+    screw_in_s: Positive = 60.0
+    end_of_screwing_s: Positive = 2.0
+    screw_out_s: Positive = 60.0
+    retract_s: Positive = 10.0
+
+
+class ContactConfig(Strict):
+    detect_fraction: float = Field(
+        0.9, gt=0, le=1, description="contact when fz >= this * contact force ..."
+    )
+    hold_s: Positive = Field(0.2, description="... held for this long [s]")
+    max_travel_m: Positive = Field(0.03, description="no contact within this travel: timeout [m]")
+
+
+class SearchConfig(Strict):
+    spiral: Literal["constant_speed", "archimedean"] = "constant_speed"
+    pitch_m: Positive = Field(1.0e-3, description="radial growth per turn [m]")
+    path_speed_mps: Positive = Field(0.006, description="constant-speed spiral path speed [m/s]")
+    angular_speed_rad_s: Positive = Field(
+        3.0, description="archimedean spiral (paper eq. 23) angular speed w [rad/s]"
+    )
+    max_radius_m: Positive = Field(0.008, description="spiral end: hole_not_found beyond [m]")
+    capture_radius_m: Positive = Field(
+        1.6e-3, description="lateral offset within which the drop is detected [m]"
+    )
+    drop_m: Positive = Field(0.4e-3, description="hole found when z drops by this much ... [m]")
+    hold_s: Positive = Field(0.15, description="... for this long [s]")
+    lateral_force_cap_N: Positive = Field(15.0, description="abort (force_limit) above [N]")
+
+
+class HoleFoundConfig(Strict):
+    settle_speed_mps: Positive = Field(
+        2e-4, description="seated when the axial speed stays below this ... [m/s]"
+    )
+    settle_s: Positive = Field(0.3, description="... for this long [s]")
+
+
+class ScrewConfig(Strict):
+    thread_pitch_m: Positive = Field(1.75e-3, description="thread lead per turn (M12x1.75) [m]")
+    target_turns: Positive = Field(1.0, description="screw_in ends after this many turns")
+    min_turns: Positive = Field(
+        0.75, description="the wrist limit may end screwing only after this many turns"
+    )
+    wrist_margin_rad: Positive = Field(
+        0.03, description="screwing ends this close to the wrist joint limit [rad]"
+    )
+    progress_check_rad: Positive = Field(
+        1.0, description="axial progress is judged after each this much rotation [rad]"
+    )
+    min_progress_ratio: float = Field(
+        0.5, gt=0, lt=1, description="cross_thread if advance < ratio * pitch * turns"
+    )
+    compliance_slowdown: float = Field(
+        20.0, ge=1, le=1000,
+        description=(
+            "while threaded, mass and damping of x, y, rx, ry are multiplied by this, so the "
+            "flanks draw the bolt onto the hole axis gently instead of snapping it sideways"
+        ),
+    )
+    dwell_s: Positive = Field(0.5, description="end_of_screwing: torque off for this long [s]")
+    stall_speed_rad_s: Positive = Field(0.02, description="rotation slower than this ... [rad/s]")
+    stall_s: Positive = Field(1.5, description="... for this long while torquing: jam [s]")
+    release_margin_m: Positive = Field(
+        0.5e-3, description="screw_out done when the tip rises this far above the seat [m]"
+    )
+    reverse_turn_margin: float = Field(
+        0.5, ge=0, description="screw_out may turn back this many turns past the turned angle"
+    )
+
+
+class RetractConfig(Strict):
+    distance_m: Positive = Field(0.03, description="retract along -tool z by [m]")
+    speed_mps: Positive = Field(0.02, description="retract speed [m/s]")
+
+
+class SafetyConfig(Strict):
+    max_force_N: Positive = Field(40.0, description="|f| above this aborts: force_limit [N]")
+    max_torque_Nm: Positive = Field(3.0, description="|t| above this aborts: force_limit [N*m]")
+    max_correction_m: Positive = Field(0.02, description="clamp on spring deflection [m]")
+    max_correction_rad: Positive = Field(0.2, description="clamp on spring deflection [rad]")
+    max_speed_mps: Positive = Field(0.05, description="clamp on correction speed [m/s]")
+    max_speed_rad_s: Positive = Field(2.0, description="clamp on correction speed [rad/s]")
+    sensor_timeout_s: Positive = Field(0.02, description="no fresh F/T sample for this long [s]")
+    joint_limit_margin_rad: Positive = Field(0.01, description="fault this close to a limit [rad]")
+    max_tracking_error_rad: Positive = Field(
+        0.1, description="measured joints this far from the command: fault [rad]"
+    )
+
+
+class CalibrationRoutineConfig(Strict):
+    joint_speed_rad_s: Positive = Field(2.0, description="speed between calibration poses")
+    settle_s: Positive = Field(0.25, description="wait after arriving [s]")
+    average_s: Positive = Field(0.2, description="average the reading over [s]")
+    estimate_gravity_dir: bool = Field(
+        True, description="also estimate the gravity direction in the base frame (sloped floor)"
+    )
+
+
+class IKConfig(Strict):
+    damping: Positive = Field(1e-4, description="DLS damping lambda^2 far from singularities")
+    max_step_rad: Positive = Field(0.02, description="largest joint step per cycle [rad]")
+
+
+class ControllerConfig(Strict):
+    dt: float = Field(0.001, gt=0, le=0.02, description="control period [s]")
+    robot: RobotConfig = RobotConfig()
+    gains: GainsConfig = GainsConfig()
+    task: TaskConfig = TaskConfig()
+    timeouts: PhaseTimeouts = PhaseTimeouts()
+    contact: ContactConfig = ContactConfig()
+    search: SearchConfig = SearchConfig()
+    hole_found: HoleFoundConfig = HoleFoundConfig()
+    screw: ScrewConfig = ScrewConfig()
+    retract: RetractConfig = RetractConfig()
+    safety: SafetyConfig = SafetyConfig()
+    calibration: CalibrationRoutineConfig = CalibrationRoutineConfig()
+    ik: IKConfig = IKConfig()
+    telemetry_decimation: int = Field(10, ge=1, description="record every n-th cycle")

@@ -1,0 +1,206 @@
+"""One control cycle: read -> compensate -> state machine -> admittance -> IK -> command.
+
+Pure plumbing around the rules (like ros2_controllers' admittance controller): it takes a
+Measurement and returns the joint command. It never raises in `update`: a violation becomes an
+abort (safe retract) or a hold, with the reason kept in `fault`. `stop()` wins over everything:
+the next `update` holds the last command, whatever else happens.
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+import pinocchio as pin
+
+from .admittance import AdmittanceGains, AdmittanceRule
+from .assembly import FORCE, POSITION, AssemblyStateMachine, Phase, Result
+from .backend import Measurement
+from .calibration_routine import CalibrationRoutine
+from .config import ControllerConfig
+from .filters import LowPass
+from .gravity import PayloadParams, compensate
+from .kinematics import Kinematics
+from .safety import SafetyMonitor
+
+
+class Mode(str, enum.Enum):
+    HOLD = "hold"
+    CALIBRATE = "calibrate"
+    ASSEMBLE = "assemble"
+
+
+class ControlCycle:
+    def __init__(
+        self,
+        cfg: ControllerConfig,
+        kin: Kinematics,
+        payload: PayloadParams,
+        oMhole_nominal: pin.SE3,
+        calibration_poses: np.ndarray | None = None,
+    ):
+        self.cfg = cfg
+        self.kin = kin
+        self.payload = payload
+        self.dt = cfg.dt
+        s = cfg.safety
+        self.base_gains = AdmittanceGains(cfg.gains.mass, cfg.gains.damping, cfg.gains.stiffness)
+        self.rule = AdmittanceRule(
+            self.base_gains,
+            cfg.dt,
+            max_deflection=[s.max_correction_m] * 3 + [s.max_correction_rad] * 3,
+            max_velocity=[s.max_speed_mps] * 3 + [s.max_speed_rad_s] * 3,
+        )
+        self.filter = LowPass(cfg.gains.filter_cutoff_hz, cfg.dt, 6)
+        self.sm = AssemblyStateMachine(cfg, oMhole_nominal, (kin.lower[-1], kin.upper[-1]))
+        self.safety = SafetyMonitor(s, kin.lower, kin.upper, kin.joint_names)
+        self.calibration_poses = calibration_poses
+        self.calibration: CalibrationRoutine | None = None
+        self.sMt = kin.sensor_M_tool()
+        self.mode = Mode.HOLD
+        self.fault = ""
+        self._stop = False
+        self._modes: tuple[int, ...] | None = None
+        self._scale: tuple[float, ...] | None = None
+        self._phase: Phase | None = None
+        self.q_cmd: np.ndarray | None = None
+        self.wrench_tool = np.zeros(6)  # compensated, filtered, tool frame, applied convention
+        self.wrench_raw_tool = np.zeros(6)  # compensated, unfiltered
+        self.wrench_desired = np.zeros(6)
+        self.oMtool = pin.SE3.Identity()
+        self.oMcmd = pin.SE3.Identity()
+        self.t = 0.0
+
+    # ---- commands (called between cycles) --------------------------------------------------
+    def start_assembly(self) -> None:
+        self._stop = False
+        self._pending = Mode.ASSEMBLE
+
+    def start_calibration(self) -> None:
+        if self.calibration_poses is None:
+            raise ValueError("no calibration poses configured for this robot (home.toml)")
+        self._stop = False
+        self._pending = Mode.CALIBRATE
+
+    def stop(self) -> None:
+        """Hold the arm where it is commanded now, from the next cycle on."""
+        self._stop = True
+
+    def set_payload(self, payload: PayloadParams) -> None:
+        self.payload = payload
+
+    # ---- the cycle -------------------------------------------------------------------------
+    _pending: Mode | None = None
+
+    def update(self, m: Measurement) -> np.ndarray:
+        self.t = m.t
+        q = m.q
+        if self.q_cmd is None:
+            self.q_cmd = q.copy()
+            self.safety.reset(m.t)
+        oMtool, oMsensor, _ = self.kin.tool_state(q)
+        self.oMtool = oMtool
+        w_sensor = compensate(m.wrench_raw, oMsensor.rotation, self.payload)
+        self.wrench_raw_tool = self.sMt.actInv(pin.Force(w_sensor)).vector
+        self.wrench_tool = self.filter(self.wrench_raw_tool)
+
+        if self._stop:
+            self._stop = False
+            self._pending = None
+            if self.mode == Mode.ASSEMBLE:
+                self.sm.stop(m.t, self.oMcmd)
+            elif self.mode == Mode.CALIBRATE:
+                self.fault = "calibration stopped by the operator"
+            self.mode = Mode.HOLD
+            return self.q_cmd
+        if self._pending is not None:
+            self._begin(self._pending, m, oMtool)
+            self._pending = None
+        if not m.ok:
+            return self._hold(f"backend fault: {m.fault}", Result.SENSOR_FAULT)
+        sensor = self.safety.check_sensor(m.t, m.wrench_fresh)
+        if sensor is not None and self.mode != Mode.HOLD:
+            return self._hold(sensor[1], sensor[0])
+        if self.mode == Mode.HOLD:
+            return self.q_cmd
+        if self.mode == Mode.CALIBRATE:
+            return self._calibrate(m, oMsensor)
+        return self._assemble(m, oMtool)
+
+    def _begin(self, mode: Mode, m: Measurement, oMtool: pin.SE3) -> None:
+        self.fault = ""
+        self.q_cmd = m.q.copy()
+        self.oMcmd = oMtool.copy()
+        self.safety.reset(m.t)
+        if mode == Mode.ASSEMBLE:
+            self.rule.reset()
+            self.filter.reset(self.wrench_raw_tool)
+            self._modes = None
+            self.sm.start(m.t, oMtool)
+            self._phase = self.sm.phase
+        else:
+            self.calibration = CalibrationRoutine(self.calibration_poses, self.cfg.calibration)
+            self.calibration.start(m.t, m.q)
+        self.mode = mode
+
+    def _hold(self, reason: str, result: Result) -> np.ndarray:
+        """Hold the last command: used when the sensor or the drives cannot be trusted."""
+        self.fault = reason
+        if self.mode == Mode.ASSEMBLE:
+            self.sm.hold(self.t, result, reason, self.oMcmd)
+        self.mode = Mode.HOLD
+        return self.q_cmd
+
+    def _calibrate(self, m: Measurement, oMsensor: pin.SE3) -> np.ndarray:
+        cal = self.calibration
+        q_cmd = cal.update(m.t, m.q, m.wrench_raw, oMsensor.rotation, m.wrench_fresh)
+        self.q_cmd = q_cmd
+        if cal.finished:
+            if cal.result is not None:
+                self.set_payload(cal.result.params)
+            else:
+                self.fault = f"calibration failed: {cal.error}"
+            self.mode = Mode.HOLD
+        return q_cmd
+
+    def _assemble(self, m: Measurement, oMtool: pin.SE3) -> np.ndarray:
+        sm = self.sm
+        out = sm.update(m.t, oMtool, self.oMcmd, self.wrench_tool, m.q)
+        if sm.phase != self._phase:  # bumpless: the new phase starts from the current command
+            self._phase = sm.phase
+            self.rule.reset()
+        if out.modes is not self._modes or out.inertia_scale is not self._scale:
+            self._set_modes(out.modes, out.inertia_scale)
+        self.wrench_desired = out.wrench_desired
+        err = out.wrench_desired - self.wrench_tool
+        self.rule.step(err, self._selected)
+        self.oMcmd = self.rule.command(out.oMref)
+        ik = self.cfg.ik
+        q_cmd = self.kin.ik_step(m.q, self.oMcmd, damping=ik.damping, max_step=ik.max_step_rad)
+        violation = (
+            self.safety.check_wrench(self.wrench_raw_tool)
+            or self.safety.check_joints(q_cmd, skip_last=sm.phase in (Phase.SCREW_IN, Phase.SCREW_OUT))
+            or self.safety.check_tracking(m.q, self.q_cmd)
+        )
+        if violation is not None and sm.phase not in (Phase.DONE, Phase.IDLE):
+            result, reason = violation
+            self.fault = reason
+            if result == Result.TRACKING_ERROR:
+                return self._hold(reason, result)
+            sm.abort(m.t, result, reason, self.oMcmd)
+            if result == Result.JOINT_LIMIT:
+                q_cmd = self.q_cmd  # never command past the limit: hold this cycle
+        self.q_cmd = q_cmd
+        if sm.finished:
+            self.mode = Mode.HOLD
+        return q_cmd
+
+    def _set_modes(self, modes: tuple[int, ...], scale: tuple[float, ...]) -> None:
+        """Gains of a phase: base gains, zero stiffness on FORCE axes, scaled M and B."""
+        self._modes, self._scale = modes, scale
+        self._selected = np.array([mo != POSITION for mo in modes], dtype=float)
+        g = self.base_gains
+        k = np.array(g.stiffness, dtype=float)
+        k[[i for i, mo in enumerate(modes) if mo == FORCE]] = 0.0
+        s = np.asarray(scale, dtype=float)
+        self.rule.set_gains(AdmittanceGains(np.asarray(g.mass) * s, np.asarray(g.damping) * s, k))

@@ -1,0 +1,71 @@
+"""Per-cycle watchdogs: force/torque caps, sensor staleness, joint limits, tracking error.
+
+`check` returns the first violation as (result code, reason) or None. It never raises: the
+cycle turns a violation into an abort (safe retract) or a hold.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .assembly import Result
+from .config import SafetyConfig
+
+
+class SafetyMonitor:
+    def __init__(self, cfg: SafetyConfig, lower: np.ndarray, upper: np.ndarray, joint_names):
+        self.cfg = cfg
+        self.lower = np.asarray(lower) + cfg.joint_limit_margin_rad
+        self.upper = np.asarray(upper) - cfg.joint_limit_margin_rad
+        self.joint_names = list(joint_names)
+        self.last_fresh_t = 0.0
+
+    def reset(self, t: float) -> None:
+        self.last_fresh_t = t
+
+    def check_sensor(self, t: float, fresh: bool) -> tuple[Result, str] | None:
+        if fresh:
+            self.last_fresh_t = t
+            return None
+        stale = t - self.last_fresh_t
+        if stale > self.cfg.sensor_timeout_s:
+            return Result.SENSOR_FAULT, (
+                f"no fresh F/T sample for {stale * 1e3:.0f} ms "
+                f"(limit {self.cfg.sensor_timeout_s * 1e3:.0f} ms)"
+            )
+        return None
+
+    def check_wrench(self, wrench: np.ndarray) -> tuple[Result, str] | None:
+        f = math.sqrt(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2)
+        tq = math.sqrt(wrench[3] ** 2 + wrench[4] ** 2 + wrench[5] ** 2)
+        if f > self.cfg.max_force_N or not math.isfinite(f):
+            return Result.FORCE_LIMIT, f"|force| = {f:.1f} N above the cap {self.cfg.max_force_N:g} N"
+        if tq > self.cfg.max_torque_Nm or not math.isfinite(tq):
+            return Result.FORCE_LIMIT, (
+                f"|torque| = {tq:.2f} N*m above the cap {self.cfg.max_torque_Nm:g} N*m"
+            )
+        return None
+
+    def check_joints(self, q: np.ndarray, skip_last: bool = False) -> tuple[Result, str] | None:
+        bad = (q < self.lower) | (q > self.upper)
+        if skip_last:
+            bad[-1] = False
+        if bad.any():
+            i = int(np.argmax(bad))
+            return Result.JOINT_LIMIT, (
+                f"joint {self.joint_names[i]} at {q[i]:+.3f} rad is within "
+                f"{self.cfg.joint_limit_margin_rad:g} rad of its limit"
+            )
+        return None
+
+    def check_tracking(self, q: np.ndarray, q_cmd_prev: np.ndarray) -> tuple[Result, str] | None:
+        err = np.abs(q - q_cmd_prev)
+        if err.max() > self.cfg.max_tracking_error_rad:
+            i = int(np.argmax(err))
+            return Result.TRACKING_ERROR, (
+                f"joint {self.joint_names[i]} is {err[i]:.3f} rad from its command "
+                f"(limit {self.cfg.max_tracking_error_rad:g} rad): drive not following"
+            )
+        return None

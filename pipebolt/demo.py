@@ -1,0 +1,125 @@
+"""The headless demo: calibrate, approach, search, screw in and out on the simulator, and write
+summary.json, telemetry.csv and wrench.png."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from controller.assembly import PHASE_CODES, Phase
+
+from .rig import Rig, assemble, build_rig, calibrate
+from .settings import AppConfig
+
+
+def phase_rows(rec_array: np.ndarray, phase: Phase) -> np.ndarray:
+    return rec_array[rec_array[:, 1] == PHASE_CODES[phase]]
+
+
+def quality_metrics(rig: Rig) -> dict:
+    """The figures the targets are judged by, from the recorded telemetry."""
+    rec = rig.recorder
+    data = rec.array()
+    cols = rec.columns
+    fz = cols.index("fz")
+    out: dict[str, float | None] = {}
+    search = phase_rows(data, Phase.SEARCH)
+    goal = rig.app.controller.gains.desired_wrench[2]
+    # judged while sliding on the plate: from 0.2 s after contact (transient) until the drop
+    # into the hole starts (the last hold_s of the phase is the drop being confirmed)
+    per_row = rig.app.controller.dt * rec.decimation
+    skip = int(0.2 / per_row)
+    tail = int((rig.app.controller.search.hold_s + 0.1) / per_row)
+    if len(search) > skip + tail + 2:
+        e = search[skip:-tail, fz] - goal
+        out["search_fz_rms_error_N"] = float(np.sqrt(np.mean(e * e)))
+    else:
+        out["search_fz_rms_error_N"] = None
+    screw = phase_rows(data, Phase.SCREW_IN)
+    if len(screw) >= 8:
+        lat = np.hypot(screw[:, cols.index("fx")], screw[:, cols.index("fy")])
+        q = len(lat) // 4
+        first, last = float(np.mean(lat[:q])), float(np.mean(lat[-q:]))
+        out["screw_in_lateral_first_quarter_N"] = first
+        out["screw_in_lateral_last_quarter_N"] = last
+        out["screw_in_lateral_ratio"] = last / first if first > 0 else None
+    return out
+
+
+def summarize(rig: Rig, wall_time_s: float, calibration: dict | None) -> dict:
+    sm = rig.cycle.sm
+    phases = sm.phases()
+    sim_time = rig.backend.t
+    truth = rig.backend.truth()
+    search_time = sm.metrics.get("search_time_s", float("nan"))
+    summary = {
+        "success": sm.success,
+        "result": sm.result.value,
+        "reason": sm.reason,
+        "phases": phases,
+        "search_time_s": None if math.isnan(search_time) else search_time,
+        "peak_force_N": math.sqrt(rig.peak_force),
+        "peak_torque_Nm": math.sqrt(rig.peak_torque),
+        "turns": sm.metrics.get("turns", 0.0),
+        "end_of_screwing": getattr(sm, "end_reason", ""),
+        "sim_time_s": sim_time,
+        "wall_time_s": wall_time_s,
+        "realtime_factor": sim_time / wall_time_s if wall_time_s > 0 else None,
+        "seed": rig.app.sim.seed,
+        "hole_offset_mm": [1e3 * v for v in truth["hole_offset_m"]],
+        "hole_tilt_deg": math.degrees(truth["hole_tilt_rad"]),
+        "located_hole_mm": None
+        if sm.located_hole_task is None
+        else [1e3 * v for v in sm.located_hole_task],
+        "cross_threaded_in_sim": truth["cross_threaded"],
+        "calibration": calibration,
+    }
+    summary.update(quality_metrics(rig))
+    return summary
+
+
+def run_demo(app: AppConfig, out_dir: Path | None, progress=None) -> dict:
+    """Run one calibrated assembly; write the three files into out_dir if given."""
+    wall0 = time.perf_counter()
+    rig = build_rig(app)
+    calibration = None
+    if rig.cycle.calibration_poses is not None:
+        calibrate(rig, progress)
+        cal = rig.cycle.calibration
+        if cal is not None and cal.result is not None:
+            r = cal.result
+            calibration = {
+                **r.params.to_dict(),
+                "residual_rms": {"force_N": r.residual_rms_force_N, "torque_Nm": r.residual_rms_torque_Nm},
+                "true_mass_kg": rig.backend.payload_true.mass_kg,
+            }
+        else:
+            calibration = {"error": rig.cycle.fault}
+    assemble(rig, progress)
+    summary = summarize(rig, time.perf_counter() - wall0, calibration)
+    if out_dir is not None:
+        write_outputs(rig, summary, Path(out_dir))
+    return summary
+
+
+def write_outputs(rig: Rig, summary: dict, out: Path) -> None:
+    from .plots import wrench_figure
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    rig.recorder.write_csv(out / "telemetry.csv")
+    data = rig.recorder.array()
+    cols = rig.recorder.columns
+    t0 = summary["phases"][0]["t_start"] if summary["phases"] else 0.0
+    sel = data[:, 0] >= t0 - 0.5
+    i = cols.index("fx")
+    title = (
+        f"pipebolt demo, seed {summary['seed']}: {summary['result']} "
+        f"(hole offset {summary['hole_offset_mm'][0]:.1f}, {summary['hole_offset_mm'][1]:.1f} mm, "
+        f"tilt {summary['hole_tilt_deg']:.2f} deg)"
+    )
+    wrench_figure(data[sel, 0], data[sel, i : i + 6], summary["phases"], out / "wrench.png", title)

@@ -1,0 +1,81 @@
+"""`pipebolt demo`: one simulated assembly, headless (files) or with the operator console."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from controller.errors import PipeboltError
+
+from .settings import DEFAULT_CONFIG, load_config
+
+
+def parse_offset_mm(text: str) -> list[float]:
+    try:
+        x, y = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"--hole-offset takes two numbers in mm separated by a comma, like 3,-1.5; got {text!r}"
+        ) from None
+    return [x, y]
+
+
+def register(sub) -> None:
+    p = sub.add_parser("demo", help="run one simulated assembly (calibrate, search, screw in and out)")
+    p.add_argument("--headless", action="store_true", help="no console: write files and exit")
+    p.add_argument("--seed", type=int, default=None, help="simulator seed (hole pose, noise)")
+    p.add_argument("--hole-offset", type=parse_offset_mm, default=None, metavar="X,Y",
+                   help="true hole offset from nominal, in mm, in the hole plane")
+    p.add_argument("--tilt-deg", type=float, default=None, help="hole axis tilt [deg]")
+    p.add_argument("--fault", choices=["cross_thread", "jam", "no_hole"], default=None,
+                   help="inject a simulator fault")
+    p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration file")
+    p.set_defaults(func=run)
+
+
+def sim_overrides(args) -> dict:
+    upd: dict = {}
+    if args.seed is not None:
+        upd["seed"] = args.seed
+    unc = {}
+    if args.hole_offset is not None:
+        unc["hole_offset_m"] = [args.hole_offset[0] / 1e3, args.hole_offset[1] / 1e3, 0.0]
+    if getattr(args, "tilt_deg", None) is not None:
+        unc["tilt_deg"] = args.tilt_deg
+    if unc:
+        upd["uncertainty"] = unc
+    if getattr(args, "fault", None):
+        upd["faults"] = {args.fault: True}
+    return upd
+
+
+def run(args) -> int:
+    from .settings import with_updates
+
+    try:
+        app = load_config(args.config)
+        app = app.model_copy(update={"sim": with_updates(app.sim, sim_overrides(args))})
+    except PipeboltError as exc:
+        print(f"pipebolt demo: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:
+        print(f"pipebolt demo: invalid option: {exc}", file=sys.stderr)
+        return 2
+    if not args.headless:
+        from .console import run_console_demo
+
+        return run_console_demo(app, args)
+    from .demo import run_demo
+    from .progress import Progress
+
+    progress = Progress()
+    summary = run_demo(app, args.out, progress)
+    progress.close()
+    print(json.dumps({k: summary[k] for k in (
+        "success", "result", "reason", "search_time_s", "peak_force_N", "peak_torque_Nm",
+        "turns", "sim_time_s", "wall_time_s")}, indent=2))
+    print(f"wrote {args.out}/summary.json, telemetry.csv, wrench.png")
+    return 0 if summary["success"] else 1

@@ -1,0 +1,136 @@
+"""Assemble a controller and a backend from the configuration, and run them in lockstep.
+
+This is the I/O side of the controller: it owns the loop (read -> cycle -> write) and the
+clock. `run_until` runs as fast as the CPU allows (robot time advances by dt per cycle); the
+controller process paces the same loop in real time.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from backends.sim.backend import SimBackend, hole_frame
+from backends.sim.config import SimConfig
+from controller.cycle import ControlCycle, Mode
+from controller.gravity import PayloadParams
+from controller.kinematics import Kinematics
+from controller.payload import nominal_payload
+
+from .settings import AppConfig, resolve
+from .telemetry import CAL_CODE, Recorder, phase_code
+
+
+@dataclass
+class Rig:
+    app: AppConfig
+    kin: Kinematics
+    backend: SimBackend
+    cycle: ControlCycle
+    oMhole_nominal: pin.SE3
+    nominal_payload: PayloadParams
+    recorder: Recorder | None = None
+    peak_force: float = 0.0
+    peak_torque: float = 0.0
+    track_peaks: bool = False
+
+
+def load_kinematics(app: AppConfig) -> Kinematics:
+    r = app.controller.robot
+    return Kinematics.from_robot_dir(
+        resolve(r.dir),
+        base_frame=r.base_frame,
+        flange_frame=r.flange_frame,
+        sensor_frame=r.sensor_frame,
+        tool_frame=r.tool_frame,
+    )
+
+
+def build_rig(app: AppConfig, *, record: bool = True, kin: Kinematics | None = None) -> Rig:
+    c = app.controller
+    kin = kin or load_kinematics(app)
+    mass, com = nominal_payload(kin.urdf_path, c.robot.sensor_frame)
+    nominal = PayloadParams(mass, com, np.zeros(3), np.zeros(3))
+    oMhole = hole_frame(c.task.hole_position_base, c.task.hole_normal_base)
+    q_home = kin.q_home if kin.q_home is not None else np.zeros(kin.nq)
+    backend = SimBackend(app.sim, kin, q_home, oMhole, (mass, com), dt=c.dt)
+    backend.configure()
+    backend.activate()
+    poses = kin.calibration_poses if len(kin.calibration_poses) >= 3 else None
+    cycle = ControlCycle(c, kin, nominal, oMhole, poses)
+    recorder = Recorder(kin.nq, c.telemetry_decimation) if record else None
+    return Rig(app, kin, backend, cycle, oMhole, nominal, recorder)
+
+
+def step(rig: Rig) -> None:
+    """One lockstep cycle: read, control, write, record."""
+    m = rig.backend.read()
+    q_cmd = rig.cycle.update(m)
+    rig.backend.write(q_cmd)
+    cyc = rig.cycle
+    if rig.track_peaks:
+        w = cyc.wrench_tool
+        f = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+        t = w[3] * w[3] + w[4] * w[4] + w[5] * w[5]
+        if f > rig.peak_force:
+            rig.peak_force = f
+        if t > rig.peak_torque:
+            rig.peak_torque = t
+    if rig.recorder is not None:
+        code = CAL_CODE if cyc.mode == Mode.CALIBRATE else phase_code(cyc.sm.phase)
+        rig.recorder.record(cyc, code)
+
+
+def run_until(
+    rig: Rig,
+    done: Callable[[], bool],
+    max_time_s: float,
+    on_tick: Callable[[Rig], None] | None = None,
+    tick_every_s: float = 0.5,
+) -> bool:
+    """Step until done() or max_time_s of robot time elapsed; returns done()."""
+    t_end = rig.backend.t + max_time_s
+    next_tick = rig.backend.t
+    while rig.backend.t < t_end:
+        step(rig)
+        if done():
+            return True
+        if on_tick is not None and rig.backend.t >= next_tick:
+            on_tick(rig)
+            next_tick += tick_every_s
+    return done()
+
+
+def calibrate(rig: Rig, on_tick=None) -> None:
+    rig.cycle.start_calibration()
+    step(rig)
+    run_until(rig, lambda: rig.cycle.mode != Mode.CALIBRATE, 120.0, on_tick)
+
+
+def assemble(rig: Rig, on_tick=None, max_time_s: float = 400.0) -> None:
+    rig.cycle.start_assembly()
+    rig.track_peaks = True
+    step(rig)
+    run_until(rig, lambda: rig.cycle.sm.finished, max_time_s, on_tick)
+    rig.track_peaks = False
+    run_until(rig, lambda: False, 0.2)  # a little settled tail for the plots
+
+
+def sim_config_for(app: AppConfig, **sim_updates) -> AppConfig:
+    """A copy of `app` with fields of its SimConfig replaced (validated)."""
+    data = app.sim.model_dump()
+    for key, value in sim_updates.items():
+        section, _, field = key.partition(".")
+        if field:
+            data[section][field] = value
+        else:
+            data[section] = value
+    return app.model_copy(update={"sim": SimConfig.model_validate(data)})
+
+
+def wall_clock() -> float:
+    return time.perf_counter()

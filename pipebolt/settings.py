@@ -1,0 +1,58 @@
+"""Load config/*.toml into the typed models. The file names the README and the tests use."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from backends.sim.config import SimConfig
+from controller.config import ControllerConfig
+from controller.errors import ConfigError
+
+from . import CONFIG_DIR, REPO_ROOT
+
+DEFAULT_CONFIG = CONFIG_DIR / "pipebolt.toml"
+
+
+class AppConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    controller: ControllerConfig = ControllerConfig()
+    sim: SimConfig = SimConfig()
+
+
+def load_config(path: str | Path | None = None) -> AppConfig:
+    """Read and validate a TOML file; errors name the field and what is allowed."""
+    path = Path(path) if path is not None else DEFAULT_CONFIG
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    try:
+        return AppConfig.model_validate(data)
+    except ValidationError as exc:
+        lines = [
+            f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()
+        ]
+        raise ConfigError(f"{path}: invalid configuration:\n  " + "\n  ".join(lines)) from None
+
+
+def resolve(path: str) -> Path:
+    """A path from the config, relative to the repo root unless absolute."""
+    p = Path(path)
+    return p if p.is_absolute() else REPO_ROOT / p
+
+
+def with_updates(cfg: BaseModel, updates: dict) -> BaseModel:
+    """Deep-merge `updates` into a frozen model and validate the result."""
+
+    def merge(base: dict, upd: dict) -> dict:
+        out = dict(base)
+        for k, v in upd.items():
+            out[k] = merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+        return out
+
+    return type(cfg).model_validate(merge(cfg.model_dump(), updates))
