@@ -68,6 +68,7 @@ _CENTRE = (FORCE, FORCE, FORCE, SPRING, SPRING, SPRING)
 _SCREW = (FORCE,) * 6
 _RETRACT = (FORCE, FORCE, POSITION, FORCE, FORCE, SPRING)
 THREADED = (Phase.SCREW_IN, Phase.END_OF_SCREWING)
+_TURNING = (Phase.SCREW_IN, Phase.END_OF_SCREWING, Phase.SCREW_OUT)
 
 
 _UNIT_SCALE = (1.0,) * 6
@@ -136,8 +137,7 @@ class AssemblyStateMachine:
         self.oMtask = None
         self.located_hole_task = None
         self.turned = 0.0
-        self._abort_pending: tuple[Result, str] | None = None
-        self._rot_prev = oMtool.rotation.copy()
+        self._max_turned = 0.0
         self._enter(Phase.APPROACH, t, oMtool)
 
     def abort(self, t: float, result: Result, reason: str, oMcmd: pin.SE3) -> None:
@@ -181,18 +181,23 @@ class AssemblyStateMachine:
 
     def update(self, t: float, oMtool: pin.SE3, oMcmd: pin.SE3, wrench: np.ndarray, q: np.ndarray) -> PhaseOutput:
         """One cycle. wrench: compensated, filtered, tool frame, applied convention."""
-        rot = oMtool.rotation
-        self.omega_z = float(pin.log3(self._rot_prev.T @ rot)[2]) / self.cfg.dt
-        self._rot_prev = rot.copy()
-        if self.phase in (Phase.SCREW_IN, Phase.END_OF_SCREWING, Phase.SCREW_OUT):
+        if self.phase in _TURNING:
+            rot = oMtool.rotation
+            if self._rot_prev is None:
+                self._rot_prev = rot
+            self.omega_z = float(pin.log3(self._rot_prev.T @ rot)[2]) / self.cfg.dt
+            self._rot_prev = rot
             self.turned += self.omega_z * self.cfg.dt
-            self.metrics["turns"] = max(self.metrics["turns"], self.turned / TWO_PI)
-        handler = getattr(self, "_" + self.phase.value)
+            if self.turned > self._max_turned:
+                self._max_turned = self.turned
+                self.metrics["turns"] = self.turned / TWO_PI
         elapsed = t - self.t_phase
-        timeout = getattr(self.cfg.timeouts, self.phase.value + "_s", None)
-        if timeout is not None and elapsed > timeout:
-            self.abort(t, Result.TIMEOUT, f"{self.phase.value} took longer than {timeout:g} s", oMcmd)
+        if self._timeout is not None and elapsed > self._timeout:
+            self.abort(
+                t, Result.TIMEOUT, f"{self.phase.value} took longer than {self._timeout:g} s", oMcmd
+            )
             return self.out
+        handler = self._handler
         handler(t, elapsed, oMtool, oMcmd, wrench, q)
         return self.out
 
@@ -207,6 +212,9 @@ class AssemblyStateMachine:
                 self.result = Result.OK
         self.phase = phase
         self.t_phase = t
+        self._handler = getattr(self, "_" + phase.value)
+        self._timeout = getattr(self.cfg.timeouts, phase.value + "_s", None)
+        self._rot_prev = None
         self.out = PhaseOutput(oMcmd.copy())
         self._hold_since = None
         getattr(self, "_enter_" + phase.value, lambda t, oMcmd: None)(t, oMcmd)

@@ -13,11 +13,11 @@ import enum
 import numpy as np
 import pinocchio as pin
 
-from .admittance import AdmittanceGains, AdmittanceRule
+from .admittance import AdmittanceGains, AdmittanceRule, check_stability
 from .assembly import FORCE, POSITION, AssemblyStateMachine, Phase, Result
 from .backend import Measurement
 from .calibration_routine import CalibrationRoutine
-from .config import ControllerConfig
+from .config import ControllerConfig, GainsConfig
 from .filters import LowPass
 from .gravity import PayloadParams, compensate
 from .kinematics import Kinematics
@@ -89,6 +89,33 @@ class ControlCycle:
     def set_payload(self, payload: PayloadParams) -> None:
         self.payload = payload
 
+    def check_gains(self, gains: GainsConfig) -> AdmittanceGains:
+        """Validate a gain set against this loop: raises UnstableGainsError (naming the field
+        and axis) or ConfigError, and changes nothing. Checks the base set and every variant a
+        phase uses (zero stiffness on force axes, scaled mass and damping)."""
+        base = AdmittanceGains(gains.mass, gains.damping, gains.stiffness)
+        check_stability(base, self.dt, self.rule.margin)
+        k = self.cfg.screw.compliance_slowdown
+        for scale in (np.ones(6), np.array([k, k, 1.0, k, k, 1.0])):
+            check_stability(
+                AdmittanceGains(np.asarray(base.mass) * scale, np.asarray(base.damping) * scale,
+                                np.zeros(6)),
+                self.dt, self.rule.margin,
+            )
+        LowPass(gains.filter_cutoff_hz, self.dt, 6)  # raises ConfigError outside (0, Nyquist)
+        return base
+
+    def set_gains(self, gains: GainsConfig, ramp_s: float = 0.5) -> None:
+        """Apply a validated gain set atomically: M, B, K ramp over ramp_s; the desired wrench
+        applies from the next phase on; the filter cut-off at once. On error nothing changes."""
+        base = self.check_gains(gains)
+        self.cfg = self.cfg.model_copy(update={"gains": gains})
+        self.sm.cfg = self.cfg
+        self.base_gains = base
+        self.filter.set_cutoff(gains.filter_cutoff_hz)
+        if self._modes is not None and self.mode == Mode.ASSEMBLE:
+            self._set_modes(self._modes, self._scale, ramp_s)
+
     # ---- the cycle -------------------------------------------------------------------------
     _pending: Mode | None = None
 
@@ -98,8 +125,8 @@ class ControlCycle:
         if self.q_cmd is None:
             self.q_cmd = q.copy()
             self.safety.reset(m.t)
-        oMtool, oMsensor, _ = self.kin.tool_state(q)
-        self.oMtool = oMtool
+        oMtool, oMsensor, J = self.kin.tool_state(q)
+        self.oMtool, self._J = oMtool, J
         w_sensor = compensate(m.wrench_raw, oMsensor.rotation, self.payload)
         self.wrench_raw_tool = self.sMt.actInv(pin.Force(w_sensor)).vector
         self.wrench_tool = self.filter(self.wrench_raw_tool)
@@ -176,7 +203,9 @@ class ControlCycle:
         self.rule.step(err, self._selected)
         self.oMcmd = self.rule.command(out.oMref)
         ik = self.cfg.ik
-        q_cmd = self.kin.ik_step(m.q, self.oMcmd, damping=ik.damping, max_step=ik.max_step_rad)
+        q_cmd = self.kin.ik_step_from(
+            m.q, oMtool, self._J, self.oMcmd, damping=ik.damping, max_step=ik.max_step_rad
+        )
         violation = (
             self.safety.check_wrench(self.wrench_raw_tool)
             or self.safety.check_joints(q_cmd, skip_last=sm.phase in (Phase.SCREW_IN, Phase.SCREW_OUT))
@@ -195,7 +224,7 @@ class ControlCycle:
             self.mode = Mode.HOLD
         return q_cmd
 
-    def _set_modes(self, modes: tuple[int, ...], scale: tuple[float, ...]) -> None:
+    def _set_modes(self, modes: tuple[int, ...], scale: tuple[float, ...], ramp_s: float = 0.0) -> None:
         """Gains of a phase: base gains, zero stiffness on FORCE axes, scaled M and B."""
         self._modes, self._scale = modes, scale
         self._selected = np.array([mo != POSITION for mo in modes], dtype=float)
@@ -203,4 +232,8 @@ class ControlCycle:
         k = np.array(g.stiffness, dtype=float)
         k[[i for i, mo in enumerate(modes) if mo == FORCE]] = 0.0
         s = np.asarray(scale, dtype=float)
-        self.rule.set_gains(AdmittanceGains(np.asarray(g.mass) * s, np.asarray(g.damping) * s, k))
+        target = AdmittanceGains(np.asarray(g.mass) * s, np.asarray(g.damping) * s, k)
+        if ramp_s > 0:
+            self.rule.ramp_to(target, ramp_s)
+        else:
+            self.rule.set_gains(target)

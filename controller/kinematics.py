@@ -269,6 +269,30 @@ class Kinematics:
         err = pin.log6(fMtarget).vector  # in the frame (LOCAL)
         # err(q + dq) ~ err - Jlog6(targetMf) J dq: A maps dq to the decrease of err
         A = pin.Jlog6(fMtarget.inverse()) @ J
+        return (*self._limited_step(q, A, err, damping, max_step),)
+
+    def ik_step_from(
+        self,
+        q: np.ndarray,
+        oMframe: pin.SE3,
+        J_local: np.ndarray,
+        oMtarget: pin.SE3,
+        damping: float = 1e-3,
+        max_step: float = 0.05,
+    ) -> np.ndarray:
+        """Hot-path ik_step reusing this cycle's forward pass (tool_state): no second FK.
+
+        oMframe, J_local: the frame's pose and LOCAL Jacobian at q. The error Jacobian is taken as
+        J_local (Jlog6 ~ identity): exact to first order in the per-cycle error, which is a
+        fraction of a millimetre, and the next cycle starts again from the measured q.
+        """
+        err = pin.log6(oMframe.actInv(oMtarget)).vector  # in the frame (LOCAL)
+        return self._limited_step(q, J_local, err, damping, max_step)[0]
+
+    def _limited_step(
+        self, q: np.ndarray, A: np.ndarray, err: np.ndarray, damping: float, max_step: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """DLS step on err through A, inside the joint limits: (q_next, err, clipped)."""
         dq = _dls(A, err, damping)
         q_free = q + _limit_step(dq, max_step)
         q_next = np.minimum(np.maximum(q_free, self.lower), self.upper)
@@ -325,14 +349,22 @@ class Kinematics:
 def _dls(A: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
     """Damped least squares dq = A^T (A A^T + lambda^2 I)^-1 err, lambda^2 growing near
     singularities (Maciejewski & Klein): + DAMPING_SINGULAR * (1 - (sigma_min/SIGMA_SINGULAR)^2).
+
+    Fast path: one Cholesky solve with the base damping. Every Cholesky pivot^2 is >= the
+    smallest eigenvalue of A A^T + lambda^2 I, and a pivot goes to zero at a singularity, so
+    the (costlier) eigenvalue is computed only when a pivot^2 falls below SIGMA_SINGULAR^2.
     """
     AAt = A @ A.T
+    n = len(AAt)
+    eye = _EYE6 if n == 6 else np.eye(n)
+    c, x, info = lapack.dposv(AAt + damping * eye, err)
+    if info == 0 and np.diagonal(c).min() ** 2 >= SIGMA_SINGULAR**2:
+        return A.T @ x
     sigma2_min = lapack.dsyev(AAt, compute_v=0)[0][0]
     lam2 = damping
     if sigma2_min < SIGMA_SINGULAR**2:
         lam2 += DAMPING_SINGULAR * (1.0 - max(sigma2_min, 0.0) / SIGMA_SINGULAR**2)
-    AAt += lam2 * _EYE6 if AAt.shape == (6, 6) else lam2 * np.eye(len(AAt))
-    _, x, info = lapack.dposv(AAt, err)
+    _, x, info = lapack.dposv(AAt + lam2 * eye, err)
     if info != 0:  # only with NaN in A: no step rather than garbage
         return np.zeros(A.shape[1])
     return A.T @ x

@@ -22,6 +22,8 @@ from .hole import HoleContact
 from .joints import ServoJoints
 from .sensor import FTSensorModel
 
+_ZERO6 = np.zeros(6)
+
 
 def hole_frame(position_base, normal_base) -> pin.SE3:
     """oMhole with z = the plate normal (out of the plate); x chosen horizontal when possible."""
@@ -148,25 +150,29 @@ class SimBackend:
     def _update_world(self, first: bool = False) -> None:
         oMtool, oMsensor, _ = self.kin.tool_state(self.joints.q)
         hMt = self.hMo * oMtool
-        p = hMt.translation
         R = hMt.rotation
+        px, py, pz = hMt.translation.tolist()
         rot_tool = oMtool.rotation
         if first:
-            self._p_prev = p.copy()
-            self._rot_prev = rot_tool.copy()
-        omega = pin.log3(self._rot_prev.T @ rot_tool)[2] / self.dt
+            self._p_prev = (px, py, pz)
+            self._rot_prev = rot_tool
+        inv_dt = 1.0 / self.dt
+        omega = float(pin.log3(self._rot_prev.T @ rot_tool)[2]) * inv_dt
         self.theta += omega * self.dt
-        v = (p - self._p_prev) / self.dt
-        self._p_prev = p.copy()
-        self._rot_prev = rot_tool.copy()
-        w = self.contact.step(
-            (p[0], p[1], p[2]), (v[0], v[1], v[2]), (R[0, 2], R[1, 2], R[2, 2]), self.theta, omega
-        )
-        self._wrench_hole[:] = w
-        # env-on-bolt wrench at the tip: hole frame -> tool frame -> sensor frame and origin
-        f_tool = R.T @ self._wrench_hole[:3]
-        m_tool = R.T @ self._wrench_hole[3:]
-        reaction = self.sMt.act(pin.Force(f_tool, m_tool)).vector
+        qx, qy, qz = self._p_prev
+        v = ((px - qx) * inv_dt, (py - qy) * inv_dt, (pz - qz) * inv_dt)
+        self._p_prev = (px, py, pz)
+        self._rot_prev = rot_tool
+        w = self.contact.step((px, py, pz), v, (R[0, 2], R[1, 2], R[2, 2]), self.theta, omega)
+        if any(w):
+            self._wrench_hole[:] = w
+            # env-on-bolt wrench at the tip: hole frame -> tool frame -> sensor frame and origin
+            f_tool = R.T @ self._wrench_hole[:3]
+            m_tool = R.T @ self._wrench_hole[3:]
+            reaction = self.sMt.act(pin.Force(f_tool, m_tool)).vector
+        else:
+            self._wrench_hole[:] = 0.0
+            reaction = _ZERO6
         self.sensor.sample(self.t, oMsensor.rotation, reaction)
         self.oMtool = oMtool
 

@@ -32,6 +32,9 @@ class FTSensorModel:
         self.sigma = np.array([cfg.noise_force_N] * 3 + [cfg.noise_torque_Nm] * 3)
         self.quantum = np.array([cfg.quantum_force_N] * 3 + [cfg.quantum_torque_Nm] * 3)
         self.range = np.array([cfg.range_force_N] * 3 + [cfg.range_torque_Nm] * 3)
+        self._neg_range = -self.range
+        self._quantised = bool((self.quantum > 0).all())
+        self._inv_quantum = 1.0 / np.where(self.quantum > 0, self.quantum, 1.0)
         self.period = 1.0 / cfg.rate_hz
         self._next_sample_t = 0.0
         self._noise = np.empty((0, 6))
@@ -63,8 +66,10 @@ class FTSensorModel:
         if self._next_sample_t < t:  # the loop is slower than the sensor: resynchronise
             self._next_sample_t = t + self.period
         raw = gravity_load(rot_base_sensor, self.payload) + reaction_sensor
-        raw += self.bias(t) + self._next_noise()
-        q = self.quantum
-        raw = np.where(q > 0, np.round(raw / np.where(q > 0, q, 1.0)) * q, raw)
-        self.reading = np.minimum(np.maximum(raw, -self.range), self.range)
+        raw += self.bias0
+        raw += self.drift * t
+        raw += self._next_noise()
+        if self._quantised:
+            raw = np.round(raw * self._inv_quantum) * self.quantum
+        self.reading = np.minimum(np.maximum(raw, self._neg_range), self.range)
         self.fresh = True
