@@ -217,6 +217,7 @@ class AssemblyStateMachine:
         self._rot_prev = None
         self.out = PhaseOutput(oMcmd.copy())
         self._hold_since = None
+        self._stall_since = None
         getattr(self, "_enter_" + phase.value, lambda t, oMcmd: None)(t, oMcmd)
 
     def _wrench(self, fz: float = 0.0, tz: float = 0.0) -> np.ndarray:
@@ -371,7 +372,15 @@ class AssemblyStateMachine:
                     oMcmd,
                 )
             return
-        if self._held(abs(self.omega_z) < sc.stall_speed_rad_s, t, sc.stall_s):
+        if abs(wrench[5]) > sc.jam_torque_Nm:
+            self.abort(
+                t, Result.JAM,
+                f"thread torque {abs(wrench[5]):.2f} N*m above {sc.jam_torque_Nm:g} N*m "
+                f"after {self.turned / TWO_PI:.2f} turns",
+                oMcmd,
+            )
+            return
+        if self._stalled(t):
             self.abort(
                 t, Result.JAM,
                 f"rotation stalled after {self.turned / TWO_PI:.2f} turns with torque applied",
@@ -395,18 +404,36 @@ class AssemblyStateMachine:
         self.out.inertia_scale = self._screw_scale
         self.out.wrench_desired = -w
         self._turned_in = self.turned
+        self._stall_since = None
 
     def _screw_out(self, t, elapsed, oMtool, oMcmd, wrench, q):
+        """Released when the thread stops holding the pull (|fz| falls below 30 % of it) near
+        the start angle, with the tip above the seat: then the bolt is free."""
         sc = self.cfg.screw
         s = self.axial(oMtool)
         seat = self._s_seat if getattr(self, "_s_seat", None) is not None else s
-        if s < seat - sc.release_margin_m and self.turned < 0.25 * TWO_PI:
+        pull = self.cfg.gains.desired_wrench[2]
+        free = wrench[2] > -0.3 * pull and s < seat and self.turned < 0.25 * TWO_PI
+        if self._held(free, t, 0.1):
             self._enter(Phase.RETRACT, t, oMcmd)
             return
         if self.turned < -sc.reverse_turn_margin * TWO_PI:
             self.abort(t, Result.JAM, "the bolt did not come out of the thread", oMcmd)
         elif q[-1] <= self.wrist_lower + sc.wrist_margin_rad:
             self.abort(t, Result.JOINT_LIMIT, "wrist joint limit while screwing out", oMcmd)
+        elif self._stalled(t):
+            self.abort(t, Result.JAM, "rotation stalled while screwing out", oMcmd)
+
+    def _stalled(self, t: float) -> bool:
+        """Rotation slower than stall_speed for stall_s while torque is applied."""
+        sc = self.cfg.screw
+        slow = abs(self.omega_z) < sc.stall_speed_rad_s
+        if not slow:
+            self._stall_since = None
+            return False
+        if self._stall_since is None:
+            self._stall_since = t
+        return t - self._stall_since >= sc.stall_s
 
     # ---- retract: back away along -tool z, lateral axes free --------------------------------
     def _enter_retract(self, t, oMcmd):

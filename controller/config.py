@@ -136,7 +136,7 @@ class ScrewConfig(Strict):
         0.03, description="screwing ends this close to the wrist joint limit [rad]"
     )
     progress_check_rad: Positive = Field(
-        1.0, description="axial progress is judged after each this much rotation [rad]"
+        0.5, description="axial progress is judged after each this much rotation [rad]"
     )
     min_progress_ratio: float = Field(
         0.5, gt=0, lt=1, description="cross_thread if advance < ratio * pitch * turns"
@@ -149,10 +149,10 @@ class ScrewConfig(Strict):
         ),
     )
     dwell_s: Positive = Field(0.5, description="end_of_screwing: torque off for this long [s]")
-    stall_speed_rad_s: Positive = Field(0.02, description="rotation slower than this ... [rad/s]")
+    stall_speed_rad_s: Positive = Field(0.05, description="rotation slower than this ... [rad/s]")
     stall_s: Positive = Field(1.5, description="... for this long while torquing: jam [s]")
-    release_margin_m: Positive = Field(
-        0.5e-3, description="screw_out done when the tip rises this far above the seat [m]"
+    jam_torque_Nm: Positive = Field(
+        1.0, description="thread torque above this while screwing: jam [N*m]"
     )
     reverse_turn_margin: float = Field(
         0.5, ge=0, description="screw_out may turn back this many turns past the turned angle"

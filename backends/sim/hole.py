@@ -147,11 +147,12 @@ class HoleContact:
             fx, fy, fz = fx + k * tx, fy + k * ty, fz + k * tz
         s.regime = "plate" if h == 0.0 else "countersink"
         mx, my, mz = cy * fz - cz * fy, cz * fx - cx * fz, cx * fy - cy * fx
-        self._maybe_engage(x, y, z, h, theta, omega)
+        self._maybe_engage(x, y, z, h, theta, omega, fz)
         return fx, fy, fz, mx, my, mz
 
-    def _maybe_engage(self, x, y, z, h, theta, omega) -> None:
-        """The thread catches when the seated bolt turns forward."""
+    def _maybe_engage(self, x, y, z, h, theta, omega, load) -> None:
+        """The thread catches when the seated bolt turns forward; the flank takes over the
+        axial load the crest was carrying (seat placed so the force is continuous)."""
         if self.faults.no_hole or omega < 0.02:
             return
         e = math.hypot(x, y)
@@ -161,7 +162,7 @@ class HoleContact:
         s.engaged = True
         s.cross_threaded = self.faults.cross_thread
         s.theta_engage = theta
-        s.z_engage = z
+        s.z_engage = z + load / self.c.thread_axial_stiffness_N_m
         s.depth = 0.0
 
     def _threaded(self, p, v, axis, theta, omega):
@@ -179,7 +180,7 @@ class HoleContact:
             fz = -k_ax * (d - play) - 20.0 * max(v[2], 0.0)
         else:
             fz = 0.0
-        depth = max(0.0, s.z_engage - z)
+        depth = max(0.0, s.z_engage - z - self.c.thread_axial_play_m)
         s.depth = depth
         if depth > self.g.depth_m:  # bottomed out in a blind hole
             fz += k_ax * (depth - self.g.depth_m)
@@ -198,8 +199,8 @@ class HoleContact:
         resist = abs(fz) * self.thread_torque_per_N + c.binding * (self.r_m * f_lat + m_tilt)
         if s.cross_threaded:
             resist += f.cross_thread_torque_Nm_rad * max(0.0, turned)
-        if f.jam and turned > f.jam_after_rad:
-            resist += 5.0
+        if f.jam and turned > f.jam_after_rad:  # seizes over 0.2 rad
+            resist += 5.0 * min(1.0, (turned - f.jam_after_rad) / 0.2)
         t_axis = -resist * math.tanh(omega / c.rotation_speed_rad_s)
         s.regime = "cross_threaded" if s.cross_threaded else "threaded"
         return fx, fy, fz, mx + t_axis * ax, my + t_axis * ay, t_axis * az
