@@ -1,0 +1,1 @@
+"""Operator console server: FastAPI REST API (server.app) and the viser 3D view."""

@@ -1,0 +1,201 @@
+"""The FastAPI app (factory with a lifespan) and `run_server`, which also starts the 3D view.
+
+The lifespan owns the controller link: it keeps (re)connecting in the background, so the API
+starts, and answers 503 with the reason, while the controller is down; and it feeds the link's
+telemetry into the `TelemetryHub` that the websocket clients and the viser view read.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import importlib.util
+import logging
+import math
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from fastapi.staticfiles import StaticFiles
+
+from server.commands import Commands, ControllerRefused, ControllerUnreachable, ViewCommands
+from server.hub import TelemetryHub
+from server.routes import config, control, gains, runs, status, telemetry
+from server.settings import API_VERSION, ServerSettings
+
+log = logging.getLogger("pipebolt.server")
+WEB_DIR = Path(__file__).resolve().parent.parent / "web"
+PREFIX = "/api/v1"
+StartView = Callable[..., Any]
+
+
+def create_app(
+    settings: ServerSettings,
+    link: Any = None,
+    runstore: Any = None,
+    *,
+    start_view: StartView | None = None,
+    host: str = "127.0.0.1",
+) -> FastAPI:
+    """The API. link: a pipebolt.link.LinkClient-like object (default: one to
+    settings.link_url); runstore: a pipebolt.runstore.RunStore (default: settings.runs_db,
+    opened on first use); start_view: server.viser_view.start_view, started in the lifespan."""
+    if settings.token is None:
+        raise ValueError("settings.token is not set; use settings.with_token()")
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        the_link = link if link is not None else _default_link(settings.link_url)
+        hub = TelemetryHub()
+        commands = Commands(the_link, settings.request_timeout_s, settings.stop_timeout_s)
+        app.state.link, app.state.hub, app.state.commands = the_link, hub, commands
+        tasks = [asyncio.create_task(_keep_connected(the_link, settings.reconnect_s, hub))]
+        tasks += [asyncio.create_task(_feed(the_link, hub))]
+        view = None
+        if start_view is not None:
+            view_commands = ViewCommands(commands, asyncio.get_running_loop())
+            view = await asyncio.to_thread(
+                start_view, host, settings.viser_port, hub.subscribe, view_commands
+            )
+        try:
+            yield
+        finally:
+            for t in tasks:
+                t.cancel()
+            for t in tasks:
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await t
+            with contextlib.suppress(Exception):
+                await the_link.close()
+            if view is not None:
+                await asyncio.to_thread(view.stop)
+
+    app = FastAPI(
+        title="pipebolt",
+        version=API_VERSION,
+        summary="Operator API of the pipebolt bolt-fastening robot",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.open_runstore = _runstore_opener(settings, runstore)
+    for module in (status, control, gains, runs, telemetry, config):
+        app.include_router(module.router, prefix=PREFIX)
+    app.add_exception_handler(ControllerUnreachable, _unreachable)
+    app.add_exception_handler(ControllerRefused, _refused)
+    app.add_exception_handler(RequestValidationError, _invalid)
+    if WEB_DIR.is_dir():
+        app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
+    return app
+
+
+def _default_link(url: str) -> Any:
+    from pipebolt.link import LinkClient
+
+    return LinkClient(url)
+
+
+def _runstore_opener(settings: ServerSettings, runstore: Any) -> Callable[[], Any]:
+    """Open the run database on first use (it may not exist when the server starts)."""
+    opened = [runstore]
+
+    def open_runstore() -> Any:
+        if opened[0] is None:
+            from pipebolt.runstore import RunStore
+
+            settings.data_dir.mkdir(parents=True, exist_ok=True)
+            opened[0] = RunStore(settings.runs_db)
+        return opened[0]
+
+    return open_runstore
+
+
+async def _keep_connected(link: Any, retry_s: float, hub: TelemetryHub) -> None:
+    """Connect, and reconnect whenever the link drops; tell the websocket clients."""
+    was_up = False
+    while True:
+        if not link.connected:
+            if was_up:
+                hub.publish({"type": "event", "event": "link_down", "reason": link.last_error})
+            was_up = False
+            with contextlib.suppress(Exception):
+                await link.connect()
+            if link.connected:
+                log.info("controller link up")
+                hub.publish({"type": "event", "event": "link_up"})
+        was_up = link.connected
+        await asyncio.sleep(retry_s)
+
+
+async def _feed(link: Any, hub: TelemetryHub) -> None:
+    """Move every message the link receives (telemetry, events) into the hub."""
+    while True:
+        hub.publish(await link.next_message())
+
+
+async def _unreachable(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, ControllerUnreachable)
+    return JSONResponse({"detail": f"controller unreachable: {exc.reason}"}, status_code=503)
+
+
+async def _refused(request: Request, exc: Exception) -> JSONResponse:
+    """409/500 carry the reason; 422 has FastAPI's validation shape with the field in loc."""
+    assert isinstance(exc, ControllerRefused)
+    if exc.status == 422:
+        loc = ["body", exc.field] if exc.field else ["body"]
+        body: dict = {"detail": [{"type": "controller", "loc": loc, "msg": exc.error}]}
+    else:
+        body = {"detail": exc.error}
+    return JSONResponse(body, status_code=exc.status)
+
+
+async def _invalid(request: Request, exc: Exception) -> JSONResponse:
+    """FastAPI's 422 body, with NaN/inf inputs written as strings (JSON has no NaN)."""
+    assert isinstance(exc, RequestValidationError)
+    return JSONResponse({"detail": _json_safe(jsonable_encoder(exc.errors()))}, status_code=422)
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, float) and not math.isfinite(x):
+        return str(x)
+    if isinstance(x, list):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    return x
+
+
+def run_server(
+    host: str = "127.0.0.1",
+    api_port: int = 8000,
+    viser_port: int = 8080,
+    link_url: str | None = None,
+    data_dir: str | Path | None = None,
+    token: str | None = None,
+    *,
+    protect_reads: bool | None = None,
+) -> None:
+    """Serve the API on host:api_port and the 3D view on host:viser_port until interrupted.
+    Arguments given here override the PIPEBOLT_* environment; a missing token is generated
+    and printed."""
+    import uvicorn
+
+    overrides: dict[str, Any] = {"viser_port": viser_port}
+    for key, value in (("link_url", link_url), ("data_dir", data_dir), ("token", token)):
+        if value is not None:
+            overrides[key] = value
+    if protect_reads is not None:
+        overrides["protect_reads"] = protect_reads
+    settings, generated = ServerSettings(**overrides).with_token()
+    if generated:
+        print(f"pipebolt server token: {settings.token.get_secret_value()}", flush=True)
+    start_view = None
+    if importlib.util.find_spec("server.viser_view") is not None:
+        from server.viser_view import start_view
+    app = create_app(settings, start_view=start_view, host=host)
+    print(f"pipebolt API on http://{host}:{api_port}{PREFIX} (docs /docs)", flush=True)
+    uvicorn.run(app, host=host, port=api_port, log_level="warning")

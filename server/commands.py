@@ -1,0 +1,171 @@
+"""The guarded controller commands that the REST API and the viser view share.
+
+`Commands` forwards each command over the link and turns the reply into a value or one of two
+errors: `ControllerUnreachable` (no link, no reply in time; HTTP 503) or `ControllerRefused`
+(the controller said no; its status 409/422/500 and the field it names are kept).
+`stop()` never waits behind another request: it goes straight to the link with its own short
+timeout, and a refusal to stop (nothing to stop) still counts as accepted.
+
+For the viser view the server calls
+`server.viser_view.start_view(host, port, hub.subscribe, ViewCommands(commands, loop))`:
+- `hub.subscribe(callback) -> unsubscribe` calls `callback(telemetry)` on the server's event
+  loop for every telemetry message (the `TelemetryHub` also has `latest()`), and
+- `ViewCommands` has start/stop/calibrate/reset, blocking, callable from any thread (viser's
+  callbacks), each returning (ok, message): the same guarded `Commands` the REST API uses.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any, Protocol
+
+from server.schemas import Gains, GainsUpdate
+
+Reply = dict[str, Any]
+
+
+class Link(Protocol):
+    """What the server needs from pipebolt.link.LinkClient."""
+
+    @property
+    def connected(self) -> bool: ...
+
+    @property
+    def last_error(self) -> str | None: ...
+
+    async def request(self, cmd: str, args: dict | None = None, timeout: float = 5.0) -> Reply: ...
+
+
+class ControllerUnreachable(Exception):  # noqa: N818 - a state, not a bug
+    """No link to the controller, or no reply in time."""
+
+    def __init__(self, reason: str):
+        super().__init__(reason)
+        self.reason = reason
+
+
+class ControllerRefused(Exception):  # noqa: N818
+    """The controller replied ok=false: `status` (409, 422, 500), `error`, and `field`."""
+
+    def __init__(self, status: int, error: str, field: str | None = None):
+        super().__init__(error)
+        self.status = status
+        self.error = error
+        self.field = field
+
+
+class Commands:
+    """Controller commands over a link. timeout_s / stop_timeout_s: reply deadlines [s]."""
+
+    def __init__(self, link: Link, timeout_s: float = 5.0, stop_timeout_s: float = 1.0):
+        self.link = link
+        self.timeout_s = timeout_s
+        self.stop_timeout_s = stop_timeout_s
+
+    async def call(self, cmd: str, args: dict | None = None, timeout: float | None = None) -> Reply:
+        """The reply of `cmd`, ok or not; raises ControllerUnreachable."""
+        if not self.link.connected:
+            raise ControllerUnreachable(self.link.last_error or "link not connected")
+        timeout = self.timeout_s if timeout is None else timeout
+        try:
+            return await self.link.request(cmd, args or {}, timeout=timeout)
+        except TimeoutError:
+            raise ControllerUnreachable(f"no reply to {cmd!r} within {timeout:g} s") from None
+        except (ConnectionError, OSError) as exc:
+            raise ControllerUnreachable(str(exc) or type(exc).__name__) from None
+
+    async def _ok(self, cmd: str, args: dict | None = None) -> dict[str, Any]:
+        reply = await self.call(cmd, args)
+        if not reply.get("ok"):
+            raise ControllerRefused(
+                int(reply.get("status") or 500),
+                str(reply.get("error") or f"{cmd} refused"),
+                reply.get("field") or None,
+            )
+        return reply.get("data") or {}
+
+    async def status(self) -> dict[str, Any]:
+        return await self._ok("status")
+
+    async def start(self, args: dict | None = None) -> dict[str, Any]:
+        return await self._ok("start", args)
+
+    async def calibrate(self) -> dict[str, Any]:
+        return await self._ok("calibrate")
+
+    async def reset(self) -> dict[str, Any]:
+        return await self._ok("reset")
+
+    async def stop(self) -> dict[str, Any]:
+        """Always accepted while the controller is reachable; the reply's data is returned."""
+        reply = await self.call("stop", timeout=self.stop_timeout_s)
+        data = dict(reply.get("data") or {})
+        if not reply.get("ok") and reply.get("error"):
+            data.setdefault("note", reply["error"])
+        return data
+
+    async def get_gains(self) -> dict[str, Any]:
+        return await self._ok("get_gains")
+
+    async def set_gains(self, update: GainsUpdate | dict[str, Any]) -> dict[str, Any]:
+        """Validate, then apply all of `update` or nothing. Raises pydantic.ValidationError,
+        ControllerRefused (422 with the field if the controller finds it unstable)."""
+        if not isinstance(update, GainsUpdate):
+            update = GainsUpdate.model_validate(update)
+        changes = update.changes()
+        if not changes:
+            raise ControllerRefused(
+                422, f"nothing to change: give any of {', '.join(GainsUpdate.model_fields)}"
+            )
+        data = await self._ok("set_gains", changes)
+        if not set(Gains.model_fields) <= set(data):  # the reply did not echo all the gains
+            data = await self.get_gains()
+        return data
+
+
+class ViewCommands:
+    """`Commands` for the viser view's button callbacks, which run in viser's threads.
+
+    Each method runs the command on the server's loop, blocks until the reply, and returns
+    (ok, message) as server.viser_view.Commands expects; it never raises.
+    """
+
+    def __init__(self, commands: Commands, loop: asyncio.AbstractEventLoop):
+        self._commands = commands
+        self._loop = loop
+
+    def _run(self, make, timeout: float) -> tuple[bool, str]:
+        future = asyncio.run_coroutine_threadsafe(make(), self._loop)
+        try:
+            data = future.result(timeout + 1.0)
+        except ControllerUnreachable as exc:
+            return False, f"controller unreachable: {exc.reason}"
+        except ControllerRefused as exc:
+            return False, exc.error
+        except TimeoutError:
+            future.cancel()
+            return False, f"no reply within {timeout:g} s"
+        except Exception as exc:  # the view shows it; the button must not die
+            return False, f"{type(exc).__name__}: {exc}"
+        return True, str(data.get("note", "")) if isinstance(data, dict) else ""
+
+    def start(self) -> tuple[bool, str]:
+        return self._run(self._commands.start, self._commands.timeout_s)
+
+    def stop(self) -> tuple[bool, str]:
+        return self._run(self._commands.stop, self._commands.stop_timeout_s)
+
+    def calibrate(self) -> tuple[bool, str]:
+        return self._run(self._commands.calibrate, self._commands.timeout_s)
+
+    def reset(self) -> tuple[bool, str]:
+        return self._run(self._commands.reset, self._commands.timeout_s)
+
+
+__all__ = [
+    "Commands",
+    "ControllerRefused",
+    "ControllerUnreachable",
+    "Link",
+    "ViewCommands",
+]

@@ -1,0 +1,56 @@
+"""POST /start, /stop, /calibrate, /reset: the commands that move the arm."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from server.deps import Authorized, CommandsDep, responses
+from server.schemas import Accepted
+
+router = APIRouter(tags=["control"], dependencies=Authorized)
+
+
+@router.post(
+    "/start",
+    summary="Start an assembly run",
+    response_model=Accepted,
+    responses=responses(401, 409, 503),
+)
+async def start(commands: CommandsDep) -> Accepted:
+    """Start screwing in one bolt. 409 while running, calibrating or in fault (reset first)."""
+    return Accepted(command="start", data=await commands.start())
+
+
+@router.post(
+    "/stop",
+    summary="Stop now",
+    response_model=Accepted,
+    responses=responses(401, 503),
+)
+async def stop(commands: CommandsDep) -> Accepted:
+    """Forwarded at once, never queued behind other requests, and always accepted while the
+    controller is reachable (when there is nothing to stop, `data.note` says so)."""
+    return Accepted(command="stop", data=await commands.stop())
+
+
+@router.post(
+    "/calibrate",
+    summary="Identify the payload",
+    response_model=Accepted,
+    responses=responses(401, 409, 503),
+)
+async def calibrate(commands: CommandsDep) -> Accepted:
+    """Move through the calibration poses and identify mass, centre of mass and sensor bias.
+    409 unless idle or stopped."""
+    return Accepted(command="calibrate", data=await commands.calibrate())
+
+
+@router.post(
+    "/reset",
+    summary="Clear a fault",
+    response_model=Accepted,
+    responses=responses(401, 409, 503),
+)
+async def reset(commands: CommandsDep) -> Accepted:
+    """Acknowledge a fault or a finished run and return to idle. 409 while running."""
+    return Accepted(command="reset", data=await commands.reset())

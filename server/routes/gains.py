@@ -1,0 +1,42 @@
+"""GET/PUT /gains: admittance gains, desired wrench and wrench filter cut-off."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Depends
+
+from server.deps import CommandsDep, Readable, require_token, responses
+from server.schemas import Gains, GainsUpdate
+
+router = APIRouter(tags=["gains"])
+
+
+@router.get(
+    "/gains",
+    summary="Current gains",
+    response_model=Gains,
+    dependencies=Readable,
+    responses=responses(401, 503),
+)
+async def get_gains(commands: CommandsDep) -> Gains:
+    """Mass, damping, stiffness and desired wrench (x, y, z, rx, ry, rz; SI) and the cut-off."""
+    return Gains.model_validate(await commands.get_gains())
+
+
+@router.put(
+    "/gains",
+    summary="Change some gains",
+    response_model=Gains,
+    dependencies=[Depends(require_token)],
+    responses={
+        **responses(401, 503),
+        422: {
+            "description": "a value out of range, or gains the controller cannot run stably "
+            "at its period; `loc` names the field, `msg` the allowed range. Nothing is applied."
+        },
+    },
+)
+async def put_gains(update: GainsUpdate, commands: CommandsDep) -> Gains:
+    """Any subset of the fields; the rest keep their values. Values must be finite, mass and
+    damping > 0, stiffness >= 0, cut-off > 0. The controller then checks stability for its
+    control period; it applies all of the change or none of it. Returns the gains now in use."""
+    return Gains.model_validate(await commands.set_gains(update))
