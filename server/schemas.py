@@ -124,6 +124,20 @@ class Accepted(BaseModel):
     data: dict[str, Any] = Field(default_factory=dict)
 
 
+class Run(BaseModel):
+    """One recorded run (pipebolt.runstore); its telemetry is a separate CSV download."""
+
+    model_config = ConfigDict(extra="allow")
+    id: int
+    started_at: str = Field(description="wall time, ISO 8601 UTC")
+    finished_at: str | None = Field(None, description="wall time; null while running")
+    state: Literal["running", "finished", "stopped", "fault", "interrupted"]
+    success: bool | None = None
+    result: str | None = Field(None, description="result code: ok, hole_not_found, ...")
+    summary: dict[str, Any] = Field(default_factory=dict)
+    has_telemetry: bool = False
+
+
 class ApiConfig(BaseModel):
     viser_port: int = Field(description="port of the viser 3D view on the same host")
     telemetry_rate_hz: float = Field(description="default rate of WS /api/v1/telemetry [Hz]")

@@ -363,6 +363,46 @@ def test_put_gains_controller_422_passed_through(client, link) -> None:
     assert link.gains == GAINS
 
 
+# ---- runs ----------------------------------------------------------------------------------
+@pytest.fixture
+def store(tmp_path):
+    runstore = pytest.importorskip("pipebolt.runstore", reason="pipebolt/runstore.py not there")
+    with runstore.RunStore(tmp_path / "runs.sqlite", owner=True) as s:
+        yield s
+
+
+def test_runs_from_a_real_runstore(store, link: FakeLink) -> None:
+    done = store.create_run({"hole_offset_mm": [1.0, 0.5]})
+    csv = b"t,phase,fx\n0.0,0,0.1\n0.01,1,0.2\n"
+    store.finish_run(done, "finished", "ok", True, {"turns": 1.0}, csv)
+    live = store.create_run()
+    link.reachable = False  # /runs answers without the controller
+    with make_client(link, runstore=store) as c:
+        runs = c.get(f"{API}/runs").json()
+        assert [r["id"] for r in runs] == [live, done]
+        assert runs[1]["state"] == "finished" and runs[1]["success"] is True
+        assert runs[1]["has_telemetry"] and not runs[0]["has_telemetry"]
+        one = c.get(f"{API}/runs/{done}").json()
+        assert one["summary"] == {"turns": 1.0} and one["result"] == "ok"
+        r = c.get(f"{API}/runs/{done}/telemetry.csv")
+        assert r.status_code == 200 and r.content == csv
+        assert r.headers["content-type"].startswith("text/csv")
+        assert f"run-{done}-telemetry.csv" in r.headers["content-disposition"]
+        r = c.get(f"{API}/runs/{live}/telemetry.csv")
+        assert r.status_code == 404 and r.json() == {"detail": f"run {live} has no telemetry yet"}
+        for path in ("runs/999", "runs/999/telemetry.csv"):
+            r = c.get(f"{API}/{path}")
+            assert r.status_code == 404 and r.json() == {"detail": "run 999 not found"}
+        assert c.get(f"{API}/runs/abc").status_code == 422
+
+
+def test_runs_default_store_in_data_dir(tmp_path, link: FakeLink) -> None:
+    pytest.importorskip("pipebolt.runstore", reason="pipebolt/runstore.py not there")
+    with make_client(link, data_dir=tmp_path / "data") as c:
+        assert c.get(f"{API}/runs").json() == []
+    assert (tmp_path / "data" / "runs.sqlite").exists()
+
+
 # ---- reads protected -----------------------------------------------------------------------
 def test_protect_reads(link: FakeLink) -> None:
     with make_client(link, protect_reads=True) as c:

@@ -3,36 +3,40 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from fastapi import APIRouter, HTTPException, Response, status
 
 from server.deps import Readable, RunStoreDep, responses
-from server.schemas import Detail
+from server.schemas import Detail, Run
 
 router = APIRouter(prefix="/runs", tags=["runs"], dependencies=Readable)
 
-NOT_FOUND = {404: {"description": "no run with this id", "model": Detail}}
+NOT_FOUND = {
+    404: {"description": "no run with this id, or it has no telemetry yet", "model": Detail}
+}
 
 
 def _missing(run_id: int) -> HTTPException:
     return HTTPException(status.HTTP_404_NOT_FOUND, detail=f"run {run_id} not found")
 
 
-@router.get("", summary="All runs, newest first", responses=responses(401))
-def list_runs(store: RunStoreDep) -> list[dict[str, Any]]:
-    return list(store.list_runs())
+@router.get(
+    "", summary="All runs, newest first", response_model=list[Run], responses=responses(401)
+)
+def list_runs(store: RunStoreDep) -> list[Run]:
+    return [Run.model_validate(r) for r in store.list_runs()]
 
 
-@router.get("/{run_id}", summary="One run", responses={**responses(401), **NOT_FOUND})
-def get_run(run_id: int, store: RunStoreDep) -> dict[str, Any]:
-    try:
-        run = store.get_run(run_id)
-    except KeyError:
-        run = None
+@router.get(
+    "/{run_id}",
+    summary="One run",
+    response_model=Run,
+    responses={**responses(401), **NOT_FOUND},
+)
+def get_run(run_id: int, store: RunStoreDep) -> Run:
+    run = store.get_run(run_id)
     if run is None:
         raise _missing(run_id)
-    return run
+    return Run.model_validate(run)
 
 
 @router.get(
@@ -46,12 +50,11 @@ def get_run(run_id: int, store: RunStoreDep) -> dict[str, Any]:
     },
 )
 def telemetry_csv(run_id: int, store: RunStoreDep) -> Response:
-    try:
-        body = store.telemetry_csv(run_id)
-    except KeyError:
-        body = None
+    body = store.telemetry_csv(run_id)
     if body is None:
-        raise _missing(run_id)
+        if store.get_run(run_id) is None:
+            raise _missing(run_id)
+        raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"run {run_id} has no telemetry yet")
     return Response(
         body,
         media_type="text/csv",
