@@ -542,3 +542,46 @@ def test_telemetry_forwards_events() -> None:
         link.last_error = "connection closed"
         msg = ws.receive_json()
         assert msg == {"type": "event", "event": "link_down", "reason": "connection closed"}
+
+
+# ---- the 3D view's interface ---------------------------------------------------------------
+def test_view_gets_telemetry_and_guarded_commands(link: FakeLink) -> None:
+    """The lifespan starts the view with hub.subscribe and ViewCommands; its buttons block in
+    their own thread and get (ok, message), the same answers as the REST API."""
+    link.telemetry_hz = 50.0
+    started: dict = {}
+
+    class Handle:
+        stopped = False
+
+        def stop(self) -> None:
+            Handle.stopped = True
+
+    def start_view(host, port, subscribe, commands):
+        started.update(host=host, port=port, commands=commands, got=[])
+        started["unsubscribe"] = subscribe(started["got"].append)
+        return Handle()
+
+    s = ServerSettings(token=TOKEN, reconnect_s=0.05, viser_port=0)
+    with TestClient(create_app(s, link=link, start_view=start_view)):
+        _wait(lambda: len(started["got"]) >= 5)
+        assert all(m["type"] == "telemetry" for m in started["got"])
+        commands = started["commands"]
+        results = []
+        t = threading.Thread(
+            target=lambda: results.extend(
+                [commands.start(), commands.start(), commands.stop(), commands.reset()]
+            )
+        )
+        t.start()
+        t.join(5.0)
+        assert results == [
+            (True, ""),
+            (False, "cannot start while running"),
+            (True, ""),
+            (True, ""),
+        ]
+        link.connected, link.reachable = False, False
+        link.last_error = "connection closed"
+        assert commands.stop() == (False, "controller unreachable: connection closed")
+    assert Handle.stopped and started["port"] == 0
