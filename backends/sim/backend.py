@@ -45,8 +45,9 @@ class HoleTruth:
 
 def draw_hole(nominal: pin.SE3, cfg: SimConfig, rng: np.random.Generator) -> HoleTruth:
     u = cfg.uncertainty
+    dz = 0.0
     if u.hole_offset_m is not None:
-        dx, dy = u.hole_offset_m[0], u.hole_offset_m[1]
+        dx, dy, dz = u.hole_offset_m
         rng.uniform(size=2)  # keep the stream identical whether or not an offset is given
     else:
         r = u.offset_radius_m * math.sqrt(rng.uniform())
@@ -55,7 +56,7 @@ def draw_hole(nominal: pin.SE3, cfg: SimConfig, rng: np.random.Generator) -> Hol
     tilt = math.radians(u.tilt_deg if u.tilt_deg is not None else rng.uniform(0, u.max_tilt_deg))
     tilt_axis = rng.uniform(0, 2 * math.pi)
     tilt_rot = pin.exp3(np.array([math.cos(tilt_axis), math.sin(tilt_axis), 0.0]) * tilt)
-    oMhole = nominal * pin.SE3(tilt_rot, np.array([dx, dy, 0.0]))
+    oMhole = nominal * pin.SE3(tilt_rot, np.array([dx, dy, dz]))
     return HoleTruth(oMhole, (dx, dy), tilt)
 
 

@@ -74,7 +74,7 @@ class ContactModel(Strict):
 
 class Uncertainty(Strict):
     hole_offset_m: Vec3 | None = Field(
-        None, description="true - nominal hole position in the hole plane [m]; None: random"
+        None, description="true - nominal hole position in the nominal hole frame (x, y in the plate, z out of it) [m]; None: random in the plate"
     )
     offset_radius_m: NonNegative = Field(
         0.005, description="random offset uniform in a disc of this radius [m]"
@@ -87,6 +87,7 @@ class Faults(Strict):
     cross_thread: bool = Field(False, description="the thread starts in the wrong groove")
     jam: bool = Field(False, description="the thread seizes after jam_after_rad of rotation")
     jam_after_rad: Positive = 1.0
+    jam_stiffness_Nm_rad: Positive = Field(5.0, description="the seized thread as a stop")
     no_hole: bool = Field(False, description="blind plate: there is no hole to find")
     cross_thread_lead_ratio: float = Field(0.15, gt=0, lt=1)
     cross_thread_torque_Nm_rad: Positive = Field(0.1, description="resisting torque growth")

@@ -199,8 +199,8 @@ class HoleContact:
         resist = abs(fz) * self.thread_torque_per_N + c.binding * (self.r_m * f_lat + m_tilt)
         if s.cross_threaded:
             resist += f.cross_thread_torque_Nm_rad * max(0.0, turned)
-        if f.jam and turned > f.jam_after_rad:  # seizes over 0.2 rad
-            resist += 5.0 * min(1.0, (turned - f.jam_after_rad) / 0.2)
         t_axis = -resist * math.tanh(omega / c.rotation_speed_rad_s)
+        if f.jam and turned > f.jam_after_rad:  # seized: a stiff rotational stop
+            t_axis -= f.jam_stiffness_Nm_rad * (turned - f.jam_after_rad) + 0.05 * omega
         s.regime = "cross_threaded" if s.cross_threaded else "threaded"
         return fx, fy, fz, mx + t_axis * ax, my + t_axis * ay, t_axis * az

@@ -1,0 +1,72 @@
+#!/usr/bin/env python3
+"""Set up and run pipebolt on a machine that has only Python 3.11+.
+
+    python3 run.py demo [pipebolt demo options]   # the console against the simulator
+    python3 run.py test [pytest options]          # the test suite
+    python3 run.py <any pipebolt subcommand> ...  # e.g. campaign, calibrate, serve, bench
+
+Creates .venv/ next to this file on first use and installs the project into it (again only when
+pyproject.toml changes). `test` also needs Debian's chromium for the browser tests: installed
+with apt-get when missing and running as root; otherwise those tests say how to get it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import venv
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+VENV = ROOT / ".venv"
+BIN = VENV / ("Scripts" if os.name == "nt" else "bin")
+PY = BIN / "python"
+STAMP = VENV / ".pipebolt-installed"
+
+
+def ensure_venv() -> None:
+    if sys.version_info < (3, 11):
+        sys.exit(f"pipebolt needs Python >= 3.11, this is {sys.version.split()[0]}")
+    if not PY.exists():
+        print(f"run.py: creating {VENV}", flush=True)
+        venv.EnvBuilder(with_pip=True).create(VENV)
+    want = hashlib.sha256((ROOT / "pyproject.toml").read_bytes()).hexdigest()
+    if STAMP.exists() and STAMP.read_text().strip() == want:
+        return
+    print("run.py: installing pipebolt and its dependencies into .venv", flush=True)
+    pip = [str(PY), "-m", "pip", "--disable-pip-version-check", "-q"]
+    subprocess.run([*pip, "install", "--upgrade", "pip"], check=True)
+    subprocess.run([*pip, "install", "-e", f"{ROOT}[dev]"], check=True)
+    STAMP.write_text(want)
+
+
+def ensure_chromium() -> None:
+    if shutil.which("chromium") or Path("/usr/bin/chromium").exists():
+        return
+    if os.name == "posix" and os.geteuid() == 0 and shutil.which("apt-get"):
+        print("run.py: installing Debian's chromium for the browser tests", flush=True)
+        env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
+        subprocess.run(["apt-get", "update", "-qq"], check=True, env=env)
+        subprocess.run(["apt-get", "install", "-y", "-qq", "chromium"], check=True, env=env)
+    else:
+        print("run.py: chromium not found; browser tests need `apt-get install chromium`")
+
+
+def main(argv: list[str]) -> int:
+    if not argv or argv[0] in ("-h", "--help"):
+        print(__doc__)
+        return 0
+    ensure_venv()
+    if argv[0] == "test":
+        ensure_chromium()
+        cmd = [str(PY), "-m", "pytest", *argv[1:]]
+    else:
+        cmd = [str(BIN / "pipebolt"), *argv]
+    return subprocess.call(cmd, cwd=ROOT)
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
