@@ -47,6 +47,7 @@ def create_app(
     opened on first use); start_view: server.viser_view.start_view, started in the lifespan."""
     if settings.token is None:
         raise ValueError("settings.token is not set; use settings.with_token()")
+    opener = _RunStoreOpener(settings, runstore)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -74,6 +75,7 @@ def create_app(
                 await the_link.close()
             if view is not None:
                 await asyncio.to_thread(view.stop)
+            opener.close()
 
     app = FastAPI(
         title="pipebolt",
@@ -82,7 +84,7 @@ def create_app(
         lifespan=lifespan,
     )
     app.state.settings = settings
-    app.state.open_runstore = _runstore_opener(settings, runstore)
+    app.state.open_runstore = opener
     for module in (status, control, gains, runs, telemetry, config):
         app.include_router(module.router, prefix=PREFIX)
     app.add_exception_handler(ControllerUnreachable, _unreachable)
@@ -99,19 +101,23 @@ def _default_link(url: str) -> Any:
     return LinkClient(url)
 
 
-def _runstore_opener(settings: ServerSettings, runstore: Any) -> Callable[[], Any]:
+class _RunStoreOpener:
     """Open the run database on first use (it may not exist when the server starts)."""
-    opened = [runstore]
 
-    def open_runstore() -> Any:
-        if opened[0] is None:
+    def __init__(self, settings: ServerSettings, runstore: Any) -> None:
+        self._settings, self._store, self._owned = settings, runstore, False
+
+    def __call__(self) -> Any:
+        if self._store is None:
             from pipebolt.runstore import RunStore
 
-            settings.data_dir.mkdir(parents=True, exist_ok=True)
-            opened[0] = RunStore(settings.runs_db)
-        return opened[0]
+            self._store, self._owned = RunStore(self._settings.runs_db), True
+        return self._store
 
-    return open_runstore
+    def close(self) -> None:
+        if self._owned:
+            self._store.close()
+            self._store, self._owned = None, False
 
 
 async def _keep_connected(link: Any, retry_s: float, hub: TelemetryHub) -> None:
