@@ -31,7 +31,7 @@ from .spiral import ArchimedeanSpiral, ConstantSpeedSpiral, check_pitch
 TWO_PI = 2 * math.pi
 
 
-class Phase(str, enum.Enum):
+class Phase(enum.StrEnum):
     IDLE = "idle"
     APPROACH = "approach"
     CONTACT = "contact"
@@ -47,7 +47,7 @@ class Phase(str, enum.Enum):
 PHASE_CODES = {p: i for i, p in enumerate(Phase)}
 
 
-class Result(str, enum.Enum):
+class Result(enum.StrEnum):
     NONE = ""
     OK = "ok"
     HOLE_NOT_FOUND = "hole_not_found"
@@ -97,7 +97,9 @@ def _smoothstep(u: float) -> float:
 
 
 class AssemblyStateMachine:
-    def __init__(self, cfg: ControllerConfig, oMhole_nominal: pin.SE3, wrist_limits: tuple[float, float]):
+    def __init__(
+        self, cfg: ControllerConfig, oMhole_nominal: pin.SE3, wrist_limits: tuple[float, float]
+    ):
         self.cfg = cfg
         self.oMhole = oMhole_nominal
         self.wrist_lower, self.wrist_upper = wrist_limits
@@ -179,7 +181,9 @@ class AssemblyStateMachine:
         d = self.oMtask.rotation.T @ (oMtool.translation - self.oMtask.translation)
         return float(d[0]), float(d[1])
 
-    def update(self, t: float, oMtool: pin.SE3, oMcmd: pin.SE3, wrench: np.ndarray, q: np.ndarray) -> PhaseOutput:
+    def update(
+        self, t: float, oMtool: pin.SE3, oMcmd: pin.SE3, wrench: np.ndarray, q: np.ndarray
+    ) -> PhaseOutput:
         """One cycle. wrench: compensated, filtered, tool frame, applied convention."""
         if self.phase in _TURNING:
             rot = oMtool.rotation
@@ -303,13 +307,19 @@ class AssemblyStateMachine:
         r = math.hypot(x, y)
         self.metrics["spiral_radius_m"] = r
         if r > s.max_radius_m:
-            self.abort(t, Result.HOLE_NOT_FOUND, f"no hole within {s.max_radius_m * 1e3:g} mm", oMcmd)
+            self.abort(
+                t, Result.HOLE_NOT_FOUND, f"no hole within {s.max_radius_m * 1e3:g} mm", oMcmd
+            )
             return
         if math.hypot(wrench[0], wrench[1]) > s.lateral_force_cap_N:
             self.abort(t, Result.FORCE_LIMIT, "lateral force cap exceeded during the search", oMcmd)
             return
         ref = self.out.oMref
-        ref.translation = self.oMtask.translation + self.oMtask.rotation[:, 0] * x + self.oMtask.rotation[:, 1] * y
+        ref.translation = (
+            self.oMtask.translation
+            + self.oMtask.rotation[:, 0] * x
+            + self.oMtask.rotation[:, 1] * y
+        )
 
     # ---- hole found: X/Y free so the chamfer centres the bolt; wait until it is seated -----
     def _enter_hole_found(self, t, oMcmd):
@@ -350,7 +360,8 @@ class AssemblyStateMachine:
             self.metrics["advance_ratio"] = advance / expected
             if advance < sc.min_progress_ratio * expected:
                 self.abort(
-                    t, Result.CROSS_THREAD,
+                    t,
+                    Result.CROSS_THREAD,
                     f"advanced {advance * 1e3:.2f} mm in {self.turned / TWO_PI:.2f} turns, "
                     f"expected {expected * 1e3:.2f} mm",
                     oMcmd,
@@ -366,7 +377,8 @@ class AssemblyStateMachine:
                 self._enter(Phase.END_OF_SCREWING, t, oMcmd)
             else:
                 self.abort(
-                    t, Result.JOINT_LIMIT,
+                    t,
+                    Result.JOINT_LIMIT,
                     f"wrist joint limit after {self.turned / TWO_PI:.2f} turns "
                     f"(< min_turns {sc.min_turns:g})",
                     oMcmd,
@@ -374,7 +386,8 @@ class AssemblyStateMachine:
             return
         if abs(wrench[5]) > sc.jam_torque_Nm:
             self.abort(
-                t, Result.JAM,
+                t,
+                Result.JAM,
                 f"thread torque {abs(wrench[5]):.2f} N*m above {sc.jam_torque_Nm:g} N*m "
                 f"after {self.turned / TWO_PI:.2f} turns",
                 oMcmd,
@@ -382,7 +395,8 @@ class AssemblyStateMachine:
             return
         if self._stalled(t):
             self.abort(
-                t, Result.JAM,
+                t,
+                Result.JAM,
                 f"rotation stalled after {self.turned / TWO_PI:.2f} turns with torque applied",
                 oMcmd,
             )
@@ -446,7 +460,9 @@ class AssemblyStateMachine:
         r = self.cfg.retract
         u = min(elapsed / self._retract_T, 1.0)
         start = self._retract_start
-        self.out.oMref = pin.SE3(start.rotation, start.translation - start.rotation[:, 2] * (r.distance_m * u))
+        self.out.oMref = pin.SE3(
+            start.rotation, start.translation - start.rotation[:, 2] * (r.distance_m * u)
+        )
         if elapsed > self._retract_T + 0.2:
             self._enter(Phase.DONE, t, oMcmd)
 

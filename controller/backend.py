@@ -3,7 +3,7 @@
 Lifecycle, as in ros2_control's hardware components::
 
     UNCONFIGURED --configure()--> INACTIVE --activate()--> ACTIVE --deactivate()--> INACTIVE
-          any state --close()--> CLOSED;  an error while ACTIVE --> FAULT (activate() again recovers)
+    any state --close()--> CLOSED;  an error while ACTIVE --> FAULT (activate() recovers)
 
 `read()` and `write()` are only valid when ACTIVE. A backend never blocks longer than one period
 in `read()`; pacing (real time or as fast as possible) is the runner's job, except that a

@@ -76,8 +76,8 @@ class CalibrationResult:
     """
 
     params: PayloadParams
-    residual_rms_force_N: float  # noqa: N815  # unit suffix, docs/conventions.md
-    residual_rms_torque_Nm: float  # noqa: N815
+    residual_rms_force_N: float  # unit suffix, docs/conventions.md
+    residual_rms_torque_Nm: float
     n_poses: int
     method: str
     condition_number: float

@@ -56,7 +56,9 @@ class CalibrationRoutine:
         dist = float(np.max(np.abs(self.q_to - self.q_from)))
         self.duration = max(0.3, 1.5 * dist / self.cfg.joint_speed_rad_s)
 
-    def update(self, t: float, q: np.ndarray, raw: np.ndarray, rot_base_sensor: np.ndarray, fresh: bool) -> np.ndarray:
+    def update(
+        self, t: float, q: np.ndarray, raw: np.ndarray, rot_base_sensor: np.ndarray, fresh: bool
+    ) -> np.ndarray:
         elapsed = t - self.t0
         if self.step in (CalStep.MOVE, CalStep.RETURN):
             u = min(elapsed / self.duration, 1.0)

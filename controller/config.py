@@ -142,7 +142,9 @@ class ScrewConfig(Strict):
         0.5, gt=0, lt=1, description="cross_thread if advance < ratio * pitch * turns"
     )
     compliance_slowdown: float = Field(
-        20.0, ge=1, le=1000,
+        20.0,
+        ge=1,
+        le=1000,
         description=(
             "while threaded, mass and damping of x, y, rx, ry are multiplied by this, so the "
             "flanks draw the bolt onto the hole axis gently instead of snapping it sideways"

@@ -24,7 +24,7 @@ from .kinematics import Kinematics
 from .safety import SafetyMonitor
 
 
-class Mode(str, enum.Enum):
+class Mode(enum.StrEnum):
     HOLD = "hold"
     CALIBRATE = "calibrate"
     ASSEMBLE = "assemble"
@@ -98,9 +98,11 @@ class ControlCycle:
         k = self.cfg.screw.compliance_slowdown
         for scale in (np.ones(6), np.array([k, k, 1.0, k, k, 1.0])):
             check_stability(
-                AdmittanceGains(np.asarray(base.mass) * scale, np.asarray(base.damping) * scale,
-                                np.zeros(6)),
-                self.dt, self.rule.margin,
+                AdmittanceGains(
+                    np.asarray(base.mass) * scale, np.asarray(base.damping) * scale, np.zeros(6)
+                ),
+                self.dt,
+                self.rule.margin,
             )
         LowPass(gains.filter_cutoff_hz, self.dt, 6)  # raises ConfigError outside (0, Nyquist)
         return base
@@ -208,7 +210,9 @@ class ControlCycle:
         )
         violation = (
             self.safety.check_wrench(self.wrench_raw_tool)
-            or self.safety.check_joints(q_cmd, skip_last=sm.phase in (Phase.SCREW_IN, Phase.SCREW_OUT))
+            or self.safety.check_joints(
+                q_cmd, skip_last=sm.phase in (Phase.SCREW_IN, Phase.SCREW_OUT)
+            )
             or self.safety.check_tracking(m.q, self.q_cmd)
         )
         if violation is not None and sm.phase not in (Phase.DONE, Phase.IDLE):
@@ -224,7 +228,9 @@ class ControlCycle:
             self.mode = Mode.HOLD
         return q_cmd
 
-    def _set_modes(self, modes: tuple[int, ...], scale: tuple[float, ...], ramp_s: float = 0.0) -> None:
+    def _set_modes(
+        self, modes: tuple[int, ...], scale: tuple[float, ...], ramp_s: float = 0.0
+    ) -> None:
         """Gains of a phase: base gains, zero stiffness on FORCE axes, scaled M and B."""
         self._modes, self._scale = modes, scale
         self._selected = np.array([mo != POSITION for mo in modes], dtype=float)

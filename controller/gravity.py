@@ -56,8 +56,8 @@ class PayloadParams:
 
     mass_kg: float
     com_m: np.ndarray
-    force_bias_N: np.ndarray  # noqa: N815  # unit suffix, docs/conventions.md
-    torque_bias_Nm: np.ndarray  # noqa: N815
+    force_bias_N: np.ndarray  # unit suffix, docs/conventions.md
+    torque_bias_Nm: np.ndarray
     gravity_dir_base: np.ndarray = field(default=_LEVEL_GRAVITY_DIR)
     # Precomputed for compensate(): weight in the base frame [N], [I; S(c)], bias [f; t].
     _weight_base: np.ndarray = field(init=False, repr=False)

@@ -41,7 +41,10 @@ class SafetyMonitor:
         f = math.sqrt(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2)
         tq = math.sqrt(wrench[3] ** 2 + wrench[4] ** 2 + wrench[5] ** 2)
         if f > self.cfg.max_force_N or not math.isfinite(f):
-            return Result.FORCE_LIMIT, f"|force| = {f:.1f} N above the cap {self.cfg.max_force_N:g} N"
+            return (
+                Result.FORCE_LIMIT,
+                f"|force| = {f:.1f} N above the cap {self.cfg.max_force_N:g} N",
+            )
         if tq > self.cfg.max_torque_Nm or not math.isfinite(tq):
             return Result.FORCE_LIMIT, (
                 f"|torque| = {tq:.2f} N*m above the cap {self.cfg.max_torque_Nm:g} N*m"

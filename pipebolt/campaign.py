@@ -43,7 +43,10 @@ def trial_overrides(spec: CampaignSpec, i: int, base_noise: tuple[float, float])
             "tilt_deg": float(rng.uniform(0, spec.max_tilt_deg)),
         },
         "payload": {"mass_error": float(rng.uniform(-spec.mass_error, spec.mass_error))},
-        "sensor": {"noise_force_N": base_noise[0] * noise, "noise_torque_Nm": base_noise[1] * noise},
+        "sensor": {
+            "noise_force_N": base_noise[0] * noise,
+            "noise_torque_Nm": base_noise[1] * noise,
+        },
         "faults": {"cross_thread": cross},
     }
 
@@ -88,13 +91,16 @@ def aggregate(rows: list[dict], wall_time_s: float) -> dict:
         "cross_thread_reported_success": sum(r["success"] for r in injected),
         "failures": [
             {k: r[k] for k in ("result", "reason", "hole_offset_mm")}
-            for r in clean if not r["success"]
+            for r in clean
+            if not r["success"]
         ][:20],
     }
     return out
 
 
-def run_campaign(app: AppConfig, spec: CampaignSpec, workers: int | None = None, progress=None) -> dict:
+def run_campaign(
+    app: AppConfig, spec: CampaignSpec, workers: int | None = None, progress=None
+) -> dict:
     workers = workers or os.cpu_count() or 1
     noise = (app.sim.sensor.noise_force_N, app.sim.sensor.noise_torque_Nm)
     app_json = app.model_dump_json()

@@ -13,16 +13,27 @@ from .settings import DEFAULT_CONFIG, load_config
 
 
 def register(sub) -> None:
-    p = sub.add_parser("campaign", help="run N randomised simulated assemblies and report statistics")
+    p = sub.add_parser(
+        "campaign", help="run N randomised simulated assemblies and report statistics"
+    )
     p.add_argument("--trials", type=int, default=200, help="number of trials (>= 1)")
     p.add_argument("--seed", type=int, default=0, help="campaign seed")
-    p.add_argument("--offset-radius-mm", type=float, default=5.0,
-                   help="hole offset uniform in a disc of this radius [mm]")
+    p.add_argument(
+        "--offset-radius-mm",
+        type=float,
+        default=5.0,
+        help="hole offset uniform in a disc of this radius [mm]",
+    )
     p.add_argument("--max-tilt-deg", type=float, default=1.0, help="hole tilt uniform in [0, this]")
-    p.add_argument("--mass-error", type=float, default=0.10,
-                   help="tool mass error uniform in +-this fraction")
-    p.add_argument("--cross-thread-fraction", type=float, default=0.0,
-                   help="fraction of trials with cross-threading injected (must be detected)")
+    p.add_argument(
+        "--mass-error", type=float, default=0.10, help="tool mass error uniform in +-this fraction"
+    )
+    p.add_argument(
+        "--cross-thread-fraction",
+        type=float,
+        default=0.0,
+        help="fraction of trials with cross-threading injected (must be detected)",
+    )
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--json", type=Path, default=None, help="also write the report here")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
@@ -40,7 +51,8 @@ class Bar:
         eta = el / done * (total - done)
         mark = "ok" if row["success"] else row["result"]
         self.stream.write(
-            f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total}  {el:5.0f} s, eta {eta:4.0f} s  last: {mark:<14}"
+            f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total}  {el:5.0f} s, "
+            f"eta {eta:4.0f} s  last: {mark:<14}"
         )
         if done == total:
             self.stream.write("\n")
@@ -62,8 +74,11 @@ def run(args) -> int:
         print(f"pipebolt campaign: {exc}", file=sys.stderr)
         return 2
     spec = CampaignSpec(
-        trials=args.trials, seed=args.seed, offset_radius_m=args.offset_radius_mm / 1e3,
-        max_tilt_deg=args.max_tilt_deg, mass_error=args.mass_error,
+        trials=args.trials,
+        seed=args.seed,
+        offset_radius_m=args.offset_radius_mm / 1e3,
+        max_tilt_deg=args.max_tilt_deg,
+        mass_error=args.mass_error,
         cross_thread_fraction=args.cross_thread_fraction,
     )
     report = run_campaign(app, spec, args.workers, Bar())

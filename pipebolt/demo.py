@@ -94,7 +94,10 @@ def run_demo(app: AppConfig, out_dir: Path | None, progress=None) -> dict:
             r = cal.result
             calibration = {
                 **r.params.to_dict(),
-                "residual_rms": {"force_N": r.residual_rms_force_N, "torque_Nm": r.residual_rms_torque_Nm},
+                "residual_rms": {
+                    "force_N": r.residual_rms_force_N,
+                    "torque_Nm": r.residual_rms_torque_Nm,
+                },
                 "true_mass_kg": rig.backend.payload_true.mass_kg,
             }
         else:

@@ -23,14 +23,25 @@ def parse_offset_mm(text: str) -> list[float]:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("demo", help="run one simulated assembly (calibrate, search, screw in and out)")
+    p = sub.add_parser(
+        "demo", help="run one simulated assembly (calibrate, search, screw in and out)"
+    )
     p.add_argument("--headless", action="store_true", help="no console: write files and exit")
     p.add_argument("--seed", type=int, default=None, help="simulator seed (hole pose, noise)")
-    p.add_argument("--hole-offset", type=parse_offset_mm, default=None, metavar="X,Y",
-                   help="true hole offset from nominal, in mm, in the hole plane")
+    p.add_argument(
+        "--hole-offset",
+        type=parse_offset_mm,
+        default=None,
+        metavar="X,Y",
+        help="true hole offset from nominal, in mm, in the hole plane",
+    )
     p.add_argument("--tilt-deg", type=float, default=None, help="hole axis tilt [deg]")
-    p.add_argument("--fault", choices=["cross_thread", "jam", "no_hole"], default=None,
-                   help="inject a simulator fault")
+    p.add_argument(
+        "--fault",
+        choices=["cross_thread", "jam", "no_hole"],
+        default=None,
+        help="inject a simulator fault",
+    )
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration file")
     p.set_defaults(func=run)
@@ -74,8 +85,24 @@ def run(args) -> int:
     progress = Progress()
     summary = run_demo(app, args.out, progress)
     progress.close()
-    print(json.dumps({k: summary[k] for k in (
-        "success", "result", "reason", "search_time_s", "peak_force_N", "peak_torque_Nm",
-        "turns", "sim_time_s", "wall_time_s")}, indent=2))
+    print(
+        json.dumps(
+            {
+                k: summary[k]
+                for k in (
+                    "success",
+                    "result",
+                    "reason",
+                    "search_time_s",
+                    "peak_force_N",
+                    "peak_torque_Nm",
+                    "turns",
+                    "sim_time_s",
+                    "wall_time_s",
+                )
+            },
+            indent=2,
+        )
+    )
     print(f"wrote {args.out}/summary.json, telemetry.csv, wrench.png")
     return 0 if summary["success"] else 1

@@ -8,8 +8,8 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
 PHASE_COLOURS = {
     "approach": "#f0f0f0",
@@ -26,7 +26,8 @@ PHASE_COLOURS = {
 def wrench_figure(
     t: np.ndarray, wrench: np.ndarray, phases: list[dict], path: str | Path, title: str = ""
 ) -> None:
-    """t: (n,) [s]; wrench: (n, 6) tool frame, applied convention; phases: [{name, t_start, t_end}]."""
+    """t: (n,) [s]; wrench: (n, 6), tool frame, applied convention;
+    phases: [{name, t_start, t_end}]."""
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True)
     for i, (ax, name) in enumerate(zip(axes, "XYZ", strict=True)):
         for ph in phases:
@@ -35,8 +36,13 @@ def wrench_figure(
             ax.axvspan(ph["t_start"], ph["t_end"], color=PHASE_COLOURS[ph["name"]], lw=0)
             if i == 0:
                 ax.text(
-                    (ph["t_start"] + ph["t_end"]) / 2, 1.02, ph["name"].replace("_", " "),
-                    transform=ax.get_xaxis_transform(), ha="center", va="bottom", fontsize=7,
+                    (ph["t_start"] + ph["t_end"]) / 2,
+                    1.02,
+                    ph["name"].replace("_", " "),
+                    transform=ax.get_xaxis_transform(),
+                    ha="center",
+                    va="bottom",
+                    fontsize=7,
                     rotation=30,
                 )
         ax.plot(t, wrench[:, i], color="tab:blue", lw=0.8, label=f"F{name.lower()} [N]")

@@ -21,7 +21,8 @@ class Progress:
         w = cyc.wrench_tool
         line = (
             f"t={t:6.1f} s  {phase:<16} fz={w[2]:+6.2f} N  tz={w[5]:+6.3f} N*m  "
-            f"turns={cyc.sm.turned / 6.283185307179586:5.2f}  x{t / wall if wall > 0 else 0:5.1f} real time"
+            f"turns={cyc.sm.turned / 6.283185307179586:5.2f}  "
+            f"x{t / wall if wall > 0 else 0:5.1f} real time"
         )
         if self.tty:
             self.stream.write("\r" + line)

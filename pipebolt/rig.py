@@ -16,6 +16,7 @@ import pinocchio as pin
 
 from backends.sim.backend import SimBackend, hole_frame
 from backends.sim.config import SimConfig
+from controller.backend import Measurement
 from controller.cycle import ControlCycle, Mode
 from controller.gravity import PayloadParams
 from controller.kinematics import Kinematics
@@ -66,8 +67,8 @@ def build_rig(app: AppConfig, *, record: bool = True, kin: Kinematics | None = N
     return Rig(app, kin, backend, cycle, oMhole, nominal, recorder)
 
 
-def step(rig: Rig) -> None:
-    """One lockstep cycle: read, control, write, record."""
+def step(rig: Rig) -> Measurement:
+    """One lockstep cycle: read, control, write, record. Returns this cycle's measurement."""
     m = rig.backend.read()
     q_cmd = rig.cycle.update(m)
     rig.backend.write(q_cmd)
@@ -83,6 +84,7 @@ def step(rig: Rig) -> None:
     if rig.recorder is not None:
         code = CAL_CODE if cyc.mode == Mode.CALIBRATE else phase_code(cyc.sm.phase)
         rig.recorder.record(cyc, code)
+    return m
 
 
 def run_until(

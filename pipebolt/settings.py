@@ -34,9 +34,7 @@ def load_config(path: str | Path | None = None) -> AppConfig:
     try:
         return AppConfig.model_validate(data)
     except ValidationError as exc:
-        lines = [
-            f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()
-        ]
+        lines = [f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()]
         raise ConfigError(f"{path}: invalid configuration:\n  " + "\n  ".join(lines)) from None
 
 

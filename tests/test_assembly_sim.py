@@ -10,8 +10,17 @@ from pipebolt.rig import assemble
 
 pytestmark = pytest.mark.slow
 
-NOMINAL = ["approach", "contact", "search", "hole_found", "screw_in", "end_of_screwing",
-           "screw_out", "retract", "done"]
+NOMINAL = [
+    "approach",
+    "contact",
+    "search",
+    "hole_found",
+    "screw_in",
+    "end_of_screwing",
+    "screw_out",
+    "retract",
+    "done",
+]
 
 
 def run(make_rig, sim=None, controller=None):
@@ -26,7 +35,7 @@ def test_nominal_assembly_visits_every_phase_in_order(make_rig):
     sm = rig.cycle.sm
     assert sm.result == Result.OK, sm.reason
     assert [p["name"] for p in sm.phases()] == NOMINAL
-    for a, b in zip(sm.phases(), sm.phases()[1:]):
+    for a, b in zip(sm.phases(), sm.phases()[1:], strict=False):
         assert a["t_end"] == pytest.approx(b["t_start"])
     assert sm.metrics["turns"] == pytest.approx(1.0, abs=0.02)
     assert sm.end_reason == "target_turns"
@@ -72,14 +81,18 @@ def test_plate_out_of_reach_gives_timeout_in_contact(make_rig):
 
 
 def test_wrist_limit_before_min_turns_gives_joint_limit(make_rig):
-    rig = run(make_rig, sim={"seed": 11}, controller={"screw": {"target_turns": 3.0, "min_turns": 2.0}})
+    rig = run(
+        make_rig, sim={"seed": 11}, controller={"screw": {"target_turns": 3.0, "min_turns": 2.0}}
+    )
     sm = rig.cycle.sm
     assert sm.result == Result.JOINT_LIMIT
     assert 0.9 < sm.metrics["turns"] < 1.1  # the wrist stops it just past one turn, as in the paper
 
 
 def test_wrist_limit_after_min_turns_ends_screwing_like_the_paper(make_rig):
-    rig = run(make_rig, sim={"seed": 12}, controller={"screw": {"target_turns": 3.0, "min_turns": 0.75}})
+    rig = run(
+        make_rig, sim={"seed": 12}, controller={"screw": {"target_turns": 3.0, "min_turns": 0.75}}
+    )
     sm = rig.cycle.sm
     assert sm.result == Result.OK and sm.end_reason == "wrist_limit"
 

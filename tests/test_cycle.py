@@ -71,10 +71,19 @@ def test_accepted_gains_ramp_during_a_run(make_rig):
 
 
 def test_compensated_wrench_is_zero_in_free_space_with_the_true_payload(make_rig):
-    rig = make_rig(sim={"sensor": {"noise_force_N": 0.0, "noise_torque_Nm": 0.0,
-                                   "quantum_force_N": 0.0, "quantum_torque_Nm": 0.0,
-                                   "drift_force_N_per_s": 0.0, "drift_torque_Nm_per_s": 0.0}},
-                   record=False)
+    rig = make_rig(
+        sim={
+            "sensor": {
+                "noise_force_N": 0.0,
+                "noise_torque_Nm": 0.0,
+                "quantum_force_N": 0.0,
+                "quantum_torque_Nm": 0.0,
+                "drift_force_N_per_s": 0.0,
+                "drift_torque_Nm_per_s": 0.0,
+            }
+        },
+        record=False,
+    )
     give_true_payload(rig)
     for _ in range(5):
         step(rig)

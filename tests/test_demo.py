@@ -12,10 +12,28 @@ from pipebolt.cli import main
 
 pytestmark = pytest.mark.slow
 
-SUMMARY_KEYS = {"success", "result", "phases", "search_time_s", "peak_force_N", "peak_torque_Nm",
-                "turns", "sim_time_s", "wall_time_s"}
-PHASES = {"approach", "contact", "search", "hole_found", "screw_in", "end_of_screwing",
-          "screw_out", "retract", "done"}
+SUMMARY_KEYS = {
+    "success",
+    "result",
+    "phases",
+    "search_time_s",
+    "peak_force_N",
+    "peak_torque_Nm",
+    "turns",
+    "sim_time_s",
+    "wall_time_s",
+}
+PHASES = {
+    "approach",
+    "contact",
+    "search",
+    "hole_found",
+    "screw_in",
+    "end_of_screwing",
+    "screw_out",
+    "retract",
+    "done",
+}
 
 
 def test_headless_demo_writes_summary_telemetry_and_plot(tmp_path):
@@ -23,11 +41,19 @@ def test_headless_demo_writes_summary_telemetry_and_plot(tmp_path):
     code = main(["demo", "--headless", "--seed", "3", "--hole-offset", "4,-2.5", "--out", str(out)])
     assert code == 0
     s = json.loads((out / "summary.json").read_text())
-    assert SUMMARY_KEYS <= set(s)
+    assert set(s) >= SUMMARY_KEYS
     assert s["success"] is True and s["result"] == "ok"
     assert [p["name"] for p in s["phases"]] == [
-        "approach", "contact", "search", "hole_found", "screw_in", "end_of_screwing",
-        "screw_out", "retract", "done"]
+        "approach",
+        "contact",
+        "search",
+        "hole_found",
+        "screw_in",
+        "end_of_screwing",
+        "screw_out",
+        "retract",
+        "done",
+    ]
     assert all(p["t_end"] >= p["t_start"] for p in s["phases"])
     assert s["hole_offset_mm"][:2] == pytest.approx([4.0, -2.5])
     assert s["turns"] == pytest.approx(1.0, abs=0.02)

@@ -15,9 +15,18 @@ from controller.gravity import G, compensate
 
 
 def quiet(make_rig, **sim):
-    base = {"sensor": {"noise_force_N": 0.0, "noise_torque_Nm": 0.0, "quantum_force_N": 0.0,
-                       "quantum_torque_Nm": 0.0, "bias_force_N": 0.0, "bias_torque_Nm": 0.0,
-                       "drift_force_N_per_s": 0.0, "drift_torque_Nm_per_s": 0.0}}
+    base = {
+        "sensor": {
+            "noise_force_N": 0.0,
+            "noise_torque_Nm": 0.0,
+            "quantum_force_N": 0.0,
+            "quantum_torque_Nm": 0.0,
+            "bias_force_N": 0.0,
+            "bias_torque_Nm": 0.0,
+            "drift_force_N_per_s": 0.0,
+            "drift_torque_Nm_per_s": 0.0,
+        }
+    }
     base.update(sim)
     return make_rig(sim=base, record=False)
 
@@ -52,7 +61,9 @@ def test_sensor_reads_the_tool_weight_in_the_sensor_frame(make_rig, kin):
     mass = b.payload_true.mass_kg
     f_expected = oMsensor.rotation.T @ np.array([0.0, 0.0, -mass * G])
     np.testing.assert_allclose(m.wrench_raw[:3], f_expected, atol=1e-9)
-    np.testing.assert_allclose(m.wrench_raw[3:], np.cross(b.payload_true.com_m, f_expected), atol=1e-9)
+    np.testing.assert_allclose(
+        m.wrench_raw[3:], np.cross(b.payload_true.com_m, f_expected), atol=1e-9
+    )
     assert 0.8 < mass < 1.0
 
 

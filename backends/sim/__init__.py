@@ -1,4 +1,4 @@
-"""The simulator backend: joints with servo lag, an F/T sensor model, a plate with a threaded hole."""
+"""The simulator backend: servo joints, an F/T sensor model, a plate with a threaded hole."""
 
 from .backend import SimBackend
 

@@ -84,7 +84,9 @@ class SimBackend:
     # ---- lifecycle -------------------------------------------------------------------------
     def configure(self) -> None:
         if self.state not in (BackendState.UNCONFIGURED, BackendState.INACTIVE):
-            raise BackendError(f"configure() needs state unconfigured or inactive, not {self.state.value}")
+            raise BackendError(
+                f"configure() needs state unconfigured or inactive, not {self.state.value}"
+            )
         cfg = self.cfg
         rng = np.random.default_rng(cfg.seed)
         self.hole = draw_hole(self.hole_nominal, cfg, rng)
@@ -92,7 +94,9 @@ class SimBackend:
         m0, c0 = self.payload_nominal
         slope = math.radians(cfg.payload.floor_slope_deg)
         az = math.radians(cfg.payload.floor_slope_azimuth_deg)
-        g_dir = np.array([math.sin(slope) * math.cos(az), math.sin(slope) * math.sin(az), -math.cos(slope)])
+        g_dir = np.array(
+            [math.sin(slope) * math.cos(az), math.sin(slope) * math.sin(az), -math.cos(slope)]
+        )
         self.payload_true = PayloadParams(
             mass_kg=m0 * (1 + cfg.payload.mass_error),
             com_m=np.asarray(c0) + np.asarray(cfg.payload.com_error_m),
@@ -104,8 +108,12 @@ class SimBackend:
         self.contact = HoleContact(cfg.hole, cfg.contact, cfg.faults)
         k = self.kin
         self.joints = ServoJoints(
-            self.q_start, k.lower, k.upper, k.velocity_limit * cfg.servo.velocity_scale,
-            cfg.servo.time_constant_s, self.dt,
+            self.q_start,
+            k.lower,
+            k.upper,
+            k.velocity_limit * cfg.servo.velocity_scale,
+            cfg.servo.time_constant_s,
+            self.dt,
         )
         self.sMt = k.sensor_M_tool()
         self.t = 0.0
@@ -129,7 +137,9 @@ class SimBackend:
     # ---- cycle -----------------------------------------------------------------------------
     def read(self) -> Measurement:
         if self.state != BackendState.ACTIVE:
-            raise BackendError(f"read() needs state active, not {self.state.value}; call activate()")
+            raise BackendError(
+                f"read() needs state active, not {self.state.value}; call activate()"
+            )
         return Measurement(
             t=self.t,
             q=self.joints.q,
@@ -140,10 +150,14 @@ class SimBackend:
 
     def write(self, q_cmd: np.ndarray) -> None:
         if self.state != BackendState.ACTIVE:
-            raise BackendError(f"write() needs state active, not {self.state.value}; call activate()")
+            raise BackendError(
+                f"write() needs state active, not {self.state.value}; call activate()"
+            )
         if q_cmd.shape != self.joints.q.shape or not np.all(np.isfinite(q_cmd)):
             self.state = BackendState.FAULT
-            raise BackendError(f"q_cmd must be {self.joints.q.shape[0]} finite numbers, got {q_cmd!r}")
+            raise BackendError(
+                f"q_cmd must be {self.joints.q.shape[0]} finite numbers, got {q_cmd!r}"
+            )
         self.joints.step(q_cmd)
         self.t += self.dt
         self._update_world()

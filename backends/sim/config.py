@@ -74,7 +74,11 @@ class ContactModel(Strict):
 
 class Uncertainty(Strict):
     hole_offset_m: Vec3 | None = Field(
-        None, description="true - nominal hole position in the nominal hole frame (x, y in the plate, z out of it) [m]; None: random in the plate"
+        None,
+        description=(
+            "true - nominal hole position in the nominal hole frame (x, y in the plate, "
+            "z out of it) [m]; None: random in the plate"
+        ),
     )
     offset_radius_m: NonNegative = Field(
         0.005, description="random offset uniform in a disc of this radius [m]"

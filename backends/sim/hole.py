@@ -61,7 +61,9 @@ class HoleContact:
         tan_lead = geometry.thread_pitch_m / (math.pi * d2)
         mu_eff = contact.thread_friction / math.cos(math.radians(30.0))  # 60 degree profile
         # torque per newton of axial load to turn the thread when the load drives the advance
-        self.thread_torque_per_N = max(0.0, self.r_m * (mu_eff - tan_lead) / (1 + mu_eff * tan_lead))
+        self.thread_torque_per_N = max(
+            0.0, self.r_m * (mu_eff - tan_lead) / (1 + mu_eff * tan_lead)
+        )
         self.state = HoleContactState()
 
     @property
