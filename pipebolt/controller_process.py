@@ -1,0 +1,94 @@
+"""The controller process: a Session (the real-time loop) behind the link's websocket server.
+
+    python -m pipebolt.controller_process --link-port P --data-dir D --config C
+
+No web code here (no FastAPI, viser or uvicorn). Prints one JSON line `{"event": "ready", ...}`
+on stdout once the link listens. SIGTERM / SIGINT: stop the arm (hold), close the open run's
+record, exit 0. A link client that disappears changes nothing: the arm keeps doing what it
+does and the run is recorded as usual.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+
+from controller.errors import PipeboltError
+
+from .link import DEFAULT_TELEMETRY_HZ, LinkServer
+from .session import Session
+from .settings import DEFAULT_CONFIG, AppConfig, load_config
+
+
+def load_app(path: Path) -> AppConfig:
+    """A TOML config file, or a JSON dump of an AppConfig (what `pipebolt demo` passes)."""
+    if path.suffix == ".json":
+        return AppConfig.model_validate_json(path.read_text())
+    return load_config(path)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m pipebolt.controller_process", description=__doc__)
+    p.add_argument("--link-port", type=int, default=0, help="websocket port (0: any free one)")
+    p.add_argument("--host", default="127.0.0.1", help="link address (keep it local)")
+    p.add_argument("--data-dir", type=Path, default=Path("var"), help="gains.json, runs.sqlite")
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="TOML (or AppConfig JSON)")
+    p.add_argument("--backend", choices=["sim"], default="sim")
+    p.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        help="robot time per wall time (1: real time; 0: as fast as possible)",
+    )
+    p.add_argument("--telemetry-hz", type=float, default=DEFAULT_TELEMETRY_HZ)
+    return p.parse_args(argv)
+
+
+async def serve(session: Session, host: str, port: int, telemetry_hz: float) -> None:
+    link = LinkServer(session, host, port, telemetry_hz)
+    port = await link.start()
+    print(json.dumps({"event": "ready", "link_port": port, "pid": os.getpid()}), flush=True)
+    done = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, done.set)
+    await done.wait()
+    session.stop()  # first, before anything slower
+    await link.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        app = load_app(args.config)
+        session = Session(
+            app,
+            args.data_dir,
+            speed=None if args.speed <= 0 else args.speed,
+            telemetry_hz=args.telemetry_hz,
+        )
+    except (PipeboltError, ValueError, OSError) as exc:
+        print(f"pipebolt controller: {exc}", file=sys.stderr)
+        return 2
+    session.open()
+    try:
+        asyncio.run(serve(session, args.host, args.link_port, args.telemetry_hz))
+    except OSError as exc:
+        print(
+            f"pipebolt controller: cannot listen on {args.host}:{args.link_port}: {exc}",
+            file=sys.stderr,
+        )
+        session.close()
+        return 2
+    session.close()  # stop, hold, write the open run's record
+    print(json.dumps({"event": "exit", "status": session.status()["state"]}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
