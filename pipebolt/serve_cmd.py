@@ -1,0 +1,155 @@
+"""`pipebolt serve`: the controller process (real-time loop, link) and the web server process
+(REST API, dashboard, 3D view), started together and stopped together."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+from .link import request_sync, wait_ready
+from .settings import DEFAULT_CONFIG
+
+
+def register(sub) -> None:
+    p = sub.add_parser("serve", help="run the controller and the operator console (API, 3D view)")
+    p.add_argument("--backend", choices=["sim"], default="sim", help="what the controller drives")
+    p.add_argument("--host", default="127.0.0.1", help="address of the API and the 3D view")
+    p.add_argument("--api-port", type=int, default=8000, help="REST API and dashboard port")
+    p.add_argument("--viser-port", type=int, default=8080, help="3D view port")
+    p.add_argument("--data-dir", type=Path, default=Path("var"), help="gains.json, runs.sqlite")
+    p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration file")
+    p.add_argument("--token", default=None, help="bearer token for commands (default: generated)")
+    p.set_defaults(func=run)
+
+
+def port_in_use(host: str, port: int) -> bool:
+    """Bind test, with SO_REUSEADDR as uvicorn and viser bind (TIME_WAIT is not 'in use')."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError:
+            return True
+    return False
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def check_ports(host: str, ports: dict[str, int]) -> str | None:
+    """The first problem with the ports (option name -> port), or None."""
+    for option, port in ports.items():
+        if port_in_use(host, port):
+            return f"port {port} is already in use on {host}; choose another with {option}"
+    return None
+
+
+def load_run_server():
+    """server.app.run_server, or a clear error while the server part is missing."""
+    try:
+        from server.app import run_server
+    except ImportError as exc:
+        raise SystemExit(f"pipebolt serve: the web server is not available ({exc})") from None
+    return run_server
+
+
+class ControllerProcess:
+    """The controller as a child process (same python), on link port `port`."""
+
+    def __init__(self, data_dir: Path, config: Path, port: int, backend: str = "sim"):
+        self.port = port
+        self.url = f"ws://127.0.0.1:{port}"
+        cmd = [
+            sys.executable,
+            "-m",
+            "pipebolt.controller_process",
+            "--link-port",
+            str(port),
+            "--data-dir",
+            str(data_dir),
+            "--config",
+            str(config),
+            "--backend",
+            backend,
+        ]
+        # its own process group: Ctrl-C reaches the parent only, which stops the child in order
+        self.proc = subprocess.Popen(cmd, start_new_session=True)
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def wait_ready(self, timeout: float = 30.0) -> dict:
+        try:
+            return wait_ready(self.url, timeout, self.alive)
+        except TimeoutError:
+            if not self.alive():
+                raise SystemExit(
+                    f"pipebolt: the controller exited with code {self.proc.returncode}"
+                ) from None
+            raise
+
+    def shutdown(self, timeout: float = 10.0) -> int:
+        """Stop the arm over the link, then SIGTERM (it records the open run), then wait."""
+        if self.alive():
+            with contextlib.suppress(ConnectionError, TimeoutError, OSError):
+                request_sync(self.url, "stop", timeout=1.0)
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            return self.proc.wait()
+
+
+def serve(args, config: Path, on_ready=None) -> int:
+    """Check ports, start the controller, run the server until interrupted, stop both."""
+    host = args.host
+    problem = check_ports(host, {"--api-port": args.api_port, "--viser-port": args.viser_port})
+    if problem:
+        print(f"pipebolt: {problem}", file=sys.stderr)
+        return 2
+    run_server = load_run_server()
+    args.data_dir.mkdir(parents=True, exist_ok=True)
+    ctl = ControllerProcess(args.data_dir, config, free_port(), args.backend)
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        status = ctl.wait_ready()
+        print(
+            f"pipebolt: controller ready on {ctl.url} (state {status['state']}, "
+            f"pid {ctl.proc.pid})",
+            flush=True,
+        )
+        if on_ready is not None:
+            on_ready(ctl)
+        run_server(host, args.api_port, args.viser_port, ctl.url, str(args.data_dir), args.token)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        code = ctl.shutdown()
+        print(f"pipebolt: controller stopped (exit {code})", flush=True)
+    return 0
+
+
+def _raise_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt
+
+
+def run(args) -> int:
+    return serve(args, args.config)
+
+
+def write_app_config(app, data_dir: Path) -> Path:
+    """The validated AppConfig as JSON for the controller process (keeps CLI overrides)."""
+    path = data_dir / f"config-{os.getpid()}.json"
+    path.write_text(json.dumps(app.model_dump(), indent=2) + "\n")
+    return path
