@@ -53,6 +53,7 @@ class Kinematics:
         self.upper: np.ndarray = model.upperPositionLimit.copy()
         self.velocity_limit: np.ndarray = model.velocityLimit.copy()
         self.effort_limit: np.ndarray = model.effortLimit.copy()
+        self._lo, self._hi = self.lower.tolist(), self.upper.tolist()
         self._frame_ids = {
             f.name: i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY
         }
@@ -287,6 +288,17 @@ class Kinematics:
         fraction of a millimetre, and the next cycle starts again from the measured q.
         """
         err = pin.log6(oMframe.actInv(oMtarget)).vector  # in the frame (LOCAL)
+        n = self.nq
+        if J_local.shape[0] == n:  # square: try the exact Newton step first
+            lu, _, dq, info = lapack.dgesv(J_local, err)
+            # an LU pivot of J goes to zero at a singularity: then use damped least squares
+            if info == 0 and min(map(abs, lu.ravel()[:: n + 1].tolist())) > SIGMA_SINGULAR:
+                largest = max(map(abs, dq.tolist()))
+                if largest > max_step:
+                    dq *= max_step / largest
+                q_next = q + dq
+                if all(lo <= v <= hi for v, lo, hi in zip(q_next.tolist(), self._lo, self._hi)):
+                    return q_next
         return self._limited_step(q, J_local, err, damping, max_step)[0]
 
     def _limited_step(

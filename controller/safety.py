@@ -20,6 +20,7 @@ class SafetyMonitor:
         self.lower = np.asarray(lower) + cfg.joint_limit_margin_rad
         self.upper = np.asarray(upper) - cfg.joint_limit_margin_rad
         self.joint_names = list(joint_names)
+        self._lo, self._hi = self.lower.tolist(), self.upper.tolist()
         self.last_fresh_t = 0.0
 
     def reset(self, t: float) -> None:
@@ -52,23 +53,23 @@ class SafetyMonitor:
         return None
 
     def check_joints(self, q: np.ndarray, skip_last: bool = False) -> tuple[Result, str] | None:
-        bad = (q < self.lower) | (q > self.upper)
-        if skip_last:
-            bad[-1] = False
-        if bad.any():
-            i = int(np.argmax(bad))
-            return Result.JOINT_LIMIT, (
-                f"joint {self.joint_names[i]} at {q[i]:+.3f} rad is within "
-                f"{self.cfg.joint_limit_margin_rad:g} rad of its limit"
-            )
+        # plain floats: six comparisons are cheaper than numpy's reductions on this path
+        values = q.tolist()
+        n = len(values) - 1 if skip_last else len(values)
+        for i in range(n):
+            if not self._lo[i] <= values[i] <= self._hi[i]:
+                return Result.JOINT_LIMIT, (
+                    f"joint {self.joint_names[i]} at {values[i]:+.3f} rad is within "
+                    f"{self.cfg.joint_limit_margin_rad:g} rad of its limit"
+                )
         return None
 
     def check_tracking(self, q: np.ndarray, q_cmd_prev: np.ndarray) -> tuple[Result, str] | None:
-        err = np.abs(q - q_cmd_prev)
-        if err.max() > self.cfg.max_tracking_error_rad:
-            i = int(np.argmax(err))
-            return Result.TRACKING_ERROR, (
-                f"joint {self.joint_names[i]} is {err[i]:.3f} rad from its command "
-                f"(limit {self.cfg.max_tracking_error_rad:g} rad): drive not following"
-            )
+        limit = self.cfg.max_tracking_error_rad
+        for i, (a, b) in enumerate(zip(q.tolist(), q_cmd_prev.tolist(), strict=True)):
+            if abs(a - b) > limit:
+                return Result.TRACKING_ERROR, (
+                    f"joint {self.joint_names[i]} is {abs(a - b):.3f} rad from its command "
+                    f"(limit {limit:g} rad): drive not following"
+                )
         return None

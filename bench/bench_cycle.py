@@ -1,0 +1,98 @@
+"""Control-cycle and demo speed.
+
+1. One control cycle (compensation, FK + Jacobian, state machine, admittance, IK, safety) timed
+   per call in each assembly phase on the simulator: p50 and p99 [us]. Baseline, measured in the
+   same run: one Pinocchio forward-kinematics + Jacobian pass of the same arm (tool_state).
+2. The simulator step (the plant side of the loop) the same way.
+3. The headless demo: robot time / wall time (the real-time factor), and the same ratio for a
+   baseline loop that only steps the simulator holding the arm still.
+
+Run: python bench/bench_cycle.py [--quick]. Prints figures; asserts nothing.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from pipebolt.demo import run_demo  # noqa: E402
+from pipebolt.rig import build_rig  # noqa: E402
+from pipebolt.settings import load_config  # noqa: E402
+
+
+def baseline_us(kin, q, n=20000) -> float:
+    t = time.perf_counter()
+    for _ in range(n):
+        kin.tool_state(q)
+    return (time.perf_counter() - t) / n * 1e6
+
+
+def cycle_times(app) -> tuple[dict, list, list]:
+    rig = build_rig(app, record=False)
+    b, c = rig.backend, rig.cycle
+    c.start_assembly()
+    per_phase: dict[str, list] = defaultdict(list)
+    ctrl, sim = [], []
+    perf = time.perf_counter
+    while b.t < 120.0:
+        t0 = perf()
+        m = b.read()
+        q = c.update(m)
+        t1 = perf()
+        b.write(q)
+        t2 = perf()
+        ctrl.append(t1 - t0)
+        sim.append(t2 - t1)
+        per_phase[c.sm.phase.value].append(t1 - t0)
+        if c.sm.finished:
+            break
+    return per_phase, ctrl, sim
+
+
+def us(x, p):
+    return float(np.percentile(np.asarray(x) * 1e6, p))
+
+
+def main() -> None:
+    quick = "--quick" in sys.argv
+    app = load_config()
+    rig = build_rig(app, record=False)
+    base = baseline_us(rig.kin, rig.backend.read().q.copy())
+    per_phase, ctrl, sim = cycle_times(app)
+    print(f"baseline tool_state (FK + Jacobian): {base:.2f} us")
+    print(f"control cycle, all phases: p50 {us(ctrl, 50):.1f} us  p99 {us(ctrl, 99):.1f} us  "
+          f"(p50 = {us(ctrl, 50) / base:.1f} x baseline)   [target p50 <= 30, p99 <= 100]")
+    for name, xs in per_phase.items():
+        print(f"  {name:<16} n={len(xs):6d}  p50 {us(xs, 50):6.1f} us  p99 {us(xs, 99):6.1f} us")
+    print(f"simulator step: p50 {us(sim, 50):.1f} us  p99 {us(sim, 99):.1f} us "
+          f"({us(sim, 50) / base:.1f} x baseline)")
+    if quick:
+        return
+    # the headless demo's real-time factor, and a hold-still simulator loop as its baseline
+    factors = []
+    for seed in (1, 2, 3):
+        s = run_demo(app.model_copy(update={"sim": app.sim.model_copy(update={"seed": seed})}), None)
+        factors.append(s["sim_time_s"] / s["wall_time_s"])
+    rig = build_rig(app, record=False)
+    b = rig.backend
+    q = b.read().q.copy()
+    t0 = time.perf_counter()
+    while b.t < 10.0:
+        b.read()
+        b.write(q)
+    hold = 10.0 / (time.perf_counter() - t0)
+    med = float(np.median(factors))
+    print(f"headless demo real-time factor: median {med:.1f} x over 3 seeds "
+          f"({', '.join(f'{f:.1f}' for f in factors)})   [target >= 30]")
+    print(f"  baseline, simulator alone holding still: {hold:.1f} x real time; demo / baseline "
+          f"= {med / hold:.2f}")
+
+
+if __name__ == "__main__":
+    main()
