@@ -1,0 +1,147 @@
+"""The assembly state machine alone: transitions driven by scripted poses and wrenches."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from backends.sim.backend import hole_frame
+from controller.assembly import FORCE, POSITION, AssemblyStateMachine, Phase, Result
+from controller.config import ControllerConfig
+from controller.errors import SpiralPitchError
+from pipebolt.settings import with_updates
+
+DT = 0.001
+
+
+def make(cfg: ControllerConfig | None = None) -> AssemblyStateMachine:
+    cfg = cfg or ControllerConfig()
+    oMhole = hole_frame(cfg.task.hole_position_base, cfg.task.hole_normal_base)
+    return AssemblyStateMachine(cfg, oMhole, (-3.5, 3.5))
+
+
+class Driver:
+    """Perfect tracking: the tool is wherever the state machine's reference says, plus `drop`
+    along the task z; the wrench is whatever the test says."""
+
+    def __init__(self, sm: AssemblyStateMachine):
+        self.sm, self.t = sm, 0.0
+        self.pose = pin.SE3(pin.rpy.rpyToMatrix(0, np.pi / 2, 0), np.array([0.55, 0.0, 0.4]))
+        self.wrench = np.zeros(6)
+        self.q = np.zeros(6)
+        self.drop = 0.0
+        sm.start(self.t, self.pose)
+
+    def run(self, seconds: float, until=None) -> None:
+        for _ in range(int(round(seconds / DT))):
+            self.t += DT
+            out = self.sm.update(self.t, self.measured(), self.pose, self.wrench, self.q)
+            self.pose = out.oMref.copy()
+            if until is not None and until():
+                return
+
+    def measured(self) -> pin.SE3:
+        m = self.pose.copy()
+        if self.sm.oMtask is not None:
+            m.translation = m.translation + self.sm.oMtask.rotation[:, 2] * self.drop
+        return m
+
+    def to_search(self) -> None:
+        self.run(20, until=lambda: self.sm.phase == Phase.CONTACT)
+        self.wrench[2] = 5.0
+        self.run(1.0, until=lambda: self.sm.phase == Phase.SEARCH)
+        assert self.sm.phase == Phase.SEARCH
+
+
+def test_approach_ends_at_the_standoff_facing_the_hole():
+    sm = make()
+    d = Driver(sm)
+    d.run(20, until=lambda: sm.phase == Phase.CONTACT)
+    n = sm.oMhole.rotation[:, 2]
+    np.testing.assert_allclose(d.pose.rotation[:, 2], -n, atol=1e-9)  # tool z into the plate
+    gap = (d.pose.translation - sm.oMhole.translation) @ n
+    assert gap == pytest.approx(sm.cfg.task.standoff_m, abs=1e-9)
+    assert sm.out.modes[2] == FORCE and sm.out.wrench_desired[2] == 5.0
+
+
+def test_contact_needs_the_force_held():
+    sm = make()
+    d = Driver(sm)
+    d.run(20, until=lambda: sm.phase == Phase.CONTACT)
+    d.wrench[2] = 5.0
+    d.run(0.1)
+    d.wrench[2] = 0.0  # a bounce: not contact yet
+    d.run(0.2)
+    assert sm.phase == Phase.CONTACT
+    d.wrench[2] = 5.0
+    d.run(0.25)
+    assert sm.phase == Phase.SEARCH
+
+
+def test_a_short_drop_pauses_the_spiral_and_does_not_count_as_the_hole():
+    sm = make()
+    d = Driver(sm)
+    d.to_search()
+    d.run(1.0)
+    r_before = sm.metrics["spiral_radius_m"]
+    d.drop = 1e-3  # the bolt dips for less than the hold time
+    d.run(0.1)
+    assert sm.metrics["spiral_radius_m"] == pytest.approx(r_before, abs=1e-6)  # paused
+    d.drop = 0.0
+    d.run(0.5)
+    assert sm.phase == Phase.SEARCH and sm.metrics["spiral_radius_m"] > r_before
+    d.drop = 1e-3  # now it stays down: hole found
+    d.run(0.3)
+    assert sm.phase == Phase.HOLE_FOUND
+    assert sm.out.modes[:2] == (FORCE, FORCE)  # X/Y freed so the chamfer centres the bolt
+
+
+def test_spiral_reaching_its_end_is_hole_not_found_then_retract():
+    sm = make()
+    d = Driver(sm)
+    d.to_search()
+    d.run(200, until=lambda: sm.phase != Phase.SEARCH)
+    assert sm.result == Result.HOLE_NOT_FOUND and sm.phase == Phase.RETRACT
+    d.run(5, until=lambda: sm.finished)
+    assert sm.finished and not sm.success
+    assert sm.out.modes == (POSITION,) * 6
+
+
+def test_abort_while_threaded_backs_out_first():
+    sm = make()
+    d = Driver(sm)
+    d.to_search()
+    sm._enter(Phase.SCREW_IN, d.t, d.pose)
+    sm.turned = 1.0
+    sm.abort(d.t, Result.FORCE_LIMIT, "test", d.pose)
+    assert sm.phase == Phase.SCREW_OUT and sm.result == Result.FORCE_LIMIT
+    sm.abort(d.t, Result.JAM, "second", d.pose)  # the first cause is kept
+    assert sm.phase == Phase.RETRACT and sm.result == Result.FORCE_LIMIT
+    sm.abort(d.t, Result.JAM, "third", d.pose)
+    assert sm.phase == Phase.DONE
+
+
+def test_stop_ends_at_once_with_stopped():
+    sm = make()
+    d = Driver(sm)
+    d.to_search()
+    sm.stop(d.t, d.pose)
+    assert sm.phase == Phase.DONE and sm.result == Result.STOPPED and sm.finished
+    assert sm.phases()[-1]["name"] == "done"
+
+
+def test_phase_timeout_aborts_with_timeout():
+    cfg = with_updates(ControllerConfig(), {"timeouts": {"contact_s": 0.5}})
+    sm = make(cfg)
+    d = Driver(sm)
+    d.run(20, until=lambda: sm.phase == Phase.CONTACT)
+    d.run(0.6)
+    assert sm.result == Result.TIMEOUT and "contact" in sm.reason
+    assert sm.phase == Phase.RETRACT
+
+
+def test_spiral_pitch_wider_than_the_capture_radius_is_rejected():
+    cfg = with_updates(ControllerConfig(), {"search": {"pitch_m": 0.004}})
+    with pytest.raises(SpiralPitchError, match="pitch"):
+        make(cfg)
