@@ -21,9 +21,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from pipebolt.demo import run_demo  # noqa: E402
-from pipebolt.rig import build_rig  # noqa: E402
-from pipebolt.settings import load_config  # noqa: E402
+from pipebolt.demo import run_demo
+from pipebolt.rig import build_rig
+from pipebolt.settings import load_config
 
 
 def baseline_us(kin, q, n=20000) -> float:
@@ -66,18 +66,23 @@ def main() -> None:
     base = baseline_us(rig.kin, rig.backend.read().q.copy())
     per_phase, ctrl, sim = cycle_times(app)
     print(f"baseline tool_state (FK + Jacobian): {base:.2f} us")
-    print(f"control cycle, all phases: p50 {us(ctrl, 50):.1f} us  p99 {us(ctrl, 99):.1f} us  "
-          f"(p50 = {us(ctrl, 50) / base:.1f} x baseline)   [target p50 <= 30, p99 <= 100]")
+    print(
+        f"control cycle, all phases: p50 {us(ctrl, 50):.1f} us  p99 {us(ctrl, 99):.1f} us  "
+        f"(p50 = {us(ctrl, 50) / base:.1f} x baseline)   [target p50 <= 30, p99 <= 100]"
+    )
     for name, xs in per_phase.items():
         print(f"  {name:<16} n={len(xs):6d}  p50 {us(xs, 50):6.1f} us  p99 {us(xs, 99):6.1f} us")
-    print(f"simulator step: p50 {us(sim, 50):.1f} us  p99 {us(sim, 99):.1f} us "
-          f"({us(sim, 50) / base:.1f} x baseline)")
+    print(
+        f"simulator step: p50 {us(sim, 50):.1f} us  p99 {us(sim, 99):.1f} us "
+        f"({us(sim, 50) / base:.1f} x baseline)"
+    )
     if quick:
         return
     # the headless demo's real-time factor, and a hold-still simulator loop as its baseline
     factors = []
     for seed in (1, 2, 3):
-        s = run_demo(app.model_copy(update={"sim": app.sim.model_copy(update={"seed": seed})}), None)
+        sim = app.sim.model_copy(update={"seed": seed})
+        s = run_demo(app.model_copy(update={"sim": sim}), None)
         factors.append(s["sim_time_s"] / s["wall_time_s"])
     rig = build_rig(app, record=False)
     b = rig.backend
@@ -88,10 +93,14 @@ def main() -> None:
         b.write(q)
     hold = 10.0 / (time.perf_counter() - t0)
     med = float(np.median(factors))
-    print(f"headless demo real-time factor: median {med:.1f} x over 3 seeds "
-          f"({', '.join(f'{f:.1f}' for f in factors)})   [target >= 30]")
-    print(f"  baseline, simulator alone holding still: {hold:.1f} x real time; demo / baseline "
-          f"= {med / hold:.2f}")
+    print(
+        f"headless demo real-time factor: median {med:.1f} x over 3 seeds "
+        f"({', '.join(f'{f:.1f}' for f in factors)})   [target >= 30]"
+    )
+    print(
+        f"  baseline, simulator alone holding still: {hold:.1f} x real time; demo / baseline "
+        f"= {med / hold:.2f}"
+    )
 
 
 if __name__ == "__main__":

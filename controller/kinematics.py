@@ -297,7 +297,8 @@ class Kinematics:
                 if largest > max_step:
                     dq *= max_step / largest
                 q_next = q + dq
-                if all(lo <= v <= hi for v, lo, hi in zip(q_next.tolist(), self._lo, self._hi)):
+                limits = zip(q_next.tolist(), self._lo, self._hi, strict=True)
+                if all(lo <= v <= hi for v, lo, hi in limits):
                     return q_next
         return self._limited_step(q, J_local, err, damping, max_step)[0]
 

@@ -18,8 +18,13 @@ BENCHES = {
 
 def register(sub) -> None:
     p = sub.add_parser("bench", help="run benchmarks (medians and ratios against a baseline)")
-    p.add_argument("names", nargs="*", choices=[*BENCHES, []], metavar="NAME",
-                   help=f"which benchmarks (default: all of {', '.join(BENCHES)})")
+    p.add_argument(
+        "names",
+        nargs="*",
+        choices=[*BENCHES, []],
+        metavar="NAME",
+        help=f"which benchmarks (default: all of {', '.join(BENCHES)})",
+    )
     p.set_defaults(func=run)
 
 

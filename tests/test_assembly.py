@@ -34,7 +34,7 @@ class Driver:
         sm.start(self.t, self.pose)
 
     def run(self, seconds: float, until=None) -> None:
-        for _ in range(int(round(seconds / DT))):
+        for _ in range(round(seconds / DT)):
             self.t += DT
             out = self.sm.update(self.t, self.measured(), self.pose, self.wrench, self.q)
             self.pose = out.oMref.copy()
