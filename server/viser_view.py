@@ -69,8 +69,8 @@ class ViewConfig:
     path_spacing_m: float = 0.3e-3  # a new path point after this much tip travel [m]
     path_chunk: int = 100  # segments per path node
     path_max_segments: int = 3000  # older chunks are dropped beyond this
-    force_scale_mm_per_N: float = 5.0  # noqa: N815 (unit spelling)
-    torque_scale_mm_per_Nm: float = 200.0  # noqa: N815
+    force_scale_mm_per_N: float = 5.0
+    torque_scale_mm_per_Nm: float = 200.0
     hole_radius_m: float = 7.0e-3  # drawn ring: M12 countersink
     plate_size_m: float = 0.12
     plate_thickness_m: float = 0.01
@@ -225,7 +225,7 @@ class ViewHandle:
         self.torque_arrow = s.add_arrows("/tcp/torque", zero, colors=TORQUE_RGB, **arrow)
 
         cam = self.server.initial_camera
-        cam.position, cam.look_at, cam.up = (1.35, -1.05, 0.95), (0.35, 0.0, 0.3), (0, 0, 1)
+        cam.position, cam.look_at, cam.up = (1.05, -0.85, 0.75), (0.4, 0.0, 0.3), (0, 0, 1)
 
     def _draw_planned(self, pitch: float, search) -> None:
         """The planned spiral (same curve for both spiral timings) as line segments, once."""
@@ -245,7 +245,7 @@ class ViewHandle:
     # ---- GUI --------------------------------------------------------------------------------
     def _build_gui(self) -> None:
         gui = self.server.gui
-        gui.configure_theme(show_share_button=False, control_width="large", titlebar_content=None)
+        gui.configure_theme(show_share_button=False, control_width="medium", titlebar_content=None)
         self.buttons: dict[str, viser.GuiButtonHandle] = {}
         self.buttons["stop"] = gui.add_button(
             "STOP", color="red", icon=viser.Icon.HAND_STOP, hint="Stop the robot now"

@@ -1,0 +1,185 @@
+"""The dashboard in headless Chromium against a real `pipebolt serve` on ephemeral ports.
+
+Token -> Start -> the phase advances past approach -> the embedded 3D view renders (pixel
+variance of the viser canvas) -> Stop -> state stopped. Needs Debian's chromium at
+/usr/bin/chromium (never `playwright install`); skipped without it unless CI is set, where a
+missing browser is a failure. PIPEBOLT_TEST_SERVE replaces the serve command (a template with
+{python}, {api_port} and {viser_port}), e.g. to point the test at a stand-in server.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import shlex
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+TOKEN = "browser-test-token-0123456789"
+PAST_APPROACH = {
+    "search",
+    "hole_found",
+    "screw_in",
+    "end_of_screwing",
+    "screw_out",
+    "retract",
+    "done",
+}
+SERVE = "{python} -m pipebolt.cli serve --api-port {api_port} --viser-port {viser_port}"
+
+
+def _in_ci() -> bool:
+    return os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no")
+
+
+@pytest.fixture(scope="module")
+def chromium_path() -> str:
+    if not Path(CHROMIUM).exists():
+        msg = f"{CHROMIUM} missing: apt-get install -y chromium"
+        if _in_ci():
+            pytest.fail(msg + " (CI is set, so this is a failure)")
+        pytest.skip(msg)
+    return CHROMIUM
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_http(url: str, proc: subprocess.Popen, timeout: float) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if proc.poll() is not None:
+            break
+        try:
+            with urllib.request.urlopen(url, timeout=1.0) as r:
+                if r.status == 200:
+                    return
+        except OSError:
+            time.sleep(0.2)
+    proc.kill()
+    out, err = proc.communicate(timeout=5)
+    pytest.fail(f"serve did not answer {url} (exit {proc.returncode}):\n{out}\n{err}")
+
+
+@pytest.fixture(scope="module")
+def serve(tmp_path_factory, chromium_path):
+    api_port, viser_port = _free_port(), _free_port()
+    template = os.environ.get("PIPEBOLT_TEST_SERVE", SERVE)
+    cmd = shlex.split(
+        template.format(python=sys.executable, api_port=api_port, viser_port=viser_port)
+    )
+    env = {
+        **os.environ,
+        "PIPEBOLT_TOKEN": TOKEN,
+        "PIPEBOLT_DATA_DIR": str(tmp_path_factory.mktemp("serve-data")),
+    }
+    proc = subprocess.Popen(
+        cmd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=Path(__file__).resolve().parent.parent,
+    )
+    _wait_http(f"http://127.0.0.1:{api_port}/api/v1/config", proc, timeout=60.0)
+    _wait_http(f"http://127.0.0.1:{api_port}/", proc, timeout=10.0)
+    yield api_port, viser_port
+    proc.terminate()
+    try:
+        proc.wait(timeout=10)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+
+
+@pytest.fixture(scope="module")
+def browser(chromium_path):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=chromium_path, headless=True, args=CHROMIUM_ARGS)
+        yield b
+        b.close()
+
+
+def _pixel_std(png: bytes) -> float:
+    from PIL import Image
+
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("L"), dtype=float)
+    return float(img.std())
+
+
+def test_dashboard_start_view_stop(serve, browser):
+    api_port, viser_port = serve
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(f"http://127.0.0.1:{api_port}/")
+
+    page.fill("#token", TOKEN)
+    page.click("#token-form button[type=submit]")
+    page.wait_for_function(
+        "document.getElementById('link').textContent.includes('live')", timeout=15_000
+    )
+    stop_box = page.locator("#stop").bounding_box()
+    assert stop_box and stop_box["width"] >= 120 and stop_box["height"] >= 80
+
+    page.click("#start")
+    page.wait_for_function(
+        "document.getElementById('command-msg').textContent !== 'start...'", timeout=15_000
+    )
+    assert page.locator("#command-msg").text_content() == "start: accepted", page.locator(
+        "#command-msg"
+    ).text_content()
+    page.wait_for_function(
+        "names => names.includes(document.getElementById('phase').textContent)",
+        arg=sorted(PAST_APPROACH),
+        timeout=90_000,
+    )
+
+    # the 3D view: the iframe points at the viser port, its canvas is not blank
+    assert page.locator("#viser").get_attribute("src") == f"http://127.0.0.1:{viser_port}/"
+    frame = page.frame_locator("#viser")
+    canvas = frame.locator("canvas").first
+    canvas.wait_for(state="visible", timeout=30_000)
+    viser_frame = next(f for f in page.frames if f.url.startswith(f"http://127.0.0.1:{viser_port}"))
+    viser_frame.wait_for_function(
+        "() => window.__viserMutable && window.__viserMutable.nodeRefFromName"
+        " && Object.keys(window.__viserMutable.nodeRefFromName).some(n => n.startsWith('/robot/'))",
+        timeout=30_000,
+    )
+    time.sleep(1.0)  # a few rendered frames
+    std = _pixel_std(canvas.screenshot())
+    assert std > 5.0, f"3D canvas looks blank (pixel std {std:.2f})"
+
+    # the telemetry stream stays within the per-browser budget
+    rate = page.locator("#rate").text_content() or ""
+    assert rate.endswith("kB/s") and float(rate.split()[0]) < 100.0, rate
+
+    page.click("#stop")
+    page.wait_for_function(
+        "document.getElementById('state').textContent === 'stopped'", timeout=15_000
+    )
+    assert not errors, errors

@@ -1,0 +1,405 @@
+// pipebolt operator dashboard: plain JS, no build step.
+// REST: /api/v1/*, Bearer token from localStorage on every request that needs it.
+// Telemetry: WS /api/v1/telemetry?rate_hz=30&token=..., reconnect with backoff. At 30 Hz the
+// ~0.7 kB messages are ~20 kB/s, well under the server's 100 kB/s per-browser budget.
+"use strict";
+
+const API = "/api/v1";
+const TELEMETRY_RATE_HZ = 30;       // never more: the page must stay usable on a slow link
+const PLOT_WINDOW_S = 30;
+const PLOT_DRAW_HZ = 10;
+const STATUS_POLL_S = 3;
+const TOKEN_KEY = "pipebolt.token";
+const AXES = ["x", "y", "z", "rx", "ry", "rz"];
+const GAIN_VECTORS = ["mass", "damping", "stiffness", "desired_wrench"];
+const FAILED_STATES = new Set(["fault"]);
+
+const $ = (id) => document.getElementById(id);
+const ui = {
+  state: $("state"), phase: $("phase"), result: $("result"), link: $("link"), rate: $("rate"),
+  alarm: $("alarm"), alarmText: $("alarm-text"), commandMsg: $("command-msg"),
+  token: $("token"), viser: $("viser"), canvas: $("wrench"),
+};
+
+// ---- token -------------------------------------------------------------------------------
+function token() { return localStorage.getItem(TOKEN_KEY) || ""; }
+ui.token.value = token();
+$("token-form").addEventListener("submit", (ev) => {
+  ev.preventDefault();
+  localStorage.setItem(TOKEN_KEY, ui.token.value.trim());
+  telemetry.reconnectNow();
+  loadGains(); loadRuns();
+});
+
+// ---- REST ----------------------------------------------------------------------------------
+async function api(method, path, body) {
+  const headers = {};
+  if (token()) headers.Authorization = `Bearer ${token()}`;
+  if (body !== undefined) headers["Content-Type"] = "application/json";
+  let res;
+  try {
+    res = await fetch(API + path, { method, headers, body: body === undefined ? undefined : JSON.stringify(body) });
+  } catch (err) {
+    alarms.set("server", `server unreachable: ${err.message}`);
+    return { ok: false, status: 0, data: { detail: "server unreachable" } };
+  }
+  alarms.clear("server");
+  let data = null;
+  const text = await res.text();
+  try { data = text ? JSON.parse(text) : null; } catch { data = { detail: text }; }
+  if (res.status === 503) alarms.set("unreachable", `controller unreachable: ${detailText(data)}`);
+  else if (res.ok) alarms.clear("unreachable");
+  return { ok: res.ok, status: res.status, data };
+}
+
+function detailText(data) {
+  if (!data) return "";
+  const d = data.detail;
+  if (typeof d === "string") return d;
+  if (Array.isArray(d)) return d.map((e) => e.msg || JSON.stringify(e)).join("; ");
+  if (d && typeof d === "object") return d.msg || d.error || JSON.stringify(d);
+  return data.error || JSON.stringify(data);
+}
+
+// ---- alarms: fault, 503, failed run results ----------------------------------------------
+const alarms = {
+  items: new Map(),
+  dismissed: new Set(),
+  set(key, text) {
+    if (this.items.get(key) === text) return;
+    this.items.set(key, text); this.dismissed.delete(key); this.render();
+  },
+  clear(key) { if (this.items.delete(key)) this.render(); },
+  render() {
+    const shown = [...this.items].filter(([k]) => !this.dismissed.has(k)).map(([, t]) => t);
+    ui.alarm.hidden = shown.length === 0;
+    ui.alarmText.textContent = shown.join(" | ");
+  },
+};
+$("alarm-close").addEventListener("click", () => {
+  for (const k of alarms.items.keys()) alarms.dismissed.add(k);
+  alarms.render();
+});
+
+// ---- commands -------------------------------------------------------------------------------
+async function command(name) {
+  ui.commandMsg.textContent = `${name}...`;
+  const r = await api("POST", `/${name}`);
+  let msg;
+  if (r.ok) msg = `${name}: accepted`;
+  else if (r.status === 401) msg = `${name}: token missing or wrong (401)`;
+  else if (r.status === 409) msg = `${name} refused: ${detailText(r.data)}`;
+  else if (r.status === 503) msg = `${name}: controller unreachable`;
+  else msg = `${name} failed (${r.status}): ${detailText(r.data)}`;
+  ui.commandMsg.textContent = msg;
+  if (r.status === 401 && name === "stop") alarms.set("stop", "STOP was not accepted: enter the token");
+  else if (name === "stop" && r.ok) alarms.clear("stop");
+  return r;
+}
+for (const name of ["start", "calibrate", "reset"]) $(name).addEventListener("click", () => command(name));
+$("stop").addEventListener("click", () => command("stop"));
+document.addEventListener("keydown", (ev) => { if (ev.key === "Escape") command("stop"); });
+
+// ---- state display ---------------------------------------------------------------------------
+let lastResult = null;
+function showState(s) {
+  if (s.state !== undefined) {
+    ui.state.textContent = s.state;
+    ui.state.className = `badge ${s.state}`;
+    if (FAILED_STATES.has(s.state)) {
+      const reason = (s.fault && s.fault.reason) || s.reason || "";
+      alarms.set("fault", `FAULT${reason ? ": " + reason : ""}`);
+    } else alarms.clear("fault");
+  }
+  if (s.phase !== undefined) ui.phase.textContent = s.phase || "-";
+  if (s.result !== undefined) {
+    ui.result.textContent = s.result || "-";
+    if (s.result !== lastResult) {
+      lastResult = s.result;
+      if (s.result && s.result !== "success" && s.result !== "ok") alarms.set("result", `run failed: ${s.result}`);
+      else alarms.clear("result");
+      if (s.result) loadRuns();
+    }
+  }
+}
+
+async function pollStatus() {
+  if (!telemetry.fresh()) {
+    const r = await api("GET", "/status");
+    if (r.ok) showState(r.data);
+  }
+  setTimeout(pollStatus, STATUS_POLL_S * 1000);
+}
+
+// ---- telemetry websocket with backoff ----------------------------------------------------------
+const telemetry = {
+  ws: null, backoff: 0.5, timer: null, lastMsg: 0, bytes: 0, bytesT0: performance.now(),
+  url() {
+    const proto = location.protocol === "https:" ? "wss:" : "ws:";
+    const q = new URLSearchParams({ rate_hz: String(TELEMETRY_RATE_HZ) });
+    if (token()) q.set("token", token());
+    return `${proto}//${location.host}${API}/telemetry?${q}`;
+  },
+  fresh() { return performance.now() - this.lastMsg < 2000; },
+  connect() {
+    clearTimeout(this.timer);
+    const ws = new WebSocket(this.url());
+    this.ws = ws;
+    ws.onopen = () => { this.backoff = 0.5; setLink(true); alarms.clear("telemetry"); };
+    ws.onmessage = (ev) => {
+      this.bytes += ev.data.length;
+      this.lastMsg = performance.now();
+      let msg;
+      try { msg = JSON.parse(ev.data); } catch { return; }
+      onMessage(msg);
+    };
+    ws.onclose = (ev) => {
+      if (this.ws !== ws) return;
+      setLink(false);
+      if (ev.code === 1008) alarms.set("telemetry", "telemetry refused: token missing or wrong");
+      this.timer = setTimeout(() => this.connect(), this.backoff * 1000);
+      this.backoff = Math.min(this.backoff * 2, 10);
+    };
+  },
+  reconnectNow() {
+    const old = this.ws; this.ws = null;
+    if (old) old.close();
+    this.backoff = 0.5; this.connect();
+  },
+};
+function setLink(up) {
+  ui.link.textContent = up ? "telemetry: live" : "telemetry: offline";
+  ui.link.className = `link ${up ? "up" : "down"}`;
+}
+setInterval(() => {
+  const now = performance.now();
+  const kbps = telemetry.bytes / 1024 / ((now - telemetry.bytesT0) / 1000);
+  ui.rate.textContent = `${kbps.toFixed(1)} kB/s`;
+  telemetry.bytes = 0; telemetry.bytesT0 = now;
+}, 2000);
+
+function onMessage(msg) {
+  if (msg.type === "stream") return;
+  if (msg.type === "event") { onEvent(msg); return; }
+  showState(msg);
+  if (msg.state === "fault" && msg.fault) showState({ state: "fault", fault: msg.fault });
+  if (Array.isArray(msg.wrench) && typeof msg.t === "number") plot.add(msg.t, msg.wrench);
+}
+
+function onEvent(ev) {
+  const kind = ev.event || ev.name || ev.kind || "";
+  if (/fault/i.test(kind)) alarms.set("fault", `FAULT: ${ev.reason || ev.message || kind}`);
+  if (ev.result !== undefined) showState({ result: ev.result });
+  if (/run|done|finish/i.test(kind)) loadRuns();
+}
+
+// ---- wrench plot (canvas, by hand) -------------------------------------------------------------
+const plot = {
+  t: [], w: [], dirty: false,
+  add(t, wrench) {
+    const n = this.t.length;
+    if (n && t < this.t[n - 1] - 1e-6) { this.t = []; this.w = []; }  // a new run: robot time restarts
+    else if (n && t === this.t[n - 1]) return;
+    this.t.push(t); this.w.push(wrench.slice(0, 6));
+    const cut = t - PLOT_WINDOW_S;
+    let k = 0;
+    while (k < this.t.length && this.t[k] < cut) k++;
+    if (k) { this.t.splice(0, k); this.w.splice(0, k); }
+    this.dirty = true;
+  },
+};
+const COLORS = ["#d62728", "#2ca02c", "#1f77b4"];
+
+function niceRange(lo, hi) {
+  if (!isFinite(lo) || !isFinite(hi)) return [-1, 1];
+  if (hi - lo < 1e-9) { lo -= 0.5; hi += 0.5; }
+  const pad = (hi - lo) * 0.08;
+  return [lo - pad, hi + pad];
+}
+function ticks(lo, hi, n) {
+  const step0 = (hi - lo) / n, mag = 10 ** Math.floor(Math.log10(step0));
+  const step = [1, 2, 5, 10].map((m) => m * mag).find((s) => s >= step0);
+  const out = [];
+  for (let v = Math.ceil(lo / step) * step; v <= hi; v += step) out.push(Math.abs(v) < step * 1e-6 ? 0 : v);
+  return out;
+}
+
+function drawPanel(ctx, x0, y0, w, h, offset, label, names) {
+  const ts = plot.t, ws = plot.w;
+  ctx.strokeStyle = "#d9dce1"; ctx.strokeRect(x0, y0, w, h);
+  ctx.fillStyle = "#1d2125"; ctx.font = "12px system-ui"; ctx.fillText(label, x0 + 4, y0 + 14);
+  names.forEach((nm, i) => { ctx.fillStyle = COLORS[i]; ctx.fillText(nm, x0 + w - 110 + i * 36, y0 + 14); });
+  if (ts.length < 2) return;
+  const tEnd = ts[ts.length - 1], tStart = Math.max(ts[0], tEnd - PLOT_WINDOW_S);
+  let lo = Infinity, hi = -Infinity;
+  for (const row of ws) for (let i = 0; i < 3; i++) { lo = Math.min(lo, row[offset + i]); hi = Math.max(hi, row[offset + i]); }
+  [lo, hi] = niceRange(lo, hi);
+  const X = (t) => x0 + ((t - tStart) / Math.max(tEnd - tStart, 1e-6)) * w;
+  const Y = (v) => y0 + h - ((v - lo) / (hi - lo)) * h;
+  ctx.fillStyle = "#6b7280"; ctx.strokeStyle = "#eef0f3";
+  for (const v of ticks(lo, hi, 4)) {
+    ctx.beginPath(); ctx.moveTo(x0, Y(v)); ctx.lineTo(x0 + w, Y(v)); ctx.stroke();
+    ctx.fillText(String(+v.toPrecision(3)), x0 - 40, Y(v) + 4);
+  }
+  for (const t of ticks(tStart, tEnd, 6)) ctx.fillText(`${+t.toFixed(1)}`, X(t) - 8, y0 + h + 14);
+  for (let i = 0; i < 3; i++) {
+    ctx.strokeStyle = COLORS[i]; ctx.lineWidth = 1.5; ctx.beginPath();
+    ts.forEach((t, k) => { const px = X(t), py = Y(ws[k][offset + i]); k ? ctx.lineTo(px, py) : ctx.moveTo(px, py); });
+    ctx.stroke(); ctx.lineWidth = 1;
+  }
+}
+
+function drawPlot() {
+  const c = ui.canvas, dpr = window.devicePixelRatio || 1;
+  const w = c.clientWidth, h = c.clientHeight;
+  if (c.width !== Math.round(w * dpr) || c.height !== Math.round(h * dpr)) {
+    c.width = Math.round(w * dpr); c.height = Math.round(h * dpr); plot.dirty = true;
+  }
+  if (!plot.dirty) return;
+  plot.dirty = false;
+  const ctx = c.getContext("2d");
+  ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
+  ctx.clearRect(0, 0, w, h);
+  const left = 46, right = 8, ph = (h - 60) / 2;
+  drawPanel(ctx, left, 6, w - left - right, ph, 0, "force [N]", ["fx", "fy", "fz"]);
+  drawPanel(ctx, left, 30 + ph, w - left - right, ph, 3, "torque [N·m]", ["tx", "ty", "tz"]);
+  ctx.fillStyle = "#6b7280"; ctx.fillText("t [s]", w - 40, h - 2);
+}
+setInterval(drawPlot, 1000 / PLOT_DRAW_HZ);
+
+// ---- gains editor ---------------------------------------------------------------------------------
+const gainsForm = $("gains-form");
+let gainsShown = null;
+(function buildGainRows() {
+  const body = $("gains-rows");
+  for (const name of GAIN_VECTORS) {
+    const tr = document.createElement("tr");
+    tr.innerHTML = `<th>${name}</th>` + AXES.map((a, i) =>
+      `<td><input type="number" step="any" name="${name}" data-index="${i}" aria-label="${name} ${a}"></td>`).join("") +
+      `<td><span class="field-error" data-field="${name}"></span></td>`;
+    body.appendChild(tr);
+  }
+})();
+
+function fillGains(g) {
+  gainsShown = g;
+  for (const name of GAIN_VECTORS) {
+    gainsForm.querySelectorAll(`input[name="${name}"]`).forEach((el) => { el.value = g[name][+el.dataset.index]; });
+  }
+  $("g-filter_cutoff_hz").value = g.filter_cutoff_hz;
+}
+function clearGainErrors() {
+  gainsForm.querySelectorAll(".field-error").forEach((el) => { el.textContent = ""; });
+  gainsForm.querySelectorAll("input.invalid").forEach((el) => el.classList.remove("invalid"));
+  $("gains-msg").textContent = "";
+}
+function showGainError(field, text) {
+  const slot = gainsForm.querySelector(`.field-error[data-field="${field}"]`);
+  if (!slot) { $("gains-msg").textContent = text; return; }
+  slot.textContent = text;
+  gainsForm.querySelectorAll(`input[name="${field}"]`).forEach((el) => el.classList.add("invalid"));
+}
+// 422 bodies: FastAPI's {detail: [{loc: ["body", field, ...], msg}]}, or {detail, field}.
+function gainErrors(data) {
+  const fields = new Set([...GAIN_VECTORS, "filter_cutoff_hz"]);
+  const out = [];
+  const d = data && data.detail;
+  if (Array.isArray(d)) {
+    for (const e of d) out.push([(e.loc || []).find((p) => fields.has(p)) || null, e.msg || String(e)]);
+  } else {
+    const field = (data && (data.field || (d && d.field))) || null;
+    let text = detailText(data);
+    out.push([fields.has(field) ? field : (GAIN_VECTORS.concat(["filter_cutoff_hz"]).find((f) => text.startsWith(f)) || null), text]);
+  }
+  return out;
+}
+
+async function loadGains() {
+  const r = await api("GET", "/gains");
+  if (r.ok) { clearGainErrors(); fillGains(r.data); }
+  else $("gains-msg").textContent = `gains: ${r.status === 401 ? "token needed" : detailText(r.data) || r.status}`;
+}
+
+gainsForm.addEventListener("submit", async (ev) => {
+  ev.preventDefault();
+  clearGainErrors();
+  const update = {};
+  let bad = false;
+  for (const name of GAIN_VECTORS) {
+    const vals = [...gainsForm.querySelectorAll(`input[name="${name}"]`)].map((el) => el.value.trim() === "" ? NaN : Number(el.value));
+    if (vals.some((v) => !isFinite(v))) { showGainError(name, "6 finite numbers needed"); bad = true; continue; }
+    if (!gainsShown || vals.some((v, i) => v !== gainsShown[name][i])) update[name] = vals;
+  }
+  const fc = Number($("g-filter_cutoff_hz").value);
+  if (!isFinite(fc) || $("g-filter_cutoff_hz").value.trim() === "") { showGainError("filter_cutoff_hz", "a finite number needed"); bad = true; }
+  else if (!gainsShown || fc !== gainsShown.filter_cutoff_hz) update.filter_cutoff_hz = fc;
+  if (bad) return;
+  if (!Object.keys(update).length) { $("gains-msg").textContent = "nothing changed"; return; }
+  const r = await api("PUT", "/gains", update);
+  if (r.ok) { fillGains(r.data); $("gains-msg").textContent = `applied: ${Object.keys(update).join(", ")}`; }
+  else if (r.status === 422) {
+    for (const [field, text] of gainErrors(r.data)) showGainError(field, text);
+    if (!$("gains-msg").textContent) $("gains-msg").textContent = "not applied: nothing changed";
+  } else $("gains-msg").textContent = `not applied (${r.status}): ${detailText(r.data)}`;
+});
+$("gains-reload").addEventListener("click", loadGains);
+
+// ---- runs -------------------------------------------------------------------------------------------
+function pick(run, keys) { for (const k of keys) if (run[k] !== undefined && run[k] !== null) return run[k]; return ""; }
+function fmtTime(v) {
+  if (typeof v === "number") return new Date(v * (v < 1e12 ? 1000 : 1)).toLocaleString();
+  return v ? String(v).replace("T", " ").slice(0, 19) : "";
+}
+async function loadRuns() {
+  const r = await api("GET", "/runs");
+  const body = $("runs-rows");
+  if (!r.ok) { body.innerHTML = `<tr><td colspan="5" class="muted">runs: ${r.status === 401 ? "token needed" : detailText(r.data) || r.status}</td></tr>`; return; }
+  body.textContent = "";
+  for (const run of (r.data || []).slice(0, 50)) {
+    const id = pick(run, ["id", "run_id"]);
+    const result = pick(run, ["result", "state"]);
+    const dur = pick(run, ["duration_s", "duration"]);
+    const tr = document.createElement("tr");
+    const cells = [id, fmtTime(pick(run, ["started_at", "start_time", "started", "created_at"])), result,
+      dur === "" ? "" : `${(+dur).toFixed(1)} s`];
+    for (const v of cells) { const td = document.createElement("td"); td.textContent = v; tr.appendChild(td); }
+    if (result && result !== "success" && result !== "ok") tr.children[2].className = "failed";
+    const td = document.createElement("td"), a = document.createElement("a");
+    a.href = `${API}/runs/${encodeURIComponent(id)}/telemetry.csv`; a.textContent = "telemetry.csv";
+    a.addEventListener("click", (ev) => downloadWithToken(ev, a.href, `run-${id}-telemetry.csv`));
+    td.appendChild(a); tr.appendChild(td); body.appendChild(tr);
+  }
+  if (!body.children.length) body.innerHTML = `<tr><td colspan="5" class="muted">no runs yet</td></tr>`;
+}
+// A plain link cannot send the Bearer header; with a token, fetch and save the blob instead.
+async function downloadWithToken(ev, href, name) {
+  if (!token()) return;
+  ev.preventDefault();
+  const res = await fetch(href, { headers: { Authorization: `Bearer ${token()}` } });
+  if (!res.ok) { ui.commandMsg.textContent = `download failed (${res.status})`; return; }
+  const url = URL.createObjectURL(await res.blob());
+  const a = document.createElement("a"); a.href = url; a.download = name; a.click();
+  setTimeout(() => URL.revokeObjectURL(url), 1000);
+}
+$("runs-reload").addEventListener("click", loadRuns);
+
+// ---- 3D view ---------------------------------------------------------------------------------------------
+let viserUrl = null;
+async function loadConfig() {
+  const r = await api("GET", "/config");
+  if (!r.ok) { setTimeout(loadConfig, 3000); return; }
+  viserUrl = `http://${location.hostname}:${r.data.viser_port}/`;
+  ui.viser.src = viserUrl;
+}
+$("view-toggle").addEventListener("click", (ev) => {
+  const on = ui.viser.getAttribute("src") === null || ui.viser.getAttribute("src") === "about:blank";
+  ui.viser.src = on && viserUrl ? viserUrl : "about:blank";
+  ev.target.textContent = on ? "Pause 3D" : "Resume 3D";
+});
+
+// ---- start ----------------------------------------------------------------------------------------------
+loadConfig();
+telemetry.connect();
+pollStatus();
+loadGains();
+loadRuns();
