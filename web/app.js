@@ -13,6 +13,9 @@ const TOKEN_KEY = "pipebolt.token";
 const AXES = ["x", "y", "z", "rx", "ry", "rz"];
 const GAIN_VECTORS = ["mass", "damping", "stiffness", "desired_wrench"];
 const FAILED_STATES = new Set(["fault"]);
+// result codes that are not failures: "ok", and "stopped" (the operator pressed Stop)
+const BENIGN_RESULTS = new Set(["ok", "success", "stopped"]);
+const isFailure = (result) => Boolean(result) && !BENIGN_RESULTS.has(result);
 
 const $ = (id) => document.getElementById(id);
 const ui = {
@@ -116,7 +119,7 @@ function showState(s) {
     ui.result.textContent = s.result || "-";
     if (s.result !== lastResult) {
       lastResult = s.result;
-      if (s.result && s.result !== "success" && s.result !== "ok") alarms.set("result", `run failed: ${s.result}`);
+      if (isFailure(s.result)) alarms.set("result", `run failed: ${s.result}`);
       else alarms.clear("result");
       if (s.result) loadRuns();
     }
@@ -357,13 +360,13 @@ async function loadRuns() {
   body.textContent = "";
   for (const run of (r.data || []).slice(0, 50)) {
     const id = pick(run, ["id", "run_id"]);
-    const result = pick(run, ["result", "state"]);
+    const result = pick(run, ["result"]) || pick(run, ["state"]);
     const dur = pick(run, ["duration_s", "duration"]);
     const tr = document.createElement("tr");
     const cells = [id, fmtTime(pick(run, ["started_at", "start_time", "started", "created_at"])), result,
       dur === "" ? "" : `${(+dur).toFixed(1)} s`];
     for (const v of cells) { const td = document.createElement("td"); td.textContent = v; tr.appendChild(td); }
-    if (result && result !== "success" && result !== "ok") tr.children[2].className = "failed";
+    if (isFailure(pick(run, ["result"]))) tr.children[2].className = "failed";
     const td = document.createElement("td"), a = document.createElement("a");
     a.href = `${API}/runs/${encodeURIComponent(id)}/telemetry.csv`; a.textContent = "telemetry.csv";
     a.addEventListener("click", (ev) => downloadWithToken(ev, a.href, `run-${id}-telemetry.csv`));
