@@ -2,9 +2,10 @@
 
 Threads:
 - the **loop thread** runs `step(rig)` every dt on absolute deadlines (sleep until shortly
-  before, then spin on `perf_counter`). At the top of each cycle it drains a command queue
-  filled by the other threads; `stop()` bypasses the queue and sets the cycle's stop flag
-  directly, so it takes effect in the very next cycle whatever is queued.
+  before, then spin on `perf_counter`). Between two steps it drains a command queue filled
+  by the other threads (they take effect in the next step); `stop()` bypasses the queue and
+  sets the cycle's stop flag directly, so it takes effect in the very next step and before
+  any command queued ahead of it.
 - the **caller threads** (the link, tests) validate, build the next run's rig (a fresh
   simulated cell: arm at home, new hole from a new seed) and create its record, so the loop
   thread never does slow work.
@@ -369,7 +370,6 @@ class Session:
             _sleep_until(release)
 
     def _cycle(self) -> None:
-        self._drain()
         token = self._stop_token
         if token != self._stop_applied:
             self.rig.cycle.stop()  # again: a command drained above may have cleared it
@@ -385,6 +385,7 @@ class Session:
             self._track_run(self._run)
         elif self._state == State.CALIBRATING and self.rig.cycle.mode != Mode.CALIBRATE:
             self._end_calibration()
+        self._drain()  # after the stop: a stop asked before a command is applied before it
         if self.stats.cycles % self._snap_every == 0:
             self._publish_snapshot()
 
