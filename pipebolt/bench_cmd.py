@@ -9,6 +9,7 @@ from . import REPO_ROOT
 
 BENCHES = {
     "cycle": "bench_cycle.py",
+    "targets": "bench_targets.py",
     "admittance": "bench_admittance.py",
     "calibration": "bench_calibration.py",
     "stop": "bench_stop_latency.py",
