@@ -40,7 +40,8 @@ def main() -> None:
         geo = spiral.time_to_radius(max(math.hypot(x, y) / 1e3 - s.capture_radius_m, 0.0))
         rows.append((x, y, r, geo))
         print(
-            f"offset ({x:+5.2f}, {y:+5.2f}) mm  tilt {r['hole_tilt_deg']:.2f} deg: {r['result']:<14} "
+            f"offset ({x:+5.2f}, {y:+5.2f}) mm  tilt {r['hole_tilt_deg']:.2f} deg: "
+            f"{r['result']:<14} "
             f"search {r['search_time_s'] or float('nan'):5.2f} s (spiral geometry {geo:5.2f} s)  "
             f"fz rms {r.get('search_fz_rms_error_N') or float('nan'):.3f} N  "
             f"lateral ratio {r.get('screw_in_lateral_ratio') or float('nan'):.3f}  "
