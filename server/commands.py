@@ -100,8 +100,10 @@ class Commands:
         """Always accepted while the controller is reachable; the reply's data is returned."""
         reply = await self.call("stop", timeout=self.stop_timeout_s)
         data = dict(reply.get("data") or {})
-        if not reply.get("ok") and reply.get("error"):
-            data.setdefault("note", reply["error"])
+        if not reply.get("ok"):
+            if int(reply.get("status") or 500) >= 500:  # the controller failed, not refused
+                raise ControllerRefused(500, str(reply.get("error") or "stop failed"))
+            data.setdefault("note", reply.get("error") or "nothing to stop")
         return data
 
     async def get_gains(self) -> dict[str, Any]:

@@ -502,35 +502,38 @@ def test_telemetry_byte_budget_lowers_the_rate() -> None:
 
 
 def test_telemetry_slow_client_gets_latest_not_backlog() -> None:
-    """A client whose socket blocks for 0.5 s gets the newest message next, not the queue.
-    (TestClient's websocket never blocks a send, so this drives the sender directly.)"""
+    """A client whose socket blocks while 30 messages arrive gets the newest one next, not the
+    queue. (TestClient's websocket never blocks a send, so this drives the sender directly.)"""
     from server.hub import TelemetryHub
     from server.routes.telemetry import _pump
 
-    class SlowSocket:
+    class StalledSocket:
         def __init__(self) -> None:
             self.sent: list[int] = []
+            self.blocked = asyncio.Event()
+            self.gate = asyncio.Event()
 
         async def send_text(self, text: str) -> None:
             self.sent.append(json.loads(text)["seq"])
-            if len(self.sent) == 2:
-                await asyncio.sleep(0.5)  # the network stalls for 25 link messages
+            if len(self.sent) == 1:
+                self.blocked.set()
+                await self.gate.wait()  # the network stalls
 
     async def scenario() -> list[int]:
-        hub, ws = TelemetryHub(), SlowSocket()
-        reader = hub.add_reader()
-        pump = asyncio.create_task(_pump(ws, hub, reader, 60.0, 1e6))
-        for seq in range(1, 51):
+        hub, ws = TelemetryHub(), StalledSocket()
+        pump = asyncio.create_task(_pump(ws, hub, hub.add_reader(), 60.0, 1e6))
+        hub.publish({"type": "telemetry", "seq": 1})
+        await ws.blocked.wait()
+        for seq in range(2, 32):
             hub.publish({"type": "telemetry", "seq": seq})
-            await asyncio.sleep(0.02)
+        ws.gate.set()
+        await asyncio.sleep(0.1)
+        hub.publish({"type": "telemetry", "seq": 32})
+        await asyncio.sleep(0.1)
         pump.cancel()
         return ws.sent
 
-    sent = asyncio.run(scenario())
-    assert sent == sorted(set(sent))
-    i = sent.index(sent[1])
-    assert sent[i + 1] - sent[i] >= 20, sent  # skipped what arrived while blocked
-    assert len(sent) < 30
+    assert asyncio.run(scenario()) == [1, 31, 32]
 
 
 def test_telemetry_forwards_events() -> None:
