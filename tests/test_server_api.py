@@ -40,6 +40,7 @@ class FakeLink:
         self.requests: list[tuple[str, dict]] = []
         self.delay: dict[str, float] = {}  # cmd -> seconds before replying
         self.hang: set[str] = set()  # cmds that never reply
+        self.replies: dict[str, dict] = {}  # cmd -> canned reply
         self.seq = 0
 
     async def connect(self) -> None:
@@ -64,6 +65,8 @@ class FakeLink:
             await asyncio.sleep(timeout)
             raise TimeoutError
         await asyncio.sleep(self.delay.get(cmd, 0.0))
+        if cmd in self.replies:
+            return self.replies[cmd]
         return getattr(self, f"_{cmd}")(args or {})
 
     @staticmethod
@@ -220,6 +223,16 @@ def test_stop_always_200(client: TestClient, link: FakeLink) -> None:
     client.post(f"{API}/start", headers=AUTH)
     r = client.post(f"{API}/stop", headers=AUTH)
     assert r.status_code == 200 and r.json()["data"] == {"state": "stopped"}
+
+
+def test_stop_controller_error_is_500(client: TestClient, link: FakeLink) -> None:
+    link.replies["stop"] = FakeLink._no(500, "RuntimeError: loop thread dead")
+    r = client.post(f"{API}/stop", headers=AUTH)
+    assert r.status_code == 500 and r.json() == {"detail": "RuntimeError: loop thread dead"}
+
+
+def test_docs_page(client: TestClient) -> None:
+    assert client.get("/docs").status_code == 200
 
 
 def test_commands_503_when_down() -> None:
