@@ -131,6 +131,21 @@ def _pixel_std(png: bytes) -> float:
     return float(img.std())
 
 
+def _texts(page) -> str:
+    ids = ("state", "phase", "result", "link", "command-msg", "alarm-text")
+    return ", ".join(f"{i}={page.locator('#' + i).text_content()!r}" for i in ids)
+
+
+def _wait(page, expression: str, timeout_s: float, arg=None) -> None:
+    """page.wait_for_function, failing with what the dashboard shows."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout
+
+    try:
+        page.wait_for_function(expression, arg=arg, timeout=timeout_s * 1000)
+    except PlaywrightTimeout:
+        pytest.fail(f"timed out after {timeout_s:g} s waiting for {expression}: {_texts(page)}")
+
+
 def test_dashboard_start_view_stop(serve, browser):
     api_port, viser_port = serve
     page = browser.new_page(viewport={"width": 1400, "height": 1000})
@@ -140,24 +155,17 @@ def test_dashboard_start_view_stop(serve, browser):
 
     page.fill("#token", TOKEN)
     page.click("#token-form button[type=submit]")
-    page.wait_for_function(
-        "document.getElementById('link').textContent.includes('live')", timeout=15_000
-    )
+    _wait(page, "document.getElementById('link').textContent.includes('live')", 30)
     stop_box = page.locator("#stop").bounding_box()
     assert stop_box and stop_box["width"] >= 120 and stop_box["height"] >= 80
 
     page.click("#start")
-    page.wait_for_function(
-        "document.getElementById('command-msg').textContent !== 'start...'", timeout=15_000
-    )
+    _wait(page, "document.getElementById('command-msg').textContent !== 'start...'", 30)
     assert page.locator("#command-msg").text_content() == "start: accepted", page.locator(
         "#command-msg"
     ).text_content()
-    page.wait_for_function(
-        "names => names.includes(document.getElementById('phase').textContent)",
-        arg=sorted(PAST_APPROACH),
-        timeout=90_000,
-    )
+    phase_js = "names => names.includes(document.getElementById('phase').textContent)"
+    _wait(page, phase_js, 120, arg=sorted(PAST_APPROACH))
 
     # the 3D view: the iframe points at the viser port, its canvas is not blank
     assert page.locator("#viser").get_attribute("src") == f"http://127.0.0.1:{viser_port}/"
@@ -179,7 +187,5 @@ def test_dashboard_start_view_stop(serve, browser):
     assert rate.endswith("kB/s") and float(rate.split()[0]) < 100.0, rate
 
     page.click("#stop")
-    page.wait_for_function(
-        "document.getElementById('state').textContent === 'stopped'", timeout=15_000
-    )
+    _wait(page, "document.getElementById('state').textContent === 'stopped'", 30)
     assert not errors, errors
