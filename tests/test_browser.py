@@ -149,6 +149,7 @@ def _wait(page, expression: str, timeout_s: float, arg=None) -> None:
 def test_dashboard_start_view_stop(serve, browser):
     api_port, viser_port = serve
     page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    page.set_default_timeout(60_000)  # software WebGL on a busy 2-core box is slow to settle
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
     page.goto(f"http://127.0.0.1:{api_port}/")
