@@ -1,0 +1,94 @@
+"""The controller as a real subprocess: answers on an ephemeral link port, exits 0 on SIGTERM
+with the open run recorded, and keeps running (and recording) when its client goes away."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from pipebolt.link import request_sync
+from pipebolt.runstore import RunStore
+from pipebolt.serve_cmd import check_ports
+
+
+@pytest.fixture
+def controller(tmp_path):
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pipebolt.controller_process",
+            "--link-port",
+            "0",
+            "--data-dir",
+            str(tmp_path),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    ready = json.loads(proc.stdout.readline())
+    assert ready["event"] == "ready"
+    yield proc, f"ws://127.0.0.1:{ready['link_port']}", tmp_path
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait()
+
+
+def test_status_and_sigterm_exit_0_with_the_run_recorded(controller):
+    proc, url, data_dir = controller
+    status = request_sync(url, "status")
+    assert status["ok"] and status["data"]["state"] == "idle"
+    assert request_sync(url, "start", {"seed": 5})["ok"]
+    time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(20) == 0
+    with RunStore(data_dir / "runs.sqlite") as store:
+        run = store.get_run(1)
+    assert run["state"] == "stopped" and run["result"] == "stopped" and run["has_telemetry"]
+
+
+def test_client_going_away_changes_nothing(controller):
+    proc, url, data_dir = controller
+    assert request_sync(url, "start", {"seed": 6})["ok"]  # the client disconnects after this
+    time.sleep(1.0)
+    status = request_sync(url, "status")["data"]  # a new client, later
+    assert status["state"] == "calibrating" and status["run_id"] == 1
+    assert status["loop"]["cycles"] > 500
+    with RunStore(data_dir / "runs.sqlite") as store:
+        assert store.get_run(1)["state"] == "running"
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(20) == 0
+
+
+def test_busy_port_is_reported_by_name(tmp_path):
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        msg = check_ports("127.0.0.1", {"--api-port": port})
+        r = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "pipebolt.cli",
+                "serve",
+                "--api-port",
+                "8000",
+                "--viser-port",
+                str(port),
+                "--data-dir",
+                str(tmp_path),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+    assert msg == f"port {port} is already in use on 127.0.0.1; choose another with --api-port"
+    if "8000 is already in use" not in r.stderr:  # someone may be serving on 8000
+        assert r.returncode == 2 and f"port {port} is already in use" in r.stderr
+        assert "choose another with --viser-port" in r.stderr
