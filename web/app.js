@@ -191,6 +191,8 @@ function onMessage(msg) {
 
 function onEvent(ev) {
   const kind = ev.event || ev.name || ev.kind || "";
+  if (kind === "link_down") alarms.set("unreachable", `controller unreachable: ${ev.reason || "link down"}`);
+  if (kind === "link_up") alarms.clear("unreachable");
   if (/fault/i.test(kind)) alarms.set("fault", `FAULT: ${ev.reason || ev.message || kind}`);
   if (ev.result !== undefined) showState({ result: ev.result });
   if (/run|done|finish/i.test(kind)) loadRuns();
