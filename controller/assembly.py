@@ -290,14 +290,26 @@ class AssemblyStateMachine:
         self._tau = 0.0  # spiral time; stops while a drop is being confirmed
         self._t_last = t
         self._search_t0 = t
+        self._s_top = 0.0  # highest tip position seen (axial, m): the plate level
+        self._backwards = self._went_back = False
 
     def _search(self, t, elapsed, oMtool, oMcmd, wrench, q):
+        """The drop is measured from the highest point seen, not from the contact point: if
+        the bolt touched down inside the countersink, it climbs onto the plate as the spiral
+        moves out; that climb says the hole was at the start, so the spiral runs back."""
         s = self.cfg.search
-        drop = self.axial(oMtool)
+        axial = self.axial(oMtool)
+        if axial < self._s_top:
+            self._s_top = axial
+        drop = axial - self._s_top
+        if not self._went_back and -self._s_top > s.drop_m:
+            self._backwards = self._went_back = True  # touched down in the hole: go back
         dt = t - self._t_last
         self._t_last = t
-        if drop <= 0.5 * s.drop_m:
-            self._tau += dt
+        if drop <= s.drop_m:  # the spiral waits while a drop is being confirmed
+            self._tau += -dt if self._backwards else dt
+            if self._tau < 0.0:
+                self._tau, self._backwards = 0.0, False
         if self._held(drop > s.drop_m, t, s.hold_s):
             self.metrics["search_time_s"] = t - self._search_t0
             self.located_hole_task = self.task_xy(oMtool)
