@@ -109,3 +109,13 @@ def test_phase_timeout(make_rig):
     assert rig.cycle.sm.result == Result.TIMEOUT
     assert "screw_in" in rig.cycle.sm.reason
     assert rig.cycle.sm.phase == Phase.DONE
+
+
+@pytest.mark.parametrize("offset", [[0.0, 0.0, 0.0], [0.001, 0.0005, 0.0]])
+def test_touch_down_inside_the_countersink_is_still_found(make_rig, offset):
+    # no drop below the contact point here: the bolt climbs out, the spiral runs back
+    rig = run(make_rig, sim={"seed": 100, "uncertainty": {"hole_offset_m": offset}})
+    sm = rig.cycle.sm
+    assert sm.result == Result.OK, sm.reason
+    x, y = sm.located_hole_task
+    assert (x * x + y * y) ** 0.5 < 2.5e-3
