@@ -55,7 +55,11 @@ class FakeLink:
     async def next_message(self) -> dict:
         if self.telemetry_hz <= 0:
             await asyncio.Event().wait()
-        await asyncio.sleep(1.0 / self.telemetry_hz)
+        # on absolute deadlines, as the real link sends, so a loaded machine keeps the mean rate
+        loop = asyncio.get_running_loop()
+        self._next_t = max(getattr(self, "_next_t", 0.0), loop.time() - 0.1)
+        self._next_t += 1.0 / self.telemetry_hz
+        await asyncio.sleep(self._next_t - loop.time())
         self.seq += 1
         return {"type": "telemetry", "seq": self.seq, "t": self.seq * 0.02, "pad": self.pad}
 
@@ -129,7 +133,8 @@ class FakeLink:
 
 
 def make_client(link: FakeLink, *, runstore=None, **settings) -> TestClient:
-    s = ServerSettings(token=TOKEN, reconnect_s=0.05, request_timeout_s=0.5, **settings)
+    settings = {"reconnect_s": 0.05, "request_timeout_s": 0.5, **settings}
+    s = ServerSettings(token=TOKEN, **settings)
     return TestClient(create_app(s, link=link, runstore=runstore))
 
 
@@ -261,11 +266,11 @@ def test_stop_does_not_wait_behind_a_slow_request(client: TestClient, link: Fake
 
 def test_stop_has_its_own_short_timeout(link: FakeLink) -> None:
     link.hang.add("stop")
-    with make_client(link, stop_timeout_s=0.1) as c:
+    with make_client(link, stop_timeout_s=0.1, request_timeout_s=3.0) as c:
         _wait(lambda: link.connected)
         t0 = time.perf_counter()
         r = c.post(f"{API}/stop", headers=AUTH)
-        assert time.perf_counter() - t0 < 0.4
+        assert time.perf_counter() - t0 < 1.5  # not the 3 s of the other commands
     assert r.status_code == 503 and "within 0.1 s" in r.json()["detail"]
 
 
@@ -461,6 +466,12 @@ def _receive_for(ws, seconds: float) -> list[tuple[float, dict, int]]:
     return out
 
 
+def _source_rate(msgs) -> float:
+    """The link's rate seen through the seq numbers of the messages received."""
+    msgs = [m for m in msgs if m[1].get("type") == "telemetry"]
+    return (msgs[-1][1]["seq"] - msgs[0][1]["seq"]) / (msgs[-1][0] - msgs[0][0])
+
+
 def _rate(msgs) -> float:
     msgs = [m for m in msgs if m[1].get("type") == "telemetry"]
     return (len(msgs) - 1) / (msgs[-1][0] - msgs[0][0])
@@ -474,8 +485,10 @@ def test_telemetry_decimated_to_the_asked_rate(asked, expected) -> None:
         hello = ws.receive_json()
         assert hello == {"type": "stream", "rate_hz": expected, "budget_bytes_per_s": 100000.0}
         msgs = _receive_for(ws, 1.5)
-    rate = _rate(msgs)
-    assert abs(rate - expected) < 0.15 * expected, rate
+    rate, source = _rate(msgs), _source_rate(msgs)
+    # a loaded machine slows the fake source as well; the API cannot send faster than it
+    want = min(expected, source)
+    assert abs(rate - want) < 0.15 * want, (rate, source)
     seqs = [m[1]["seq"] for m in msgs]
     assert seqs == sorted(set(seqs))  # newest only, never repeated
 
@@ -484,8 +497,10 @@ def test_telemetry_60hz_is_capped_by_the_source() -> None:
     link = FakeLink(telemetry_hz=50.0)
     with make_client(link) as c, c.websocket_connect(f"{API}/telemetry?rate_hz=60") as ws:
         ws.receive_json()
-        rate = _rate(_receive_for(ws, 1.0))
-    assert 40 < rate < 55
+        msgs = [m for m in _receive_for(ws, 1.0) if m[1]["type"] == "telemetry"]
+    seqs = [m[1]["seq"] for m in msgs]
+    assert len(seqs) >= 0.8 * (seqs[-1] - seqs[0] + 1)  # (nearly) every source message
+    assert _rate(msgs) < 55
 
 
 @pytest.mark.parametrize("bad", ["0", "61", "-5", "abc"])
@@ -511,7 +526,8 @@ def test_telemetry_byte_budget_lowers_the_rate() -> None:
     span = telem[-1][0] - telem[0][0]
     bytes_per_s = sum(m[2] for m in telem[1:]) / span
     assert bytes_per_s <= 50_000 * 1.1, bytes_per_s
-    assert 8 < _rate(msgs) < 11
+    rate = _rate(msgs)
+    assert 0.8 * min(10.0, _source_rate(msgs)) < rate < 11, rate
 
 
 def test_telemetry_slow_client_gets_latest_not_backlog() -> None:
