@@ -126,13 +126,13 @@ async def _keep_connected(link: Any, retry_s: float, hub: TelemetryHub) -> None:
     while True:
         if not link.connected:
             if was_up:
-                hub.publish({"type": "event", "event": "link_down", "reason": link.last_error})
+                hub.publish({"type": "event", "kind": "link_down", "reason": link.last_error})
             was_up = False
             with contextlib.suppress(Exception):
                 await link.connect()
             if link.connected:
                 log.info("controller link up")
-                hub.publish({"type": "event", "event": "link_up"})
+                hub.publish({"type": "event", "kind": "link_up"})
         was_up = link.connected
         await asyncio.sleep(retry_s)
 

@@ -573,7 +573,7 @@ def test_telemetry_forwards_events() -> None:
         c.portal.call(link.close)  # the link drops: the server tells the clients
         link.last_error = "connection closed"
         msg = ws.receive_json()
-        assert msg == {"type": "event", "event": "link_down", "reason": "connection closed"}
+        assert msg == {"type": "event", "kind": "link_down", "reason": "connection closed"}
 
 
 # ---- the 3D view's interface ---------------------------------------------------------------
