@@ -46,10 +46,27 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="robot time per wall time (1: real time; 0: as fast as possible)",
     )
     p.add_argument("--telemetry-hz", type=float, default=DEFAULT_TELEMETRY_HZ)
+    p.add_argument(
+        "--exit-with-parent",
+        action="store_true",
+        help="stop and exit (as on SIGTERM) when the parent process dies (pipebolt serve)",
+    )
     return p.parse_args(argv)
 
 
-async def serve(session: Session, host: str, port: int, telemetry_hz: float) -> None:
+async def watch_parent(done: asyncio.Event, period_s: float = 0.5) -> None:
+    """Set `done` once the parent is gone (we were re-parented): nobody could stop us then."""
+    parent = os.getppid()
+    while not done.is_set():
+        if os.getppid() != parent:
+            print("pipebolt controller: parent process gone; stopping", file=sys.stderr)
+            done.set()
+        await asyncio.sleep(period_s)
+
+
+async def serve(
+    session: Session, host: str, port: int, telemetry_hz: float, exit_with_parent: bool = False
+) -> None:
     link = LinkServer(session, host, port, telemetry_hz)
     port = await link.start()
     print(json.dumps({"event": "ready", "link_port": port, "pid": os.getpid()}), flush=True)
@@ -57,7 +74,10 @@ async def serve(session: Session, host: str, port: int, telemetry_hz: float) -> 
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, done.set)
+    watcher = asyncio.create_task(watch_parent(done)) if exit_with_parent else None
     await done.wait()
+    if watcher is not None:
+        watcher.cancel()
     session.stop()  # first, before anything slower
     await link.close()
 
@@ -77,7 +97,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     session.open()
     try:
-        asyncio.run(serve(session, args.host, args.link_port, args.telemetry_hz))
+        asyncio.run(
+            serve(session, args.host, args.link_port, args.telemetry_hz, args.exit_with_parent)
+        )
     except OSError as exc:
         print(
             f"pipebolt controller: cannot listen on {args.host}:{args.link_port}: {exc}",

@@ -80,6 +80,7 @@ class ControllerProcess:
             str(config),
             "--backend",
             backend,
+            "--exit-with-parent",  # never an orphan holding the arm after we die
         ]
         # its own process group: Ctrl-C reaches the parent only, which stops the child in order
         self.proc = subprocess.Popen(cmd, start_new_session=True)

@@ -2,6 +2,7 @@
 with the open run recorded, and keeps running (and recording) when its client goes away."""
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -92,3 +93,25 @@ def test_busy_port_is_reported_by_name(tmp_path):
     if "8000 is already in use" not in r.stderr:  # someone may be serving on 8000
         assert r.returncode == 2 and f"port {port} is already in use" in r.stderr
         assert "choose another with --viser-port" in r.stderr
+
+
+def test_exit_with_parent(tmp_path):
+    """Started by `pipebolt serve` (--exit-with-parent): the parent dying stops it cleanly."""
+    script = (
+        "import subprocess, sys; p = subprocess.Popen([sys.executable, '-m',"
+        " 'pipebolt.controller_process', '--data-dir', sys.argv[1], '--exit-with-parent'],"
+        " stdout=subprocess.PIPE, text=True); print(p.pid, p.stdout.readline(), flush=True)"
+    )
+    parent = subprocess.run(
+        [sys.executable, "-c", script, str(tmp_path)], capture_output=True, text=True, timeout=60
+    )
+    pid = int(parent.stdout.split()[0])
+    for _ in range(100):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.1)
+    else:
+        os.kill(pid, signal.SIGKILL)
+        pytest.fail("the controller outlived its parent")
