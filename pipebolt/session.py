@@ -226,8 +226,9 @@ class Session:
             self._stop_requested_at = time.monotonic()
             if self._state != State.FAULT:
                 self._state = State.STOPPING  # before the token: the loop then sets stopped
-            self.rig.cycle.stop()
-            self._stop_token += 1
+            cycle = self.rig.cycle
+            self._stop_token += 1  # before the flag: a step that sees the flag sees the token
+            cycle.stop()
             return self._stop_token
 
     def wait_stop_applied(self, token: int, timeout: float = 1.0) -> dict:
@@ -381,7 +382,9 @@ class Session:
                 self._enter_fault(f"control loop error: {type(exc).__name__}: {exc}")
         if token != self._stop_applied:
             self._apply_stop(token)
-        if self._run is not None:
+        if self._stop_token != self._stop_applied:
+            pass  # a stop landed inside this step: the next cycle applies and records it
+        elif self._run is not None:
             self._track_run(self._run)
         elif self._state == State.CALIBRATING and self.rig.cycle.mode != Mode.CALIBRATE:
             self._end_calibration()
