@@ -140,7 +140,9 @@ def test_thread_engages_on_turning_and_advances_one_pitch_per_turn():
     z_seat = h.e_b - h.capture_radius
     h.step((0.0, 0.0, z_seat - 2.5e-4), (0, 0, 0), (0.0, 0.0, -1.0), 0.0, 0.0)
     assert not h.state.engaged  # resting, not turning
-    h.step((0.0, 0.0, z_seat - 2.5e-4), (0, 0, 0), (0.0, 0.0, -1.0), 0.0, 0.5)
+    h.step((0.0, 0.0, z_seat - 2.5e-4), (0, 0, 0), (0.0, 0.0, -1.0), 0.03, 0.5)
+    assert not h.state.engaged  # a wobble does not engage it
+    h.step((0.0, 0.0, z_seat - 2.5e-4), (0, 0, 0), (0.0, 0.0, -1.0), 0.06, 0.5)
     assert h.state.engaged
     z_e = h.state.z_engage
     # one turn later the seat is one pitch deeper: a bolt held at the old height is pulled in
@@ -154,6 +156,7 @@ def test_turning_back_past_the_start_releases_the_thread():
     h = _contact()
     z_seat = h.e_b - h.capture_radius
     h.step((0.0, 0.0, z_seat - 2.5e-4), (0, 0, 0), (0.0, 0.0, -1.0), 0.0, 0.5)
+    h.step((0.0, 0.0, z_seat - 2.5e-4), (0, 0, 0), (0.0, 0.0, -1.0), 0.1, 0.5)
     assert h.state.engaged
-    h.step((0.0, 0.0, z_seat), (0, 0, 0), (0.0, 0.0, -1.0), -0.1, -0.5)
+    h.step((0.0, 0.0, z_seat), (0, 0, 0), (0.0, 0.0, -1.0), 0.0, -0.5)
     assert not h.state.engaged

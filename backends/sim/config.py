@@ -53,6 +53,9 @@ class HoleGeometry(Strict):
     pitch_diameter_m: Positive = 10.863e-3
     depth_m: Positive = 0.02
     centre_blend_m: Positive = Field(5e-5, description="rounds the countersink bottom edge")
+    engage_turn_rad: Positive = Field(
+        0.05, description="the seated bolt must turn forward this far before the thread catches"
+    )
 
 
 class ContactModel(Strict):

@@ -41,6 +41,7 @@ class HoleContactState:
     z_engage: float = 0.0  # tip height when the thread caught [m]
     regime: str = "free"
     depth: float = 0.0  # thread engagement depth [m]
+    theta_seated: float | None = None  # lowest bolt angle since it sat on the thread crest
 
 
 class HoleContact:
@@ -153,19 +154,30 @@ class HoleContact:
         return fx, fy, fz, mx, my, mz
 
     def _maybe_engage(self, x, y, z, h, theta, omega, load) -> None:
-        """The thread catches when the seated bolt turns forward; the flank takes over the
-        axial load the crest was carrying (seat placed so the force is continuous)."""
-        if self.faults.no_hole or omega < 0.02:
-            return
-        e = math.hypot(x, y)
-        if e > self.e_b + self.g.centre_blend_m or z > self.e_b - self.r_c + 2e-4:
-            return
+        """The thread catches once the seated bolt has turned forward by engage_turn_rad (so a
+        wobble of the wrist while searching does not engage it); the flank then takes over the
+        axial load the crest was carrying (seat placed so the force is continuous). The phase of
+        the thread start is not modelled: it catches within those first degrees."""
         s = self.state
+        e = math.hypot(x, y)
+        seated = (
+            not self.faults.no_hole
+            and e <= self.e_b + self.g.centre_blend_m
+            and z <= self.e_b - self.r_c + 2e-4
+        )
+        if not seated:
+            s.theta_seated = None
+            return
+        if s.theta_seated is None or theta < s.theta_seated:
+            s.theta_seated = theta
+        if theta - s.theta_seated < self.g.engage_turn_rad:
+            return
         s.engaged = True
         s.cross_threaded = self.faults.cross_thread
         s.theta_engage = theta
         s.z_engage = z + load / self.c.thread_axial_stiffness_N_m
         s.depth = 0.0
+        s.theta_seated = None
 
     def _threaded(self, p, v, axis, theta, omega):
         s, c, f = self.state, self.c, self.faults
