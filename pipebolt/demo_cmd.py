@@ -44,6 +44,19 @@ def register(sub) -> None:
     )
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration file")
+    console = p.add_argument_group("console (without --headless)")
+    console.add_argument("--host", default="127.0.0.1", help="address the API and 3D view bind to")
+    console.add_argument("--api-port", type=int, default=8000, help="REST API and dashboard port")
+    console.add_argument("--viser-port", type=int, default=8080, help="3D view port")
+    console.add_argument(
+        "--data-dir",
+        type=Path,
+        default=Path("var"),
+        help="run history (SQLite) and persisted gains",
+    )
+    console.add_argument(
+        "--token", default=None, help="API bearer token (default: $PIPEBOLT_TOKEN, else generated)"
+    )
     p.set_defaults(func=run)
 
 

@@ -111,12 +111,24 @@ class ControllerProcess:
             return self.proc.wait()
 
 
+MIN_TOKEN_CHARS = 8  # server.settings.ServerSettings.token
+
+
 def serve(args, config: Path, on_ready=None) -> int:
     """Check ports, start the controller, run the server until interrupted, stop both."""
     host = args.host
     problem = check_ports(host, {"--api-port": args.api_port, "--viser-port": args.viser_port})
     if problem:
         print(f"pipebolt: {problem}", file=sys.stderr)
+        return 2
+    token = args.token or os.environ.get("PIPEBOLT_TOKEN")
+    if token is not None and len(token) < MIN_TOKEN_CHARS:
+        print(
+            f"pipebolt: the API token has {len(token)} characters; use at least "
+            f"{MIN_TOKEN_CHARS} (--token or $PIPEBOLT_TOKEN), or leave it unset to have one "
+            "generated",
+            file=sys.stderr,
+        )
         return 2
     run_server = load_run_server()
     args.data_dir.mkdir(parents=True, exist_ok=True)
