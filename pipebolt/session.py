@@ -676,6 +676,7 @@ def telemetry_snapshot(session: Session, seq: int) -> dict:
         "type": "telemetry",
         "seq": seq,
         "t": cyc.t,
+        "mono": time.monotonic(),  # CLOCK_MONOTONIC when sampled: latency measurements
         "state": session._state.value,
         "phase": "calibrate" if cyc.mode == Mode.CALIBRATE else sm.phase.value,
         "result": sm.result.value or None,
