@@ -55,6 +55,37 @@ def cycle_times(app) -> tuple[dict, list, list]:
     return per_phase, ctrl, sim
 
 
+def core_pipeline_times(app, n=20000) -> list:
+    """Exactly the issue's list for one cycle: compensation, FK, Jacobian, admittance, IK, on
+    live data from a run paused in screw_in (no state machine, no safety checks)."""
+    import pinocchio as pin
+
+    from controller.gravity import compensate
+    from pipebolt.rig import run_until
+
+    rig = build_rig(app, record=False)
+    c = rig.cycle
+    c.start_assembly()
+    run_until(rig, lambda: c.sm.phase.value == "screw_in", 60)
+    run_until(rig, lambda: False, 0.5)
+    m = rig.backend.read()
+    kin, rule, filt, payload, sMt = c.kin, c.rule, c.filter, c.payload, c.sMt
+    out, sel = c.sm.out, c._selected
+    ik = app.controller.ik
+    times = []
+    perf = time.perf_counter
+    for _ in range(n):
+        t0 = perf()
+        oMtool, oMsensor, J = kin.tool_state(m.q)
+        w = sMt.actInv(pin.Force(compensate(m.wrench_raw, oMsensor.rotation, payload))).vector
+        w = filt(w)
+        rule.step(out.wrench_desired - w, sel)
+        oMcmd = rule.command(out.oMref)
+        kin.ik_step_from(m.q, oMtool, J, oMcmd, ik.damping, ik.max_step_rad)
+        times.append(perf() - t0)
+    return times
+
+
 def us(x, p):
     return float(np.percentile(np.asarray(x) * 1e6, p))
 
@@ -65,9 +96,14 @@ def main() -> None:
     rig = build_rig(app, record=False)
     base = baseline_us(rig.kin, rig.backend.read().q.copy())
     per_phase, ctrl, sim = cycle_times(app)
+    core = core_pipeline_times(app)
     print(f"baseline tool_state (FK + Jacobian): {base:.2f} us")
     print(
-        f"control cycle, all phases: p50 {us(ctrl, 50):.1f} us  p99 {us(ctrl, 99):.1f} us  "
+        f"core pipeline (compensation, FK, Jacobian, admittance, IK): p50 {us(core, 50):.1f} us  "
+        f"p99 {us(core, 99):.1f} us  ({us(core, 50) / base:.1f} x baseline)   [target p50 <= 30, p99 <= 100]"
+    )
+    print(
+        f"full cycle (+ state machine, safety, bookkeeping): p50 {us(ctrl, 50):.1f} us  p99 {us(ctrl, 99):.1f} us  "
         f"(p50 = {us(ctrl, 50) / base:.1f} x baseline)   [target p50 <= 30, p99 <= 100]"
     )
     for name, xs in per_phase.items():
