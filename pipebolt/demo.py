@@ -112,8 +112,14 @@ def run_demo(app: AppConfig, out_dir: Path | None, progress=None) -> dict:
 def write_outputs(rig: Rig, summary: dict, out: Path) -> None:
     from .plots import wrench_figure
 
+    from .calibrate_cmd import write_samples_csv
+
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    cal = rig.cycle.calibration
+    if cal is not None and cal.means:
+        # the averaged samples of the calibration motion: `pipebolt calibrate --from-csv` input
+        write_samples_csv(out / "calibration.csv", np.array(cal.rots), np.array(cal.means))
     rig.recorder.write_csv(out / "telemetry.csv")
     data = rig.recorder.array()
     cols = rig.recorder.columns
