@@ -110,9 +110,8 @@ def run_demo(app: AppConfig, out_dir: Path | None, progress=None) -> dict:
 
 
 def write_outputs(rig: Rig, summary: dict, out: Path) -> None:
-    from .plots import wrench_figure
-
     from .calibrate_cmd import write_samples_csv
+    from .plots import wrench_figure
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")

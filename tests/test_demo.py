@@ -74,8 +74,21 @@ def test_headless_demo_writes_summary_telemetry_and_plot(tmp_path):
     search = [float(r["fz"]) for r in rows if r["phase"] == "search"]
     assert abs(sum(search) / len(search) - 5.0) < 0.5
     # the calibration samples it recorded identify the same payload through the calibrate command
-    assert main(["calibrate", "--from-csv", str(out / "calibration.csv"), "--method", "lstsq",
-                 "--estimate-gravity-dir", "--json", str(out / "cal.json")]) == 0
+    assert (
+        main(
+            [
+                "calibrate",
+                "--from-csv",
+                str(out / "calibration.csv"),
+                "--method",
+                "lstsq",
+                "--estimate-gravity-dir",
+                "--json",
+                str(out / "cal.json"),
+            ]
+        )
+        == 0
+    )
     again = json.loads((out / "cal.json").read_text())
     assert again["mass_kg"] == pytest.approx(cal["mass_kg"], rel=1e-6)
     png = (out / "wrench.png").read_bytes()
