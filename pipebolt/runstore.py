@@ -111,14 +111,25 @@ class RunStore:
         with self._lock:
             self._db.execute("DELETE FROM runs WHERE id = ? AND state = 'running'", (run_id,))
 
+    def partial_path(self, run_id: int) -> Path:
+        """Where the controller appends a running run's telemetry (the crash-safe copy)."""
+        return self.path.parent / "partial" / f"run-{run_id}.csv"
+
     def _mark_interrupted(self) -> int:
+        """Rows a crash left running: state interrupted, telemetry from the partial CSV."""
         with self._lock:
-            cur = self._db.execute(
-                "UPDATE runs SET state = 'interrupted', finished_at = ?, success = 0,"
-                " result = COALESCE(result, 'interrupted') WHERE state = 'running'",
-                (now_iso(),),
-            )
-            return cur.rowcount
+            ids = [r[0] for r in self._db.execute("SELECT id FROM runs WHERE state = 'running'")]
+            for run_id in ids:
+                partial = self.partial_path(run_id)
+                csv = partial.read_bytes() if partial.exists() else None
+                self._db.execute(
+                    "UPDATE runs SET state = 'interrupted', finished_at = ?, success = 0,"
+                    " result = COALESCE(result, 'interrupted'),"
+                    " telemetry = COALESCE(telemetry, ?) WHERE id = ?",
+                    (now_iso(), csv, run_id),
+                )
+                partial.unlink(missing_ok=True)
+            return len(ids)
 
     # ---- reads (the server, tests) ---------------------------------------------------------
     def list_runs(self, limit: int = 1000) -> list[dict[str, Any]]:

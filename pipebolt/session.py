@@ -18,6 +18,7 @@ it calibrates the fresh cell first (as `pipebolt demo` does), then assembles.
 
 from __future__ import annotations
 
+import csv
 import enum
 import json
 import math
@@ -124,6 +125,10 @@ class _Run:
         self.stage = "calibrate"  # calibrate -> assemble -> tail
         self.tail_until = math.inf
         self.calibration: dict | None = None
+        self.checkpointed = 0  # telemetry rows already appended to the partial CSV
+
+
+CHECKPOINT_S = 1.0  # telemetry of a running run reaches the disk at least this often
 
 
 class Session:
@@ -585,7 +590,16 @@ class Session:
 
     # ---- the writer thread -----------------------------------------------------------------
     def _write_loop(self) -> None:
-        while (job := self._writer_jobs.get()) is not None:
+        """Records finished runs; between jobs, appends the running run's new telemetry rows to
+        its partial CSV (RunStore.partial_path), so a crash loses at most CHECKPOINT_S of it."""
+        while True:
+            try:
+                job = self._writer_jobs.get(timeout=CHECKPOINT_S)
+            except queue.Empty:
+                self._checkpoint(self._run)
+                continue
+            if job is None:
+                return
             try:
                 self._write_run(job)
             except Exception as exc:  # keep the thread: the next run must still be recorded
@@ -593,6 +607,27 @@ class Session:
                     f"pipebolt session: could not record run {job['run_id']}: {exc}",
                     file=sys.stderr,
                 )
+
+    def _checkpoint(self, run: _Run | None) -> None:
+        rec = run.rig.recorder if run is not None else None
+        if rec is None:
+            return
+        try:
+            rows, end = rec.rows_from(run.checkpointed)
+            if not len(rows) and run.checkpointed:
+                return
+            path = self.store.partial_path(run.id)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            with open(path, "a", newline="") as fh:
+                w = csv.writer(fh)
+                if run.checkpointed == 0:
+                    w.writerow(rec.columns)
+                w.writerows(rec.csv_rows(rows))
+                fh.flush()
+                os.fsync(fh.fileno())
+            run.checkpointed = end
+        except Exception as exc:  # never take the writer thread down
+            print(f"pipebolt session: telemetry checkpoint failed: {exc}", file=sys.stderr)
 
     def _write_run(self, job: dict) -> None:
         view = job["view"]
@@ -604,6 +639,7 @@ class Session:
         self.store.finish_run(
             job["run_id"], job["state"], job["result"], summary["success"], _json_safe(summary), csv
         )
+        self.store.partial_path(job["run_id"]).unlink(missing_ok=True)
         self._emit(
             "run_finished",
             run_id=job["run_id"],

@@ -34,6 +34,7 @@ class Recorder:
         self._buf = np.empty((_BLOCK, len(self.columns)))
         self._n = 0
         self._count = 0
+        self._swaps = 0  # blocks filled so far; lets another thread read a consistent snapshot
 
     def record(self, cycle, phase_code: int) -> None:
         """Sample the cycle's state every `decimation` calls."""
@@ -57,6 +58,7 @@ class Recorder:
             self._blocks.append(self._buf)
             self._buf = np.empty_like(self._buf)
             self._n = 0
+            self._swaps += 1
 
     def array(self) -> np.ndarray:
         return np.vstack([*self._blocks, self._buf[: self._n]])
@@ -64,15 +66,35 @@ class Recorder:
     def column(self, name: str) -> np.ndarray:
         return self.array()[:, self.columns.index(name)]
 
+    def rows_from(self, start: int) -> tuple[np.ndarray, int]:
+        """Rows [start, end) recorded so far and `end`; safe to call from another thread while
+        `record` runs (filled blocks are never written again; the row being written is left
+        out)."""
+        while True:
+            swaps = self._swaps
+            n = self._n
+            buf = self._buf
+            blocks = self._blocks[:swaps]
+            if swaps == self._swaps:
+                break
+        end = swaps * _BLOCK + max(n - 1, 0)
+        if start >= end:
+            return np.empty((0, len(self.columns))), start
+        parts = [*blocks, buf[: max(n - 1, 0)]]
+        return np.vstack(parts)[start:end], end
+
+    def csv_rows(self, data: np.ndarray):
+        """The CSV rows (lists of strings) of recorded rows, as write_csv writes them."""
+        for row in data:
+            code = int(row[1])
+            name = "calibrate" if code == CAL_CODE else PHASE_NAMES.get(code, "")
+            yield [f"{row[0]:.3f}", name, *(f"{v:.6g}" for v in row[2:])]
+
     def write_csv(self, path: str | Path) -> None:
-        data = self.array()
         with open(path, "w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(self.columns)
-            for row in data:
-                code = int(row[1])
-                name = "calibrate" if code == CAL_CODE else PHASE_NAMES.get(code, "")
-                w.writerow([f"{row[0]:.3f}", name, *(f"{v:.6g}" for v in row[2:])])
+            w.writerows(self.csv_rows(self.array()))
 
 
 def phase_code(phase: Phase) -> int:

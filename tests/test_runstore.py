@@ -43,3 +43,18 @@ def test_reader_sees_writer_rows_in_wal_mode(tmp_path):
         assert [r["id"] for r in reader.list_runs()] == ids[::-1]  # newest first
         mode = reader._db.execute("PRAGMA journal_mode").fetchone()[0]
         assert mode == "wal"
+
+
+def test_a_crashed_run_keeps_the_telemetry_checkpointed_before_the_crash(tmp_path):
+    db = tmp_path / "runs.sqlite"
+    crashed = RunStore(db, owner=True)
+    run_id = crashed.create_run()
+    partial = crashed.partial_path(run_id)
+    partial.parent.mkdir(parents=True)
+    partial.write_bytes(b"t,phase,fx\n0.010,approach,0.1\n")  # what the session appended
+    owner = RunStore(db, owner=True)  # the controller restarted after the crash
+    assert owner.get_run(run_id)["state"] == "interrupted"
+    assert owner.telemetry_csv(run_id) == b"t,phase,fx\n0.010,approach,0.1\n"
+    assert not partial.exists()
+    for s in (crashed, owner):
+        s.close()

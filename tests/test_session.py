@@ -151,3 +151,17 @@ def test_real_time_pacing(app, tmp_path):
         if s.priority.startswith("SCHED_FIFO"):
             assert rate > 950, rate
             assert s.status()["loop"]["overrun_fraction"] < 0.2
+
+
+def test_running_telemetry_is_checkpointed_to_disk(app, tmp_path):
+    """A crash mid-run loses at most CHECKPOINT_S of telemetry: it is appended while running."""
+    with Session(app, tmp_path, speed=1.0, priority=False) as s:
+        s.start(seed=0)
+        partial = s.store.partial_path(1)
+        assert wait_for(lambda: partial.exists() and partial.read_text().count("\n") > 50, 10)
+        lines = partial.read_text().splitlines()
+        assert lines[0].startswith("t,phase,fx") and lines[-1].split(",")[1] == "calibrate"
+        s.stop()
+        assert wait_for(lambda: (s.store.get_run(1) or {}).get("state") == "stopped", 10)
+        assert wait_for(lambda: not partial.exists(), 5)  # the full CSV is in the database now
+        assert s.store.telemetry_csv(1).startswith(b"t,phase,fx")
