@@ -166,6 +166,7 @@ class Session:
         self.priority = "normal"
         self._state = State.IDLE
         self._commands: queue.SimpleQueue = queue.SimpleQueue()
+        self._deferred: tuple | None = None  # a command held back behind a pending stop
         self._writer_jobs: queue.Queue = queue.Queue()
         self._run: _Run | None = None
         self._last_run_id: int | None = None
@@ -388,21 +389,34 @@ class Session:
         if token != self._stop_applied:
             self._apply_stop(token)
         if self._stop_token != self._stop_applied:
-            pass  # a stop landed inside this step: the next cycle applies and records it
-        elif self._run is not None:
-            self._track_run(self._run)
-        elif self._state == State.CALIBRATING and self.rig.cycle.mode != Mode.CALIBRATE:
-            self._end_calibration()
-        self._drain()  # after the stop: a stop asked before a command is applied before it
+            # a stop landed inside this step: the next cycle applies and records it, and
+            # commands wait until then (a stop asked before a command is applied before it)
+            pass
+        else:
+            if self._run is not None:
+                self._track_run(self._run)
+            elif self._state == State.CALIBRATING and self.rig.cycle.mode != Mode.CALIBRATE:
+                self._end_calibration()
+            self._drain()
         if self.stats.cycles % self._snap_every == 0:
             self._publish_snapshot()
 
     def _drain(self) -> None:
+        """Run queued commands, but none while a stop is pending: a command taken after a stop
+        was asked (the token is counted before the caller can queue anything else) waits for
+        the next cycle, which applies the stop first."""
         while True:
-            try:
-                fn, fut = self._commands.get_nowait()
-            except queue.Empty:
+            if self._deferred is not None:
+                item, self._deferred = self._deferred, None
+            else:
+                try:
+                    item = self._commands.get_nowait()
+                except queue.Empty:
+                    return
+            if self._stop_token != self._stop_applied:
+                self._deferred = item
                 return
+            fn, fut = item
             try:
                 fut.set_result(fn())
             except Exception as exc:
