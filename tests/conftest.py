@@ -7,6 +7,19 @@ import pytest
 from pipebolt.rig import build_rig, load_kinematics
 from pipebolt.settings import load_config, with_updates
 
+# the phases of a successful assembly, in order, as the issue names them (a contract)
+NOMINAL_PHASES = [
+    "approach",
+    "contact",
+    "search",
+    "hole_found",
+    "screw_in",
+    "end_of_screwing",
+    "screw_out",
+    "retract",
+    "done",
+]
+
 
 @pytest.fixture(scope="session")
 def app():

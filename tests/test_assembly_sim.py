@@ -3,24 +3,12 @@
 from __future__ import annotations
 
 import pytest
-from conftest import give_true_payload
+from conftest import NOMINAL_PHASES, give_true_payload
 
 from controller.assembly import Phase, Result
 from pipebolt.rig import assemble
 
 pytestmark = pytest.mark.slow
-
-NOMINAL = [
-    "approach",
-    "contact",
-    "search",
-    "hole_found",
-    "screw_in",
-    "end_of_screwing",
-    "screw_out",
-    "retract",
-    "done",
-]
 
 
 def run(make_rig, sim=None, controller=None):
@@ -34,7 +22,7 @@ def test_nominal_assembly_visits_every_phase_in_order(make_rig):
     rig = run(make_rig, sim={"seed": 5, "uncertainty": {"hole_offset_m": [0.003, -0.002, 0.0]}})
     sm = rig.cycle.sm
     assert sm.result == Result.OK, sm.reason
-    assert [p["name"] for p in sm.phases()] == NOMINAL
+    assert [p["name"] for p in sm.phases()] == NOMINAL_PHASES
     for a, b in zip(sm.phases(), sm.phases()[1:], strict=False):
         assert a["t_end"] == pytest.approx(b["t_start"])
     assert sm.metrics["turns"] == pytest.approx(1.0, abs=0.02)

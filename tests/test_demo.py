@@ -7,6 +7,7 @@ import csv
 import json
 
 import pytest
+from conftest import NOMINAL_PHASES
 
 from pipebolt.cli import main
 
@@ -23,17 +24,6 @@ SUMMARY_KEYS = {
     "sim_time_s",
     "wall_time_s",
 }
-PHASES = {
-    "approach",
-    "contact",
-    "search",
-    "hole_found",
-    "screw_in",
-    "end_of_screwing",
-    "screw_out",
-    "retract",
-    "done",
-}
 
 
 def test_headless_demo_writes_summary_telemetry_and_plot(tmp_path):
@@ -43,17 +33,7 @@ def test_headless_demo_writes_summary_telemetry_and_plot(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     assert set(s) >= SUMMARY_KEYS
     assert s["success"] is True and s["result"] == "ok"
-    assert [p["name"] for p in s["phases"]] == [
-        "approach",
-        "contact",
-        "search",
-        "hole_found",
-        "screw_in",
-        "end_of_screwing",
-        "screw_out",
-        "retract",
-        "done",
-    ]
+    assert [p["name"] for p in s["phases"]] == NOMINAL_PHASES
     assert all(p["t_end"] >= p["t_start"] for p in s["phases"])
     assert s["hole_offset_mm"][:2] == pytest.approx([4.0, -2.5])
     assert s["turns"] == pytest.approx(1.0, abs=0.02)
@@ -70,7 +50,7 @@ def test_headless_demo_writes_summary_telemetry_and_plot(tmp_path):
         rows = list(csv.DictReader(fh))
     for col in ("t", "phase", "fx", "fy", "fz", "tx", "ty", "tz", "x", "y", "z"):
         assert col in rows[0]
-    assert {r["phase"] for r in rows} >= PHASES - {"done"}
+    assert {r["phase"] for r in rows} >= set(NOMINAL_PHASES) - {"done"}
     search = [float(r["fz"]) for r in rows if r["phase"] == "search"]
     assert abs(sum(search) / len(search) - 5.0) < 0.5
     # the calibration samples it recorded identify the same payload through the calibrate command
