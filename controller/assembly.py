@@ -26,7 +26,7 @@ import numpy as np
 import pinocchio as pin
 
 from .config import ControllerConfig
-from .spiral import ArchimedeanSpiral, ConstantSpeedSpiral, check_pitch
+from .spiral import ArchimedeanSpiral, ConstantSpeedSpiral, Spiral, check_pitch
 
 TWO_PI = 2 * math.pi
 
@@ -104,6 +104,7 @@ class AssemblyStateMachine:
         self.oMhole = oMhole_nominal
         self.wrist_lower, self.wrist_upper = wrist_limits
         s = cfg.search
+        self.spiral: Spiral
         if s.spiral == "constant_speed":
             self.spiral = ConstantSpeedSpiral(s.pitch_m, s.path_speed_mps)
         else:
@@ -122,6 +123,9 @@ class AssemblyStateMachine:
         self.oMtask: pin.SE3 | None = None
         self.located_hole_task: tuple[float, float] | None = None
         self.omega_z = 0.0
+        self._rot_prev: np.ndarray | None = None
+        self._hold_since: float | None = None
+        self._stall_since: float | None = None
 
     # ---- public ----------------------------------------------------------------------------
     @property

@@ -44,7 +44,11 @@ class ControlCycle:
         self.payload = payload
         self.dt = cfg.dt
         s = cfg.safety
-        self.base_gains = AdmittanceGains(cfg.gains.mass, cfg.gains.damping, cfg.gains.stiffness)
+        self.base_gains = AdmittanceGains(
+            np.asarray(cfg.gains.mass),
+            np.asarray(cfg.gains.damping),
+            np.asarray(cfg.gains.stiffness),
+        )
         self.rule = AdmittanceRule(
             self.base_gains,
             cfg.dt,
@@ -63,7 +67,8 @@ class ControlCycle:
         self._modes: tuple[int, ...] | None = None
         self._scale: tuple[float, ...] | None = None
         self._phase: Phase | None = None
-        self.q_cmd: np.ndarray | None = None
+        self.q_cmd: np.ndarray = np.zeros(kin.nq)  # set from the first measurement
+        self._started = False
         self.wrench_tool = np.zeros(6)  # compensated, filtered, tool frame, applied convention
         self.wrench_raw_tool = np.zeros(6)  # compensated, unfiltered
         self.wrench_desired = np.zeros(6)
@@ -93,7 +98,9 @@ class ControlCycle:
         """Validate a gain set against this loop: raises UnstableGainsError (naming the field
         and axis) or ConfigError, and changes nothing. Checks the base set and every variant a
         phase uses (zero stiffness on force axes, scaled mass and damping)."""
-        base = AdmittanceGains(gains.mass, gains.damping, gains.stiffness)
+        base = AdmittanceGains(
+            np.asarray(gains.mass), np.asarray(gains.damping), np.asarray(gains.stiffness)
+        )
         check_stability(base, self.dt, self.rule.margin)
         k = self.cfg.screw.compliance_slowdown
         for scale in (np.ones(6), np.array([k, k, 1.0, k, k, 1.0])):
@@ -115,7 +122,7 @@ class ControlCycle:
         self.sm.cfg = self.cfg
         self.base_gains = base
         self.filter.set_cutoff(gains.filter_cutoff_hz)
-        if self._modes is not None and self.mode == Mode.ASSEMBLE:
+        if self._modes is not None and self._scale is not None and self.mode == Mode.ASSEMBLE:
             self._set_modes(self._modes, self._scale, ramp_s)
 
     # ---- the cycle -------------------------------------------------------------------------
@@ -124,7 +131,8 @@ class ControlCycle:
     def update(self, m: Measurement) -> np.ndarray:
         self.t = m.t
         q = m.q
-        if self.q_cmd is None:
+        if not self._started:
+            self._started = True
             self.q_cmd = q.copy()
             self.safety.reset(m.t)
         oMtool, oMsensor, J = self.kin.tool_state(q)
@@ -168,6 +176,7 @@ class ControlCycle:
             self.sm.start(m.t, oMtool)
             self._phase = self.sm.phase
         else:
+            assert self.calibration_poses is not None  # start_calibration checked it
             self.calibration = CalibrationRoutine(self.calibration_poses, self.cfg.calibration)
             self.calibration.start(m.t, m.q)
         self.mode = mode
@@ -182,6 +191,7 @@ class ControlCycle:
 
     def _calibrate(self, m: Measurement, oMsensor: pin.SE3) -> np.ndarray:
         cal = self.calibration
+        assert cal is not None  # _begin made it
         q_cmd = cal.update(m.t, m.q, m.wrench_raw, oMsensor.rotation, m.wrench_fresh)
         self.q_cmd = q_cmd
         if cal.finished:

@@ -58,7 +58,7 @@ class PayloadParams:
     com_m: np.ndarray
     force_bias_N: np.ndarray  # unit suffix, docs/conventions.md
     torque_bias_Nm: np.ndarray
-    gravity_dir_base: np.ndarray = field(default=_LEVEL_GRAVITY_DIR)
+    gravity_dir_base: np.ndarray = field(default=_LEVEL_GRAVITY_DIR)  # type: ignore[arg-type]  # __post_init__ makes it an array
     # Precomputed for compensate(): weight in the base frame [N], [I; S(c)], bias [f; t].
     _weight_base: np.ndarray = field(init=False, repr=False)
     _load_matrix: np.ndarray = field(init=False, repr=False)

@@ -49,7 +49,7 @@ class Recorder:
         row[8:14] = cycle.wrench_desired
         row[14:17] = cycle.oMtool.translation
         k = 17 + self.nq
-        row[17:k] = cycle.q_cmd if cycle.q_cmd is not None else np.nan
+        row[17:k] = cycle.q_cmd
         sm = cycle.sm
         sx, sy = sm.task_xy(cycle.oMtool)
         row[k : k + 4] = (sx, sy, sm.axial(cycle.oMtool), sm.turned / (2 * np.pi))
