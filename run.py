@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import venv
@@ -65,7 +66,20 @@ def main(argv: list[str]) -> int:
         cmd = [str(PY), "-m", "pytest", *argv[1:]]
     else:
         cmd = [str(BIN / "pipebolt"), *argv]
-    return subprocess.call(cmd, cwd=ROOT)
+    return run_child(cmd)
+
+
+def run_child(cmd: list[str]) -> int:
+    """Run cmd and return its exit code. Ctrl-C reaches the child too (same process group) and
+    the child shuts down cleanly (stopping the arm), so here it only means: keep waiting.
+    SIGTERM is passed on."""
+    proc = subprocess.Popen(cmd, cwd=ROOT)
+    signal.signal(signal.SIGTERM, lambda *_: proc.terminate())
+    while True:
+        try:
+            return proc.wait()
+        except KeyboardInterrupt:
+            continue
 
 
 if __name__ == "__main__":
