@@ -153,7 +153,7 @@ class SimBackend:
             raise BackendError(
                 f"write() needs state active, not {self.state.value}; call activate()"
             )
-        if q_cmd.shape != self.joints.q.shape or not np.all(np.isfinite(q_cmd)):
+        if q_cmd.shape != self.joints.q.shape or not np.isfinite(q_cmd).all():
             self.state = BackendState.FAULT
             raise BackendError(
                 f"q_cmd must be {self.joints.q.shape[0]} finite numbers, got {q_cmd!r}"
@@ -180,11 +180,11 @@ class SimBackend:
         self._rot_prev = rot_tool
         w = self.contact.step((px, py, pz), v, (R[0, 2], R[1, 2], R[2, 2]), self.theta, omega)
         if any(w):
-            self._wrench_hole[:] = w
-            # env-on-bolt wrench at the tip: hole frame -> tool frame -> sensor frame and origin
-            f_tool = R.T @ self._wrench_hole[:3]
-            m_tool = R.T @ self._wrench_hole[3:]
-            reaction = self.sMt.act(pin.Force(f_tool, m_tool)).vector
+            wh = self._wrench_hole
+            wh[:] = w
+            # env-on-bolt wrench at the tip: hole frame -> tool frame -> sensor frame and origin;
+            # the rows of wh.reshape(2, 3) @ R are (R^T f)^T and (R^T m)^T: one product for both
+            reaction = self.sMt.act(pin.Force((wh.reshape(2, 3) @ R).ravel())).vector
         else:
             self._wrench_hole[:] = 0.0
             reaction = _ZERO6

@@ -65,11 +65,16 @@ class FTSensorModel:
         self._next_sample_t += self.period
         if self._next_sample_t < t:  # the loop is slower than the sensor: resynchronise
             self._next_sample_t = t + self.period
-        raw = gravity_load(rot_base_sensor, self.payload) + reaction_sensor
+        raw = gravity_load(rot_base_sensor, self.payload)  # a new array: updated in place
+        raw += reaction_sensor
         raw += self.bias0
         raw += self.drift * t
         raw += self._next_noise()
         if self._quantised:
-            raw = np.round(raw * self._inv_quantum) * self.quantum
-        self.reading = np.minimum(np.maximum(raw, self._neg_range), self.range)
+            raw *= self._inv_quantum
+            np.rint(raw, out=raw)  # = np.round: halves to even
+            raw *= self.quantum
+        np.maximum(raw, self._neg_range, out=raw)
+        np.minimum(raw, self.range, out=raw)
+        self.reading = raw
         self.fresh = True
