@@ -29,6 +29,7 @@ from pipebolt.settings import load_config
 def baseline_us(kin, q, n=20000) -> float:
     t = time.perf_counter()
     for _ in range(n):
+        kin.clear_cache()  # time the forward pass, not the cache of the last result
         kin.tool_state(q)
     return (time.perf_counter() - t) / n * 1e6
 
@@ -41,6 +42,9 @@ def cycle_times(app) -> tuple[dict, list, list]:
     ctrl, sim = [], []
     perf = time.perf_counter
     while b.t < 120.0:
+        # the controller's figure includes its forward pass, as with a hardware backend (in
+        # lockstep the simulator already ran it on the same q and the cycle reuses it)
+        c.kin.clear_cache()
         t0 = perf()
         m = b.read()
         q = c.update(m)
@@ -75,6 +79,7 @@ def core_pipeline_times(app, n=20000) -> list:
     times = []
     perf = time.perf_counter
     for _ in range(n):
+        kin.clear_cache()  # the same q every time: time the forward pass, not the cache
         t0 = perf()
         oMtool, oMsensor, J = kin.tool_state(m.q)
         w = sMt.actInv(pin.Force(compensate(m.wrench_raw, oMsensor.rotation, payload))).vector

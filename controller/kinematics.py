@@ -67,6 +67,8 @@ class Kinematics:
             self.frame_id(name)
         self._setup_base()
         self._setup_tool()
+        # (q.tobytes(), tool_state(q)) of the last tool_state call
+        self._tool_state_cache: tuple[bytes, tuple[pin.SE3, pin.SE3, np.ndarray]] | None = None
         self.q_home: np.ndarray | None = None
         self.calibration_poses: np.ndarray = np.zeros((0, self.nq))
 
@@ -136,13 +138,26 @@ class Kinematics:
         """Hot path, one forward pass: (oMtool, oMsensor, J_tool) with J_tool in LOCAL (tool axes).
 
         q: joint positions [rad], a float64 array of shape (nq,).
+
+        The last result is kept: a second call with the same q (bit for bit) returns the same
+        objects without a forward pass (in lockstep the simulator and the controller both ask
+        for the same q each cycle). Callers must not modify the returned poses or Jacobian.
         """
+        key = q.tobytes()
+        cache = self._tool_state_cache
+        if cache is not None and cache[0] == key:
+            return cache[1]
         J = self._forward(q, self._tool_id)
         oMj = self.data.oMi[self._tool_joint]
-        if self._base_is_universe:
-            return oMj * self._jMtool, oMj * self._jMsensor, J
-        oMj = self._baseMo * oMj
-        return oMj * self._jMtool, oMj * self._jMsensor, J
+        if not self._base_is_universe:
+            oMj = self._baseMo * oMj
+        state = (oMj * self._jMtool, oMj * self._jMsensor, J)
+        self._tool_state_cache = (key, state)
+        return state
+
+    def clear_cache(self) -> None:
+        """Forget the cached tool_state: the next call runs the forward pass (benchmarks)."""
+        self._tool_state_cache = None
 
     def sensor_M_tool(self) -> pin.SE3:
         """Fixed pose of the tool frame in the sensor frame."""

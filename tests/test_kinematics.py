@@ -109,6 +109,20 @@ def test_tool_state_returns_independent_poses(kin):
     assert oMtool1.isApprox(kept)
 
 
+def test_tool_state_cache_follows_q_in_place_changes(kin):
+    """The cached result is keyed on q's values: changing q in place gives a fresh pass."""
+    rng = np.random.default_rng(7)
+    q = random_q(kin, rng)
+    first = kin.tool_state(q)
+    assert kin.tool_state(q.copy()) is first  # same values: no second forward pass
+    kin.frame_pose(random_q(kin, rng), kin.flange_frame)  # other queries leave it valid
+    assert kin.tool_state(q)[0].isApprox(first[0], 1e-12)
+    q[:] = random_q(kin, rng)
+    oMtool, _, J = kin.tool_state(q)
+    assert oMtool.isApprox(kin.frame_pose(q, kin.tool_frame), 1e-12)
+    np.testing.assert_allclose(J, kin.jacobian(q, kin.tool_frame, pin.LOCAL), atol=1e-12)
+
+
 def test_tool_pose_is_sensor_pose_times_sensor_M_tool(kin):
     rng = np.random.default_rng(5)
     for _ in range(5):
