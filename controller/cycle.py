@@ -19,7 +19,7 @@ from .backend import Measurement
 from .calibration_routine import CalibrationRoutine
 from .config import ControllerConfig, GainsConfig
 from .filters import LowPass
-from .gravity import PayloadParams, compensate
+from .gravity import PayloadParams
 from .kinematics import Kinematics
 from .safety import SafetyMonitor
 
@@ -61,6 +61,7 @@ class ControlCycle:
         self.calibration_poses = calibration_poses
         self.calibration: CalibrationRoutine | None = None
         self.sMt = kin.sensor_M_tool()
+        self._fold_payload()
         self.mode = Mode.HOLD
         self.fault = ""
         self._stop = False
@@ -137,8 +138,7 @@ class ControlCycle:
             self.safety.reset(m.t)
         oMtool, oMsensor, J = self.kin.tool_state(q)
         self.oMtool, self._J = oMtool, J
-        w_sensor = compensate(m.wrench_raw, oMsensor.rotation, self.payload)
-        self.wrench_raw_tool = self.sMt.actInv(pin.Force(w_sensor)).vector
+        self.wrench_raw_tool = self._compensate_to_tool(m.wrench_raw, oMsensor.rotation)
         self.wrench_tool = self.filter(self.wrench_raw_tool)
 
         if self._stop:
@@ -163,6 +163,23 @@ class ControlCycle:
         if self.mode == Mode.CALIBRATE:
             return self._calibrate(m, oMsensor)
         return self._assemble(m, oMtool)
+
+    def _compensate_to_tool(self, raw: np.ndarray, rot_base_sensor: np.ndarray) -> np.ndarray:
+        """sMt.actInv(compensate(raw, rot_base_sensor, payload)) with the constant parts folded
+        into three products (the same linear map, fewer calls on the hot path)."""
+        if self.payload is not self._folded_payload:  # frozen: a new payload is a new object
+            self._fold_payload()
+        weight, load, bias, T = self._folded
+        w = load @ (weight @ rot_base_sensor)
+        w += bias
+        w -= T @ raw
+        return w
+
+    def _fold_payload(self) -> None:
+        p = self.payload
+        T = self.sMt.inverse().toDualActionMatrix()  # sensor-frame wrench -> tool frame
+        self._folded = (p._weight_base, T @ p._load_matrix, T @ p._bias, T)
+        self._folded_payload = p
 
     def _begin(self, mode: Mode, m: Measurement, oMtool: pin.SE3) -> None:
         self.fault = ""

@@ -39,8 +39,9 @@ class SafetyMonitor:
         return None
 
     def check_wrench(self, wrench: np.ndarray) -> tuple[Result, str] | None:
-        f = math.sqrt(wrench[0] ** 2 + wrench[1] ** 2 + wrench[2] ** 2)
-        tq = math.sqrt(wrench[3] ** 2 + wrench[4] ** 2 + wrench[5] ** 2)
+        w0, w1, w2, w3, w4, w5 = wrench.tolist() if isinstance(wrench, np.ndarray) else wrench
+        f = math.sqrt(w0**2 + w1**2 + w2**2)
+        tq = math.sqrt(w3**2 + w4**2 + w5**2)
         if f > self.cfg.max_force_N or not math.isfinite(f):
             return (
                 Result.FORCE_LIMIT,

@@ -74,9 +74,9 @@ def step(rig: Rig) -> Measurement:
     rig.backend.write(q_cmd)
     cyc = rig.cycle
     if rig.track_peaks:
-        w = cyc.wrench_tool
-        f = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-        t = w[3] * w[3] + w[4] * w[4] + w[5] * w[5]
+        w0, w1, w2, w3, w4, w5 = cyc.wrench_tool.tolist()
+        f = w0 * w0 + w1 * w1 + w2 * w2
+        t = w3 * w3 + w4 * w4 + w5 * w5
         if f > rig.peak_force:
             rig.peak_force = f
         if t > rig.peak_torque:

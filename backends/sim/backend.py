@@ -178,7 +178,8 @@ class SimBackend:
         v = ((px - qx) * inv_dt, (py - qy) * inv_dt, (pz - qz) * inv_dt)
         self._p_prev = (px, py, pz)
         self._rot_prev = rot_tool
-        w = self.contact.step((px, py, pz), v, (R[0, 2], R[1, 2], R[2, 2]), self.theta, omega)
+        ax, ay, az = R[:, 2].tolist()  # plain floats: the contact model is scalar math
+        w = self.contact.step((px, py, pz), v, (ax, ay, az), self.theta, omega)
         if any(w):
             wh = self._wrench_hole
             wh[:] = w
