@@ -132,6 +132,8 @@ def test_full_run_is_recorded(fast):
     assert s["seed"] == 0 and s["calibration"]["mass_kg"] > 0 and s["turns"] > 0.7
     csv = fast.store.telemetry_csv(1).decode()
     assert csv.startswith("t,phase,fx") and "screw_in" in csv and "calibrate" in csv
+    # the event follows the stored record (clients can fetch the run when they see it)
+    assert wait_for(lambda: len(fast.events_since(0)[1]) >= 2, 5)
     _, events = fast.events_since(0)
     assert [e["kind"] for e in events] == ["run_started", "run_finished"]
     assert fast.status()["state"] == "idle" and fast.status()["result"] == "ok"
