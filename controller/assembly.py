@@ -124,8 +124,8 @@ class AssemblyStateMachine:
         self.located_hole_task: tuple[float, float] | None = None
         self.omega_z = 0.0
         self._rot_prev: np.ndarray | None = None
-        self._hold_since: float | None = None
-        self._stall_since: float | None = None
+        self._since: dict[str, float] = {}  # when each named hold condition became true
+        self._s_seat: float | None = None  # axial position where screw_in began [m]
 
     # ---- public ----------------------------------------------------------------------------
     @property
@@ -224,8 +224,7 @@ class AssemblyStateMachine:
         self._timeout = getattr(self.cfg.timeouts, phase.value + "_s", None)
         self._rot_prev = None
         self.out = PhaseOutput(oMcmd.copy())
-        self._hold_since = None
-        self._stall_since = None
+        self._since.clear()
         getattr(self, "_enter_" + phase.value, lambda t, oMcmd: None)(t, oMcmd)
 
     def _wrench(self, fz: float = 0.0, tz: float = 0.0) -> np.ndarray:
@@ -233,14 +232,13 @@ class AssemblyStateMachine:
         w[2], w[5] = fz, tz
         return w
 
-    def _held(self, condition: bool, t: float, hold_s: float) -> bool:
-        """True once `condition` has held continuously for hold_s."""
+    def _held(self, condition: bool, t: float, hold_s: float, name: str = "hold") -> bool:
+        """True once `condition` has held continuously for hold_s; `name` keeps independent
+        timers apart within one phase."""
         if not condition:
-            self._hold_since = None
+            self._since.pop(name, None)
             return False
-        if self._hold_since is None:
-            self._hold_since = t
-        return t - self._hold_since >= hold_s
+        return t - self._since.setdefault(name, t) >= hold_s
 
     # ---- approach: position move to the standoff above the nominal hole ---------------------
     def _enter_approach(self, t, oMcmd):
@@ -433,15 +431,13 @@ class AssemblyStateMachine:
         self.out.modes = _SCREW
         self.out.inertia_scale = self._screw_scale
         self.out.wrench_desired = -w
-        self._turned_in = self.turned
-        self._stall_since = None
 
     def _screw_out(self, t, elapsed, oMtool, oMcmd, wrench, q):
         """Released when the thread stops holding the pull (|fz| falls below 30 % of it) near
         the start angle, with the tip above the seat: then the bolt is free."""
         sc = self.cfg.screw
         s = self.axial(oMtool)
-        seat = self._s_seat if getattr(self, "_s_seat", None) is not None else s
+        seat = self._s_seat if self._s_seat is not None else s
         pull = self.cfg.gains.desired_wrench[2]
         free = wrench[2] > -0.3 * pull and s < seat and self.turned < 0.25 * TWO_PI
         if self._held(free, t, 0.1):
@@ -457,13 +453,7 @@ class AssemblyStateMachine:
     def _stalled(self, t: float) -> bool:
         """Rotation slower than stall_speed for stall_s while torque is applied."""
         sc = self.cfg.screw
-        slow = abs(self.omega_z) < sc.stall_speed_rad_s
-        if not slow:
-            self._stall_since = None
-            return False
-        if self._stall_since is None:
-            self._stall_since = t
-        return t - self._stall_since >= sc.stall_s
+        return self._held(abs(self.omega_z) < sc.stall_speed_rad_s, t, sc.stall_s, "stall")
 
     # ---- retract: back away along -tool z, lateral axes free --------------------------------
     def _enter_retract(self, t, oMcmd):

@@ -65,6 +65,7 @@ class ControlCycle:
         self.mode = Mode.HOLD
         self.fault = ""
         self._stop = False
+        self._pending: Mode | None = None  # a start asked for, begun at the next cycle
         self._modes: tuple[int, ...] | None = None
         self._scale: tuple[float, ...] | None = None
         self._phase: Phase | None = None
@@ -127,8 +128,6 @@ class ControlCycle:
             self._set_modes(self._modes, self._scale, ramp_s)
 
     # ---- the cycle -------------------------------------------------------------------------
-    _pending: Mode | None = None
-
     def update(self, m: Measurement) -> np.ndarray:
         self.t = m.t
         q = m.q
