@@ -41,6 +41,8 @@ def ensure_venv() -> None:
     pip = [str(PY), "-m", "pip", "--disable-pip-version-check", "-q"]
     subprocess.run([*pip, "install", "--upgrade", "pip"], check=True)
     subprocess.run([*pip, "install", "-e", f"{ROOT}[dev]"], check=True)
+    # compile the simulator's numba kernels now, not in the first demo (cached on disk)
+    subprocess.run([str(PY), "-m", "backends.sim.warmup"], check=True, cwd=ROOT)
     STAMP.write_text(want)
 
 

@@ -20,9 +20,9 @@ from controller.kinematics import Kinematics
 from .config import SimConfig
 from .hole import HoleContact
 from .joints import ServoJoints
+from .plant import THETA, WRENCH, plant_step
+from .plant import initial_state as plant_initial_state
 from .sensor import FTSensorModel
-
-_ZERO6 = np.zeros(6)
 
 
 def hole_frame(position_base, normal_base) -> pin.SE3:
@@ -116,10 +116,15 @@ class SimBackend:
             self.dt,
         )
         self.sMt = k.sensor_M_tool()
+        # the plant kernel's arrays (backends/sim/plant.py)
+        self._hMo = np.ascontiguousarray(self.hMo.homogeneous)
+        self._sMt = np.ascontiguousarray(self.sMt.homogeneous)
+        self._plant = plant_initial_state()
+        self._rot_prev = np.eye(3)
+        self._contact_params = self.contact.params
+        self._contact_state = self.contact.vector
         self.t = 0.0
-        self.theta = 0.0
-        self._wrench_hole = np.zeros(6)
-        self._update_world(first=True)
+        self._update_world()
         self.state = BackendState.INACTIVE
 
     def activate(self) -> None:
@@ -153,44 +158,45 @@ class SimBackend:
             raise BackendError(
                 f"write() needs state active, not {self.state.value}; call activate()"
             )
-        if q_cmd.shape != self.joints.q.shape or not np.isfinite(q_cmd).all():
+        if q_cmd.shape != self.joints.q.shape or not self.joints.step(q_cmd):
             self.state = BackendState.FAULT
             raise BackendError(
                 f"q_cmd must be {self.joints.q.shape[0]} finite numbers, got {q_cmd!r}"
             )
-        self.joints.step(q_cmd)
         self.t += self.dt
         self._update_world()
 
-    def _update_world(self, first: bool = False) -> None:
+    def _update_world(self) -> None:
+        """The world after the joints moved: forward kinematics (Pinocchio, shared with the
+        controller's next cycle), then the compiled plant kernel (contact, sensor)."""
         oMtool, oMsensor, _ = self.kin.tool_state(self.joints.q)
-        hMt = self.hMo * oMtool
-        R = hMt.rotation
-        px, py, pz = hMt.translation.tolist()
-        rot_tool = oMtool.rotation
-        if first:
-            self._p_prev = (px, py, pz)
-            self._rot_prev = rot_tool
-        inv_dt = 1.0 / self.dt
-        omega = float(pin.log3(self._rot_prev.T @ rot_tool)[2]) * inv_dt
-        self.theta += omega * self.dt
-        qx, qy, qz = self._p_prev
-        v = ((px - qx) * inv_dt, (py - qy) * inv_dt, (pz - qz) * inv_dt)
-        self._p_prev = (px, py, pz)
-        self._rot_prev = rot_tool
-        ax, ay, az = R[:, 2].tolist()  # plain floats: the contact model is scalar math
-        w = self.contact.step((px, py, pz), v, (ax, ay, az), self.theta, omega)
-        if any(w):
-            wh = self._wrench_hole
-            wh[:] = w
-            # env-on-bolt wrench at the tip: hole frame -> tool frame -> sensor frame and origin;
-            # the rows of wh.reshape(2, 3) @ R are (R^T f)^T and (R^T m)^T: one product for both
-            reaction = self.sMt.act(pin.Force((wh.reshape(2, 3) @ R).ravel())).vector
-        else:
-            self._wrench_hole[:] = 0.0
-            reaction = _ZERO6
-        self.sensor.sample(self.t, oMsensor.rotation, reaction)
+        sensor = self.sensor
+        i = sensor.noise_row()
+        reading = np.empty(6)  # a new array per sample: a Measurement may hold the previous one
+        fresh = plant_step(
+            self._hMo,
+            self._sMt,
+            self.dt,
+            self._plant,
+            self._rot_prev,
+            self._contact_params,
+            self._contact_state,
+            sensor.consts,
+            sensor.clock,
+            oMtool.rotation,
+            oMtool.translation,
+            oMsensor.rotation,
+            self.t,
+            sensor.noise[i],
+            reading,
+        )
+        sensor.took(fresh, reading)
         self.oMtool = oMtool
+
+    @property
+    def theta(self) -> float:
+        """Bolt rotation about its own axis since configure() [rad]."""
+        return float(self._plant[THETA])
 
     # ---- ground truth for tests, plots and the 3D view (never used for control) -----------
     def truth(self) -> dict:
@@ -203,7 +209,7 @@ class SimBackend:
             "engaged": s.engaged,
             "cross_threaded": s.cross_threaded,
             "thread_depth_m": s.depth,
-            "wrench_on_bolt_hole": self._wrench_hole.copy(),
+            "wrench_on_bolt_hole": self._plant[WRENCH : WRENCH + 6].copy(),
             "bolt_theta_rad": self.theta,
             "payload": self.payload_true,
             "bias": self.sensor.bias(self.t),

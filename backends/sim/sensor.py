@@ -1,16 +1,67 @@
 """Six-axis F/T sensor model (ATI Axia80-like): what the sensor reports, in its ATI load
 convention (docs/conventions.md): weight of the tool + reaction of the environment + bias
-(with slow drift) + white noise, quantised, saturated, sampled at its own rate and held."""
+(with slow drift) + white noise, quantised, saturated, sampled at its own rate and held.
+
+`FTSensorModel` draws the random parts (bias, drift direction, noise blocks from the seeded
+Generator) and packs the constants; `sense` is the compiled per-sample kernel (the plant kernel
+calls it; `FTSensorModel.sample` calls it from Python)."""
 
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from controller.gravity import PayloadParams, gravity_load
+from controller.gravity import PayloadParams
 
 from .config import SensorConfig
 
 _BLOCK = 4096
+
+# ---- constants vector layout ------------------------------------------------------------------
+PERIOD = 0  # sample period [s]
+WEIGHT = 1  # [3] weight of the payload in the base frame, m g d [N]
+COM = 4  # [3] centre of mass in the sensor frame [m]
+BIAS0 = 7  # [6] initial bias [N, N*m]
+DRIFT = 13  # [6] bias drift rate [N/s, N*m/s]
+QUANTUM = 19  # [6] resolution; used only when QUANTISED
+INV_QUANTUM = 25  # [6]
+RANGE = 31  # [6] saturation
+QUANTISED = 37  # 1.0 when every axis has a resolution > 0
+N_CONSTS = 38
+
+# ---- state vector layout ----------------------------------------------------------------------
+NEXT_T = 0  # robot time the next sample is due [s]
+N_STATE = 1
+
+
+@njit(cache=True)
+def sense(K, St, t, R, reaction, noise, out):
+    """Write a new reading to `out` and return True if a sample is due at robot time t (else
+    return False and leave `out` alone).
+
+    R: (3, 3) orientation of the sensor frame in the base frame. reaction: (6,) wrench the
+    environment exerts on the tool, sensor frame and origin [N, N*m]. noise: (6,) this sample's
+    white noise [N, N*m].
+    """
+    if t + 1e-12 < St[NEXT_T]:
+        return False
+    St[NEXT_T] += K[PERIOD]
+    if St[NEXT_T] < t:  # the loop is slower than the sensor: resynchronise
+        St[NEXT_T] = t + K[PERIOD]
+    # weight in the sensor frame, f = R^T (m g d), and its moment c x f about the origin
+    wx, wy, wz = K[WEIGHT], K[WEIGHT + 1], K[WEIGHT + 2]
+    fx = R[0, 0] * wx + R[1, 0] * wy + R[2, 0] * wz
+    fy = R[0, 1] * wx + R[1, 1] * wy + R[2, 1] * wz
+    fz = R[0, 2] * wx + R[1, 2] * wy + R[2, 2] * wz
+    cx, cy, cz = K[COM], K[COM + 1], K[COM + 2]
+    load = (fx, fy, fz, cy * fz - cz * fy, cz * fx - cx * fz, cx * fy - cy * fx)
+    quantised = K[QUANTISED] != 0.0
+    for i in range(6):
+        v = load[i] + reaction[i] + K[BIAS0 + i] + K[DRIFT + i] * t + noise[i]
+        if quantised:
+            v = np.rint(v * K[INV_QUANTUM + i]) * K[QUANTUM + i]  # rint: halves to even
+        out[i] = min(max(v, -K[RANGE + i]), K[RANGE + i])
+    return True
 
 
 class FTSensorModel:
@@ -30,28 +81,45 @@ class FTSensorModel:
         drift_dir[3:] *= cfg.drift_torque_Nm_per_s / np.linalg.norm(drift_dir[3:])
         self.drift = drift_dir
         self.sigma = np.array([cfg.noise_force_N] * 3 + [cfg.noise_torque_Nm] * 3)
-        self.quantum = np.array([cfg.quantum_force_N] * 3 + [cfg.quantum_torque_Nm] * 3)
-        self.range = np.array([cfg.range_force_N] * 3 + [cfg.range_torque_Nm] * 3)
-        self._neg_range = -self.range
-        self._quantised = bool((self.quantum > 0).all())
-        self._inv_quantum = 1.0 / np.where(self.quantum > 0, self.quantum, 1.0)
-        self.period = 1.0 / cfg.rate_hz
-        self._next_sample_t = 0.0
-        self._noise = np.empty((0, 6))
-        self._i = 0
+        quantum = np.array([cfg.quantum_force_N] * 3 + [cfg.quantum_torque_Nm] * 3)
+        quantised = bool((quantum > 0).all())
+        K = np.zeros(N_CONSTS)
+        K[PERIOD] = 1.0 / cfg.rate_hz
+        K[WEIGHT : WEIGHT + 3] = payload._weight_base
+        K[COM : COM + 3] = payload.com_m
+        K[BIAS0 : BIAS0 + 6] = b
+        K[DRIFT : DRIFT + 6] = drift_dir
+        K[QUANTUM : QUANTUM + 6] = quantum
+        K[INV_QUANTUM : INV_QUANTUM + 6] = 1.0 / np.where(quantum > 0, quantum, 1.0)
+        K[RANGE : RANGE + 6] = [cfg.range_force_N] * 3 + [cfg.range_torque_Nm] * 3
+        K[QUANTISED] = float(quantised)
+        self.consts = K
+        self.clock = np.zeros(N_STATE)
+        self.noise = np.empty((0, 6))
+        self.noise_i = 0
         self.reading = np.zeros(6)
         self.fresh = False
+
+    @property
+    def period(self) -> float:
+        return float(self.consts[PERIOD])
 
     def bias(self, t: float) -> np.ndarray:
         return self.bias0 + self.drift * t
 
-    def _next_noise(self) -> np.ndarray:
-        if self._i >= len(self._noise):
-            self._noise = self.rng.standard_normal((_BLOCK, 6)) * self.sigma
-            self._i = 0
-        n = self._noise[self._i]
-        self._i += 1
-        return n
+    def noise_row(self) -> int:
+        """Index of the next unused row of `self.noise` (a new block is drawn when used up)."""
+        if self.noise_i >= len(self.noise):
+            self.noise = self.rng.standard_normal((_BLOCK, 6)) * self.sigma
+            self.noise_i = 0
+        return self.noise_i
+
+    def took(self, fresh: bool, reading: np.ndarray) -> None:
+        """Book a call of `sense`: a fresh sample used one noise row and is the new reading."""
+        self.fresh = fresh
+        if fresh:
+            self.noise_i += 1
+            self.reading = reading
 
     def sample(self, t: float, rot_base_sensor: np.ndarray, reaction_sensor: np.ndarray) -> None:
         """Update the held reading if a sample is due at robot time t.
@@ -59,22 +127,15 @@ class FTSensorModel:
         reaction_sensor: wrench the environment exerts on the tool, in the sensor frame about its
         origin [N, N*m].
         """
-        if t + 1e-12 < self._next_sample_t:
-            self.fresh = False
-            return
-        self._next_sample_t += self.period
-        if self._next_sample_t < t:  # the loop is slower than the sensor: resynchronise
-            self._next_sample_t = t + self.period
-        raw = gravity_load(rot_base_sensor, self.payload)  # a new array: updated in place
-        raw += reaction_sensor
-        raw += self.bias0
-        raw += self.drift * t
-        raw += self._next_noise()
-        if self._quantised:
-            raw *= self._inv_quantum
-            np.rint(raw, out=raw)  # = np.round: halves to even
-            raw *= self.quantum
-        np.maximum(raw, self._neg_range, out=raw)
-        np.minimum(raw, self.range, out=raw)
-        self.reading = raw
-        self.fresh = True
+        out = np.empty(6)  # a new array per sample: a Measurement may hold the previous one
+        i = self.noise_row()
+        fresh = sense(
+            self.consts,
+            self.clock,
+            float(t),
+            np.ascontiguousarray(rot_base_sensor, dtype=float),
+            np.asarray(reaction_sensor, dtype=float),
+            self.noise[i],
+            out,
+        )
+        self.took(fresh, out)
