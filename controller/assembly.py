@@ -120,10 +120,10 @@ class AssemblyStateMachine:
         self.out = PhaseOutput(pin.SE3.Identity())
         self.metrics: dict[str, float] = {}
         self.turned = 0.0
-        self.oMtask: pin.SE3 | None = None
+        self.oMtask = None
         self.located_hole_task: tuple[float, float] | None = None
         self.omega_z = 0.0
-        self._rot_prev: np.ndarray | None = None
+        self._tool_prev: pin.SE3 | None = None  # last cycle's oMtool while turning
         self._since: dict[str, float] = {}  # when each named hold condition became true
         self._s_seat: float | None = None  # axial position where screw_in began [m]
 
@@ -172,29 +172,45 @@ class AssemblyStateMachine:
             self.result, self.reason = Result.STOPPED, "stopped by the operator"
             self._enter(Phase.DONE, t, oMcmd)
 
+    @property
+    def oMtask(self) -> pin.SE3 | None:
+        """The task frame (None before contact). Replace it, do not modify it in place: its
+        origin and axes are kept as plain floats for the per-cycle arithmetic."""
+        return self._oMtask
+
+    @oMtask.setter
+    def oMtask(self, oMtask: pin.SE3 | None) -> None:
+        self._oMtask = oMtask
+        if oMtask is not None:
+            self._task_origin = oMtask.translation.tolist()
+            self._task_axes = oMtask.rotation.T.tolist()  # rows: task x, y, z in base axes
+
     def axial(self, oMtool: pin.SE3) -> float:
         """Tip travel along the task z (into the hole) since contact [m]."""
-        if self.oMtask is None:
+        if self._oMtask is None:
             return 0.0
-        d = oMtool.translation - self.oMtask.translation
-        return float(self.oMtask.rotation[:, 2] @ d)
+        return self._along(2, oMtool)
 
     def task_xy(self, oMtool: pin.SE3) -> tuple[float, float]:
-        if self.oMtask is None:
+        if self._oMtask is None:
             return 0.0, 0.0
-        d = self.oMtask.rotation.T @ (oMtool.translation - self.oMtask.translation)
-        return float(d[0]), float(d[1])
+        return self._along(0, oMtool), self._along(1, oMtool)
+
+    def _along(self, axis: int, oMtool: pin.SE3) -> float:
+        """Tip position relative to the task origin, along task axis `axis` [m]."""
+        (px, py, pz), (ox, oy, oz) = oMtool.translation.tolist(), self._task_origin
+        ax, ay, az = self._task_axes[axis]
+        return ax * (px - ox) + ay * (py - oy) + az * (pz - oz)
 
     def update(
         self, t: float, oMtool: pin.SE3, oMcmd: pin.SE3, wrench: np.ndarray, q: np.ndarray
     ) -> PhaseOutput:
         """One cycle. wrench: compensated, filtered, tool frame, applied convention."""
         if self.phase in _TURNING:
-            rot = oMtool.rotation
-            if self._rot_prev is None:
-                self._rot_prev = rot
-            self.omega_z = float(pin.log3(self._rot_prev.T @ rot)[2]) / self.cfg.dt
-            self._rot_prev = rot
+            prev = oMtool if self._tool_prev is None else self._tool_prev
+            # rotation since the last cycle, in tool axes: prev.rotation^T @ oMtool.rotation
+            self.omega_z = pin.log3(prev.actInv(oMtool).rotation).tolist()[2] / self.cfg.dt
+            self._tool_prev = oMtool
             self.turned += self.omega_z * self.cfg.dt
             if self.turned > self._max_turned:
                 self._max_turned = self.turned
@@ -205,8 +221,8 @@ class AssemblyStateMachine:
                 t, Result.TIMEOUT, f"{self.phase.value} took longer than {self._timeout:g} s", oMcmd
             )
             return self.out
-        handler = self._handler
-        handler(t, elapsed, oMtool, oMcmd, wrench, q)
+        # the handlers index single components: plain floats are cheaper than numpy scalars
+        self._handler(t, elapsed, oMtool, oMcmd, wrench.tolist(), q)
         return self.out
 
     # ---- transitions -----------------------------------------------------------------------
@@ -222,7 +238,7 @@ class AssemblyStateMachine:
         self.t_phase = t
         self._handler = getattr(self, "_" + phase.value)
         self._timeout = getattr(self.cfg.timeouts, phase.value + "_s", None)
-        self._rot_prev = None
+        self._tool_prev = None
         self.out = PhaseOutput(oMcmd.copy())
         self._since.clear()
         getattr(self, "_enter_" + phase.value, lambda t, oMcmd: None)(t, oMcmd)
@@ -264,7 +280,7 @@ class AssemblyStateMachine:
             self._start.rotation @ pin.exp3(self._dlog * u),
             self._start.translation + u * (self._goal.translation - self._start.translation),
         )
-        if float(np.linalg.norm(wrench[:3])) > 2 * self.cfg.gains.desired_wrench[2] + 5.0:
+        if math.hypot(wrench[0], wrench[1], wrench[2]) > 2 * self.cfg.gains.desired_wrench[2] + 5.0:
             self.abort(t, Result.FORCE_LIMIT, "unexpected contact during the approach", oMcmd)
         elif elapsed > self._duration + 0.2:
             self._enter(Phase.CONTACT, t, self._goal)
@@ -273,7 +289,7 @@ class AssemblyStateMachine:
     def _enter_contact(self, t, oMcmd):
         self.out.modes = _SEEK
         self.out.wrench_desired = self._wrench(fz=self.cfg.gains.desired_wrench[2])
-        self._contact_start = oMcmd.translation.copy()
+        self._contact_start = oMcmd.translation.tolist()
 
     def _contact(self, t, elapsed, oMtool, oMcmd, wrench, q):
         c = self.cfg.contact
@@ -281,7 +297,7 @@ class AssemblyStateMachine:
         if self._held(wrench[2] >= c.detect_fraction * fz_goal, t, c.hold_s):
             self.oMtask = pin.SE3(self.out.oMref.rotation, oMtool.translation.copy())
             self._enter(Phase.SEARCH, t, oMcmd)
-        elif np.linalg.norm(oMcmd.translation - self._contact_start) > c.max_travel_m:
+        elif math.dist(oMcmd.translation.tolist(), self._contact_start) > c.max_travel_m:
             self.abort(t, Result.TIMEOUT, f"no contact within {c.max_travel_m * 1e3:g} mm", oMcmd)
 
     # ---- search: spiral in the task plane, keep fz; a held drop in z is the hole -----------
@@ -328,11 +344,10 @@ class AssemblyStateMachine:
         if math.hypot(wrench[0], wrench[1]) > s.lateral_force_cap_N:
             self.abort(t, Result.FORCE_LIMIT, "lateral force cap exceeded during the search", oMcmd)
             return
-        ref = self.out.oMref
-        ref.translation = (
-            self.oMtask.translation
-            + self.oMtask.rotation[:, 0] * x
-            + self.oMtask.rotation[:, 1] * y
+        # the spiral point in the task plane: origin + x * task x + y * task y, base axes
+        ex, ey = self._task_axes[0], self._task_axes[1]
+        self.out.oMref.translation = np.array(
+            [o + ax * x + ay * y for o, ax, ay in zip(self._task_origin, ex, ey, strict=True)]
         )
 
     # ---- hole found: X/Y free so the chamfer centres the bolt; wait until it is seated -----
