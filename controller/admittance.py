@@ -233,12 +233,20 @@ class AdmittanceRule:
 
     def _apply(self, M: np.ndarray, B: np.ndarray, K: np.ndarray) -> None:
         self._M, self._B, self._K = M, B, K
-        # v' = c_v v + c_e e - c_x x  ==  v + dt/M (e - B v - K x); plain floats for step()
+        # v' = c_v v + c_e e - c_x x  ==  v + dt/M (e - B v - K x); plain floats for step():
+        # per axis (c_v, c_e, c_x, max |v|, max |x|, K == 0: fold, no rest position)
         c_e = self.dt / M
-        self._c_e = c_e.tolist()
-        self._c_v = (1.0 - B * c_e).tolist()
-        self._c_x = (K * c_e).tolist()
-        self._free = (K == 0.0).tolist()  # fold these axes: no rest position
+        self._axes = tuple(
+            zip(
+                (1.0 - B * c_e).tolist(),
+                c_e.tolist(),
+                (K * c_e).tolist(),
+                self._vmax_l,
+                self._xmax_l,
+                (K == 0.0).tolist(),
+                strict=True,
+            )
+        )
 
     def _advance_ramp(self) -> None:
         start, delta, g1, t, T = self._ramp  # type: ignore[misc]
@@ -298,26 +306,28 @@ class AdmittanceRule:
             return False
         if self._ramp is not None:
             self._advance_ramp()
-        x, v = self._x, self._v
+        x, v, dt, turned = self._x, self._v, self.dt, self._turned
         nx, nv, fold = [0.0] * 6, [0.0] * 6, None
-        c_v, c_e, c_x, vmax, xmax = self._c_v, self._c_e, self._c_x, self._vmax_l, self._xmax_l
-        for i in range(6):
+        for i, (c_v, c_e, c_x, vmax, xmax, free) in enumerate(self._axes):
             if not sel[i]:
                 continue  # x = v = 0
-            vi = c_v[i] * v[i] + c_e[i] * e[i] - c_x[i] * x[i]
-            vi = min(max(vi, -vmax[i]), vmax[i])
-            xi = x[i] + vi * self.dt
-            if self._free[i]:  # no rest position: fold into the offset, no deflection bound
+            vi = c_v * v[i] + c_e * e[i] - c_x * x[i]
+            if vi > vmax:
+                vi = vmax
+            elif vi < -vmax:
+                vi = -vmax
+            xi = x[i] + vi * dt
+            if free:  # no rest position: fold into the offset, no deflection bound
                 if fold is None:
                     fold = [0.0] * 6
                 fold[i] = xi
-                self._turned[i] += xi
+                turned[i] += xi
             else:
                 # anti-windup: a clamped component keeps no velocity pushing further out
-                if xi > xmax[i]:
-                    xi, vi = xmax[i], min(vi, 0.0)
-                elif xi < -xmax[i]:
-                    xi, vi = -xmax[i], max(vi, 0.0)
+                if xi > xmax:
+                    xi, vi = xmax, min(vi, 0.0)
+                elif xi < -xmax:
+                    xi, vi = -xmax, max(vi, 0.0)
                 nx[i] = xi
             nv[i] = vi
         if fold is not None:
@@ -327,7 +337,10 @@ class AdmittanceRule:
 
     def command(self, oMref: pin.SE3) -> pin.SE3:
         """oMcmd = oMref * offset * Exp(x): the commanded pose of the control frame."""
-        return oMref * self._offset * pin.exp6(np.array(self._x))
+        oMcmd = oMref * self._offset
+        if any(self._x):  # x = 0 (every axis force-controlled or off): Exp(x) is the identity
+            oMcmd = oMcmd * pin.exp6(np.array(self._x))
+        return oMcmd
 
 
 def _positive6(name: str, value: Vector6) -> np.ndarray:

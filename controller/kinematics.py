@@ -7,6 +7,7 @@ frame `o`, Jacobians map joint velocities [rad/s] to twists `[v; w]` in [m/s; ra
 
 from __future__ import annotations
 
+import operator
 import tomllib
 from pathlib import Path
 
@@ -307,13 +308,12 @@ class Kinematics:
         if J_local.shape[0] == n:  # square: try the exact Newton step first
             lu, _, dq, info = lapack.dgesv(J_local, err)
             # an LU pivot of J goes to zero at a singularity: then use damped least squares
-            if info == 0 and min(map(abs, lu.ravel()[:: n + 1].tolist())) > SIGMA_SINGULAR:
+            if info == 0 and min(map(abs, lu.diagonal().tolist())) > SIGMA_SINGULAR:
                 largest = max(map(abs, dq.tolist()))
                 if largest > max_step:
                     dq *= max_step / largest
                 q_next = q + dq
-                limits = zip(q_next.tolist(), self._lo, self._hi, strict=True)
-                if all(lo <= v <= hi for v, lo, hi in limits):
+                if _within(q_next.tolist(), self._lo, self._hi):
                     return q_next
         return self._limited_step(q, J_local, err, damping, max_step)[0]
 
@@ -396,6 +396,11 @@ def _dls(A: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
     if info != 0:  # only with NaN in A: no step rather than garbage
         return np.zeros(A.shape[1])
     return A.T @ x
+
+
+def _within(values: list[float], lower: list[float], upper: list[float]) -> bool:
+    """lower <= values <= upper for every joint (plain floats: cheaper than numpy here)."""
+    return all(map(operator.le, lower, values)) and all(map(operator.le, values, upper))
 
 
 def _limit_step(dq: np.ndarray, max_step: float) -> np.ndarray:
