@@ -23,6 +23,9 @@ from .gravity import PayloadParams
 from .kinematics import Kinematics
 from .safety import SafetyMonitor
 
+# the wrist turns the bolt in these phases: its own limit is the state machine's to judge
+_WRIST_TURNS = (Phase.SCREW_IN, Phase.SCREW_OUT)
+
 
 class Mode(enum.StrEnum):
     HOLD = "hold"
@@ -165,19 +168,23 @@ class ControlCycle:
 
     def _compensate_to_tool(self, raw: np.ndarray, rot_base_sensor: np.ndarray) -> np.ndarray:
         """sMt.actInv(compensate(raw, rot_base_sensor, payload)) with the constant parts folded
-        into three products (the same linear map, fewer calls on the hot path)."""
+        into one (6, 10) product (the same linear map, fewer calls on the hot path)."""
         if self.payload is not self._folded_payload:  # frozen: a new payload is a new object
             self._fold_payload()
-        weight, load, bias, T = self._folded
-        w = load @ (weight @ rot_base_sensor)
-        w += bias
-        w -= T @ raw
-        return w
+        u = self._fold_input  # [weight in sensor axes (3); raw (6); 1]
+        u[:3] = self._weight_base @ rot_base_sensor  # = R^T (m g d)
+        u[3:9] = raw
+        return self._fold_matrix @ u
 
     def _fold_payload(self) -> None:
+        """compensate() is linear in [R^T m g d; raw; 1]: tool wrench = A @ that, with
+        A = [T load, -T, T bias] and T the sensor-to-tool wrench transform."""
         p = self.payload
         T = self.sMt.inverse().toDualActionMatrix()  # sensor-frame wrench -> tool frame
-        self._folded = (p._weight_base, T @ p._load_matrix, T @ p._bias, T)
+        self._weight_base = p._weight_base
+        self._fold_matrix = np.hstack((T @ p._load_matrix, -T, (T @ p._bias)[:, None]))
+        self._fold_input = np.zeros(10)
+        self._fold_input[9] = 1.0
         self._folded_payload = p
 
     def _begin(self, mode: Mode, m: Measurement, oMtool: pin.SE3) -> None:
@@ -231,15 +238,12 @@ class ControlCycle:
         self.rule.step(err, self._selected)
         self.oMcmd = self.rule.command(out.oMref)
         ik = self.cfg.ik
-        q_cmd = self.kin.ik_step_from(
-            m.q, oMtool, self._J, self.oMcmd, damping=ik.damping, max_step=ik.max_step_rad
-        )
+        q_cmd = self.kin.ik_step_from(m.q, oMtool, self._J, self.oMcmd, ik.damping, ik.max_step_rad)
+        safety = self.safety
         violation = (
-            self.safety.check_wrench(self.wrench_raw_tool)
-            or self.safety.check_joints(
-                q_cmd, skip_last=sm.phase in (Phase.SCREW_IN, Phase.SCREW_OUT)
-            )
-            or self.safety.check_tracking(m.q, self.q_cmd)
+            safety.check_wrench(self.wrench_raw_tool)
+            or safety.check_joints(q_cmd, skip_last=self._phase in _WRIST_TURNS)
+            or safety.check_tracking(m.q, self.q_cmd)
         )
         if violation is not None and sm.phase not in (Phase.DONE, Phase.IDLE):
             result, reason = violation
@@ -259,7 +263,7 @@ class ControlCycle:
     ) -> None:
         """Gains of a phase: base gains, zero stiffness on FORCE axes, scaled M and B."""
         self._modes, self._scale = modes, scale
-        self._selected = np.array([mo != POSITION for mo in modes], dtype=float)
+        self._selected = tuple(mo != POSITION for mo in modes)
         g = self.base_gains
         k = np.array(g.stiffness, dtype=float)
         k[[i for i, mo in enumerate(modes) if mo == FORCE]] = 0.0

@@ -56,21 +56,22 @@ class SafetyMonitor:
     def check_joints(self, q: np.ndarray, skip_last: bool = False) -> tuple[Result, str] | None:
         # plain floats: six comparisons are cheaper than numpy's reductions on this path
         values = q.tolist()
-        n = len(values) - 1 if skip_last else len(values)
-        for i in range(n):
-            if not self._lo[i] <= values[i] <= self._hi[i]:
+        if skip_last:
+            values.pop()  # and zip stops one joint short of the limits
+        for i, (v, lo, hi) in enumerate(zip(values, self._lo, self._hi, strict=False)):
+            if not lo <= v <= hi:
                 return Result.JOINT_LIMIT, (
-                    f"joint {self.joint_names[i]} at {values[i]:+.3f} rad is within "
+                    f"joint {self.joint_names[i]} at {v:+.3f} rad is within "
                     f"{self.cfg.joint_limit_margin_rad:g} rad of its limit"
                 )
         return None
 
     def check_tracking(self, q: np.ndarray, q_cmd_prev: np.ndarray) -> tuple[Result, str] | None:
         limit = self.cfg.max_tracking_error_rad
-        for i, (a, b) in enumerate(zip(q.tolist(), q_cmd_prev.tolist(), strict=True)):
-            if abs(a - b) > limit:
+        for i, error in enumerate((q - q_cmd_prev).tolist()):
+            if abs(error) > limit:
                 return Result.TRACKING_ERROR, (
-                    f"joint {self.joint_names[i]} is {abs(a - b):.3f} rad from its command "
+                    f"joint {self.joint_names[i]} is {abs(error):.3f} rad from its command "
                     f"(limit {limit:g} rad): drive not following"
                 )
         return None
