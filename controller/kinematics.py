@@ -59,9 +59,6 @@ class Kinematics:
             f.name: i for i, f in enumerate(model.frames) if f.type == pin.FrameType.BODY
         }
         self.frames: list[str] = list(self._frame_ids)
-        self._frame_on_joint = {
-            i: (f.parentJoint, pin.SE3(f.placement)) for i, f in enumerate(model.frames)
-        }
         self.base_frame, self.flange_frame = base_frame, flange_frame
         self.sensor_frame, self.tool_frame = sensor_frame, tool_frame
         for name in (base_frame, flange_frame, sensor_frame, tool_frame):
@@ -149,10 +146,12 @@ class Kinematics:
         if cache is not None and cache[0] == key:
             return cache[1]
         J = self._forward(q, self._tool_id)
-        oMj = self.data.oMi[self._tool_joint]
+        # data.oMi[joint] * placement, computed and returned (a copy) by one Pinocchio call
+        oMtool = pin.updateFramePlacement(self.model, self.data, self._tool_id)
+        oMsensor = pin.updateFramePlacement(self.model, self.data, self._sensor_id)
         if not self._base_is_universe:
-            oMj = self._baseMo * oMj
-        state = (oMj * self._jMtool, oMj * self._jMsensor, J)
+            oMtool, oMsensor = self._baseMo * oMtool, self._baseMo * oMsensor
+        state = (oMtool, oMsensor, J)
         self._tool_state_cache = (key, state)
         return state
 
@@ -248,13 +247,13 @@ class Kinematics:
         frames = self.model.frames
         self._tool_id = self.frame_id(self.tool_frame)
         tool = frames[self._tool_id]
-        sensor = frames[self.frame_id(self.sensor_frame)]
+        self._sensor_id = self.frame_id(self.sensor_frame)
+        sensor = frames[self._sensor_id]
         if tool.parentJoint != sensor.parentJoint:
             raise ConfigError(
                 f"tool frame {self.tool_frame!r} and sensor frame {self.sensor_frame!r} "
                 "must be on the same moving body"
             )
-        self._tool_joint = tool.parentJoint
         self._jMtool = pin.SE3(tool.placement)
         self._jMsensor = pin.SE3(sensor.placement)
 
@@ -269,8 +268,7 @@ class Kinematics:
 
     def _oMf(self, fid: int) -> pin.SE3:
         """Pose of frame fid in the base frame from data.oMi (forward kinematics already run)."""
-        joint, jMf = self._frame_on_joint[fid]
-        oMf = self.data.oMi[joint] * jMf
+        oMf = pin.updateFramePlacement(self.model, self.data, fid)  # data.oMi[parent] * placement
         return oMf if self._base_is_universe else self._baseMo * oMf
 
     def _error(self, q: np.ndarray, oMtarget: pin.SE3, fid: int) -> np.ndarray:
