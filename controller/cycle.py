@@ -171,10 +171,11 @@ class ControlCycle:
         into one (6, 10) product (the same linear map, fewer calls on the hot path)."""
         if self.payload is not self._folded_payload:  # frozen: a new payload is a new object
             self._fold_payload()
+        # ndarray.dot, not @: on arrays this small it costs about half as much per call
         u = self._fold_input  # [weight in sensor axes (3); raw (6); 1]
-        u[:3] = self._weight_base @ rot_base_sensor  # = R^T (m g d)
+        u[:3] = self._weight_base.dot(rot_base_sensor)  # = R^T (m g d)
         u[3:9] = raw
-        return self._fold_matrix @ u
+        return self._fold_matrix.dot(u)
 
     def _fold_payload(self) -> None:
         """compensate() is linear in [R^T m g d; raw; 1]: tool wrench = A @ that, with
