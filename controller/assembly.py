@@ -344,11 +344,8 @@ class AssemblyStateMachine:
         if math.hypot(wrench[0], wrench[1]) > s.lateral_force_cap_N:
             self.abort(t, Result.FORCE_LIMIT, "lateral force cap exceeded during the search", oMcmd)
             return
-        # the spiral point in the task plane: origin + x * task x + y * task y, base axes
-        ex, ey = self._task_axes[0], self._task_axes[1]
-        self.out.oMref.translation = np.array(
-            [o + ax * x + ay * y for o, ax, ay in zip(self._task_origin, ex, ey, strict=True)]
-        )
+        # the spiral point (x, y, 0) of the task plane, in base coordinates
+        self.out.oMref.translation = self._oMtask.act(np.array([x, y, 0.0]))
 
     # ---- hole found: X/Y free so the chamfer centres the bolt; wait until it is seated -----
     def _enter_hole_found(self, t, oMcmd):
