@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import csv
 import enum
-import json
 import math
 import os
 import queue
@@ -36,7 +35,6 @@ from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
-import pinocchio as pin
 from pydantic import ValidationError
 
 from controller.assembly import Result
@@ -45,10 +43,13 @@ from controller.cycle import Mode
 from controller.errors import ConfigError, PipeboltError, UnstableGainsError
 
 from .demo import summarize
+from .gains_file import GainsFile
+from .pacing import LoopStats, raise_priority, sleep_until
 from .rig import Rig, build_rig
 from .rig import step as rig_step
 from .runstore import RunStore
 from .settings import AppConfig, with_updates
+from .snapshot import telemetry_snapshot
 
 GAINS_FILE = "gains.json"
 RUNS_DB = "runs.sqlite"
@@ -83,41 +84,6 @@ class Rejected(PipeboltError, ValueError):  # noqa: N818
         self.field = field
 
 
-class LoopStats:
-    """Pacing figures of the loop thread. Durations in a ring of the last `window` cycles."""
-
-    def __init__(self, period_s: float | None, window: int = 4096):
-        self.period_s = period_s
-        self.cycles = 0
-        self.overruns = 0
-        self.durations = np.zeros(window)
-        self.rate_hz = 0.0
-        self._rate_t0 = time.perf_counter()
-        self._rate_n = 0
-
-    def add(self, duration_s: float, late: bool, now: float) -> None:
-        self.durations[self.cycles % len(self.durations)] = duration_s
-        self.cycles += 1
-        self.overruns += late
-        self._rate_n += 1
-        if now - self._rate_t0 >= 0.5:
-            self.rate_hz = self._rate_n / (now - self._rate_t0)
-            self._rate_t0, self._rate_n = now, 0
-
-    def as_dict(self) -> dict[str, Any]:
-        n = min(self.cycles, len(self.durations))
-        d = self.durations[:n] if n else np.zeros(1)
-        return {
-            "rate_hz": round(self.rate_hz, 1),
-            "period_s": self.period_s,
-            "cycles": self.cycles,
-            "overruns": self.overruns,
-            "overrun_fraction": self.overruns / self.cycles if self.cycles else 0.0,
-            "max_cycle_us": round(float(d.max()) * 1e6, 1),
-            "p99_cycle_us": round(float(np.percentile(d, 99)) * 1e6, 1),
-        }
-
-
 class _Run:
     def __init__(self, run_id: int, rig: Rig, seed: int):
         self.id, self.rig, self.seed = run_id, rig, seed
@@ -150,13 +116,13 @@ class Session:
     ):
         self.data_dir = Path(data_dir)
         self.data_dir.mkdir(parents=True, exist_ok=True)
-        self.gains_path = self.data_dir / GAINS_FILE
+        self.gains_file = GainsFile(self.data_dir / GAINS_FILE)
         self.app = app
         self.speed = speed
         self.calibrate_first = calibrate_first
         self.want_priority = priority
         self.rig = build_rig(app, record=False)
-        gains = self._load_gains()
+        gains = self.gains_file.load(self.rig.cycle.check_gains)
         if gains is not None:
             self.rig.cycle.set_gains(gains, ramp_s=0.0)
             self._set_app_gains(gains)
@@ -286,12 +252,11 @@ class Session:
         on error nothing changes."""
         with self._start_lock:  # a run being prepared takes the gains it started with
             gains = self.check_gains(changes)
-            previous = self.gains_path.read_bytes() if self.gains_path.exists() else None
-            self._persist_gains(gains)
+            previous = self.gains_file.save(gains)
             try:
                 self._call(lambda: self._apply_gains(gains, ramp_s))
             except Exception:
-                self._restore_gains_file(previous)
+                self.gains_file.restore(previous)
                 raise
         return gains.model_dump()
 
@@ -357,7 +322,7 @@ class Session:
 
     # ---- the loop thread -------------------------------------------------------------------
     def _loop(self) -> None:
-        self._raise_priority()
+        self.priority = raise_priority(self.want_priority)
         period = self.stats.period_s
         release = time.perf_counter()
         while not self._quit:
@@ -374,7 +339,7 @@ class Session:
             deadline = release + period
             self.stats.add(end - t0, end > deadline, end)
             release = deadline if end < deadline + period else end  # re-anchor when far behind
-            _sleep_until(release)
+            sleep_until(release)
 
     def _cycle(self) -> None:
         token = self._stop_token
@@ -586,21 +551,19 @@ class Session:
 
     def _publish_snapshot(self) -> None:
         self._snap_seq += 1
-        self._snapshot = telemetry_snapshot(self, self._snap_seq)
+        self._snapshot = telemetry_snapshot(
+            self.rig.cycle,
+            seq=self._snap_seq,
+            state=self._state.value,
+            run_id=self._run.id if self._run else self._last_run_id,
+            q=self._q,
+            stats=self.stats,
+        )
 
     def _emit(self, kind: str, **fields: Any) -> None:
         with self._events_lock:
             self._event_seq += 1
             self._events.append({"type": "event", "kind": kind, "seq": self._event_seq, **fields})
-
-    def _raise_priority(self) -> None:
-        if not self.want_priority or not hasattr(os, "sched_setscheduler"):
-            return
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
-            self.priority = "SCHED_FIFO 50"
-        except (OSError, PermissionError):
-            self.priority = "normal (SCHED_FIFO not permitted)"
 
     # ---- the writer thread -----------------------------------------------------------------
     def _write_loop(self) -> None:
@@ -692,81 +655,6 @@ class Session:
         ctl = self.app.controller.model_copy(update={"gains": gains})
         self.app = self.app.model_copy(update={"controller": ctl})
 
-    def _load_gains(self) -> GainsConfig | None:
-        if not self.gains_path.exists():
-            return None
-        try:
-            gains = GainsConfig.model_validate_json(self.gains_path.read_text())
-            self.rig.cycle.check_gains(gains)
-        except (ValidationError, PipeboltError, ValueError) as exc:
-            raise ConfigError(f"{self.gains_path}: saved gains are invalid: {exc}") from None
-        return gains
-
-    def _persist_gains(self, gains: GainsConfig) -> None:
-        tmp = self.gains_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(gains.model_dump(), indent=2) + "\n")
-        os.replace(tmp, self.gains_path)
-
-    def _restore_gains_file(self, previous: bytes | None) -> None:
-        if previous is None:
-            self.gains_path.unlink(missing_ok=True)
-        else:
-            self.gains_path.write_bytes(previous)
-
-
-def telemetry_snapshot(session: Session, seq: int) -> dict:
-    """One telemetry message (docs/link-protocol.md). Runs on the loop thread."""
-    cyc = session.rig.cycle
-    sm = cyc.sm
-    oMtool = cyc.oMtool
-    task = sm.oMtask
-    sx, sy = sm.task_xy(oMtool)
-    located = sm.located_hole_task
-    return {
-        "type": "telemetry",
-        "seq": seq,
-        "t": cyc.t,
-        "mono": time.monotonic(),  # CLOCK_MONOTONIC when sampled: latency measurements
-        "state": session._state.value,
-        "phase": "calibrate" if cyc.mode == Mode.CALIBRATE else sm.phase.value,
-        "result": sm.result.value or None,
-        "run_id": session._run.id if session._run else session._last_run_id,
-        "q": session._q.tolist(),
-        "tool_position": oMtool.translation.tolist(),
-        "tool_wxyz": _wxyz(oMtool.rotation),
-        "wrench": cyc.wrench_tool.tolist(),
-        "wrench_desired": cyc.wrench_desired.tolist(),
-        "spiral": {
-            "x": sx,
-            "y": sy,
-            "radius": sm.metrics.get("spiral_radius_m", 0.0) if sm.metrics else 0.0,
-            "planned_pitch": sm.spiral.pitch,
-        },
-        "task_origin": None if task is None else task.translation.tolist(),
-        "task_wxyz": None if task is None else _wxyz(task.rotation),
-        "located_hole": None if located is None else [float(located[0]), float(located[1])],
-        "turns": sm.turned / (2 * math.pi),
-        "axial": sm.axial(oMtool),
-        "loop": {
-            "rate_hz": round(session.stats.rate_hz, 1),
-            "overrun_fraction": session.stats.overruns / max(1, session.stats.cycles),
-        },
-    }
-
-
-def _wxyz(rot: np.ndarray) -> list[float]:
-    x, y, z, w = pin.Quaternion(rot).coeffs().tolist()  # Pinocchio order is x, y, z, w
-    return [w, x, y, z]
-
-
-def _sleep_until(t: float, spin_s: float = 3e-4) -> None:
-    """Sleep until spin_s before t, then spin on perf_counter."""
-    remaining = t - time.perf_counter() - spin_s
-    if remaining > 0:
-        time.sleep(remaining)
-    while time.perf_counter() < t:
-        pass
-
 
 def _frozen(truth: dict) -> Callable[[], dict]:
     return lambda: truth
@@ -794,4 +682,4 @@ def _json_safe(x: Any) -> Any:
     return x
 
 
-__all__ = ["Conflict", "LoopStats", "Rejected", "Session", "State", "telemetry_snapshot"]
+__all__ = ["Conflict", "Rejected", "Session", "State"]

@@ -99,7 +99,7 @@ def test_bad_gains_change_nothing(fast):
             fast.set_gains(changes)
         assert exc.value.field.startswith(field), (changes, exc.value.field)
     assert fast.get_gains() == before
-    assert not fast.gains_path.exists()
+    assert not fast.gains_file.path.exists()
 
 
 def test_accepted_gains_apply_and_persist(app, tmp_path):

@@ -1,0 +1,46 @@
+"""The operator's gains, persisted in the data directory (gains.json): written atomically, so a
+crash leaves the old file or the new one, never half of one."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+from pydantic import ValidationError
+
+from controller.config import GainsConfig
+from controller.errors import ConfigError, PipeboltError
+
+
+class GainsFile:
+    def __init__(self, path: Path):
+        self.path = path
+
+    def load(self, check: Callable[[GainsConfig], object]) -> GainsConfig | None:
+        """The saved gains (None if there are none), validated and passed through `check`
+        (the loop's stability check); raises ConfigError naming the file if they are bad."""
+        if not self.path.exists():
+            return None
+        try:
+            gains = GainsConfig.model_validate_json(self.path.read_text())
+            check(gains)
+        except (ValidationError, PipeboltError, ValueError) as exc:
+            raise ConfigError(f"{self.path}: saved gains are invalid: {exc}") from None
+        return gains
+
+    def save(self, gains: GainsConfig) -> bytes | None:
+        """Write gains atomically; returns the previous file's bytes (None: there was none)."""
+        previous = self.path.read_bytes() if self.path.exists() else None
+        tmp = self.path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(gains.model_dump(), indent=2) + "\n")
+        os.replace(tmp, self.path)
+        return previous
+
+    def restore(self, previous: bytes | None) -> None:
+        """Undo a save(): put back what it returned."""
+        if previous is None:
+            self.path.unlink(missing_ok=True)
+        else:
+            self.path.write_bytes(previous)

@@ -1,0 +1,65 @@
+"""Pacing of the controller's loop thread: its statistics, the absolute-deadline wait, and the
+request for a real-time scheduling class."""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+
+class LoopStats:
+    """Pacing figures of the loop thread. Durations in a ring of the last `window` cycles."""
+
+    def __init__(self, period_s: float | None, window: int = 4096):
+        self.period_s = period_s
+        self.cycles = 0
+        self.overruns = 0
+        self.durations = np.zeros(window)
+        self.rate_hz = 0.0
+        self._rate_t0 = time.perf_counter()
+        self._rate_n = 0
+
+    def add(self, duration_s: float, late: bool, now: float) -> None:
+        self.durations[self.cycles % len(self.durations)] = duration_s
+        self.cycles += 1
+        self.overruns += late
+        self._rate_n += 1
+        if now - self._rate_t0 >= 0.5:
+            self.rate_hz = self._rate_n / (now - self._rate_t0)
+            self._rate_t0, self._rate_n = now, 0
+
+    def as_dict(self) -> dict[str, Any]:
+        n = min(self.cycles, len(self.durations))
+        d = self.durations[:n] if n else np.zeros(1)
+        return {
+            "rate_hz": round(self.rate_hz, 1),
+            "period_s": self.period_s,
+            "cycles": self.cycles,
+            "overruns": self.overruns,
+            "overrun_fraction": self.overruns / self.cycles if self.cycles else 0.0,
+            "max_cycle_us": round(float(d.max()) * 1e6, 1),
+            "p99_cycle_us": round(float(np.percentile(d, 99)) * 1e6, 1),
+        }
+
+
+def sleep_until(t: float, spin_s: float = 3e-4) -> None:
+    """Sleep until spin_s before t (perf_counter time), then spin on perf_counter."""
+    remaining = t - time.perf_counter() - spin_s
+    if remaining > 0:
+        time.sleep(remaining)
+    while time.perf_counter() < t:
+        pass
+
+
+def raise_priority(want: bool = True) -> str:
+    """Ask for SCHED_FIFO 50 for the calling thread; returns what it runs at, for /status."""
+    if not want or not hasattr(os, "sched_setscheduler"):
+        return "normal"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+        return "SCHED_FIFO 50"
+    except (OSError, PermissionError):
+        return "normal (SCHED_FIFO not permitted)"
