@@ -21,6 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from backends.sim.warmup import compile_kernels
 from pipebolt.demo import run_demo
 from pipebolt.rig import build_rig
 from pipebolt.settings import load_config
@@ -97,6 +98,8 @@ def us(x, p):
 
 def main() -> None:
     quick = "--quick" in sys.argv
+    # numba compiles the simulator's kernels once per source version (cached on disk): not timed
+    print(f"simulator kernels compiled or loaded in {compile_kernels():.1f} s (not timed below)")
     app = load_config()
     rig = build_rig(app, record=False)
     base = baseline_us(rig.kin, rig.backend.read().q.copy())
