@@ -4,6 +4,7 @@ warm-up compiling exactly what the simulator calls."""
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -114,6 +115,7 @@ def test_servo_rejects_non_finite_commands_without_moving():
     assert not ok and (q_new == 5.0).all()
 
 
+@pytest.mark.skipif(numba.config.DISABLE_JIT, reason="NUMBA_DISABLE_JIT: nothing is compiled")
 def test_warmup_compiles_every_specialisation_the_simulator_uses(make_rig):
     compile_kernels()
     kernels = (
