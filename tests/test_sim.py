@@ -160,3 +160,47 @@ def test_turning_back_past_the_start_releases_the_thread():
     assert h.state.engaged
     h.step((0.0, 0.0, z_seat), (0, 0, 0), (0.0, 0.0, -1.0), 0.0, -0.5)
     assert not h.state.engaged
+
+
+def test_flat_tip_moment_is_continuous_in_the_tilt_and_bounded_by_the_rim():
+    """On the plate the tip face's centre of pressure moves from its centre (no tilt, no
+    moment) towards the rim (moment -> F_n * r_tip) as the tilt grows; no jump at zero tilt."""
+    h = _contact()
+    r_tip = HoleGeometry().bolt_tip_diameter_m / 2
+    x = 3 * h.capture_radius  # on the flat plate, away from the countersink
+
+    def moment(tilt):
+        axis = (np.sin(tilt), 0.0, -np.cos(tilt))  # tilted about y
+        w = h.step((x, 0.0, -1e-4), (0.0, 0.0, 0.0), axis, 0.0, 0.0)
+        return w[2], w[4]
+
+    fz0, my0 = moment(0.0)
+    assert fz0 > 0 and my0 == 0.0
+    small = [moment(t)[1] for t in (1e-6, -1e-6)]
+    assert abs(small[0]) < 1e-2 * fz0 * r_tip and small[0] == pytest.approx(-small[1])
+    fz, my = moment(0.02)  # well past tip_face_tilt_rad: the rim carries the load
+    assert abs(my) == pytest.approx(fz * r_tip * np.cos(0.02), rel=1e-3)
+
+
+@pytest.mark.slow
+def test_search_on_a_level_plate_does_not_chatter_in_tilt(make_rig):
+    """A hole with almost no tilt is where a rim-jumping contact moment made the wrist's rotational
+    compliance chatter (+-25 mN*m at ~20 Hz): with a quiet sensor Tx, Ty must stay smooth."""
+    from conftest import give_true_payload
+
+    from pipebolt.rig import run_until, step
+
+    rig = quiet(make_rig, uncertainty={"tilt_deg": 0.03, "hole_offset_m": [0.004, 0.0, 0.0]})
+    give_true_payload(rig)
+    c = rig.cycle
+    c.start_assembly()
+    run_until(rig, lambda: c.sm.phase.value == "search", 20.0)
+    run_until(rig, lambda: False, 0.3)  # settled on the plate
+    txy = []
+    while c.sm.phase.value == "search" and len(txy) < 2000:
+        step(rig)
+        txy.append(c.wrench_tool[3:5].copy())
+    txy = np.asarray(txy)
+    assert len(txy) > 1000
+    jitter = np.diff(txy, axis=0)  # cycle-to-cycle change: a limit cycle shows here
+    assert np.sqrt((jitter**2).mean()) < 2e-4  # N*m per ms; the rim-jumping model gave 2e-3

@@ -133,3 +133,19 @@ def test_warmup_compiles_every_specialisation_the_simulator_uses(make_rig):
     for _ in range(5):
         b.write(b.read().q + 1e-4)
     assert [list(k.signatures) for k in kernels] == before
+
+
+def test_kernel_cache_moves_when_any_simulator_source_changes(tmp_path, monkeypatch):
+    """numba keys a cached kernel on its own file only; ours live in a directory named after all
+    of the package's sources, so editing a callee (hole.py) cannot leave plant_step stale."""
+    import backends.sim as sim
+
+    for f in sim._HERE.glob("*.py"):
+        (tmp_path / f.name).write_bytes(f.read_bytes())
+    monkeypatch.setattr(sim, "_HERE", tmp_path)
+    monkeypatch.setattr(numba.config, "CACHE_DIR", "")
+    before = sim.kernel_cache_dir()
+    assert before.parent == tmp_path / "__pycache__"
+    assert sim.kernel_cache_dir() == before  # deterministic
+    (tmp_path / "hole.py").write_text((tmp_path / "hole.py").read_text() + "\n# edited\n")
+    assert sim.kernel_cache_dir() != before

@@ -1,5 +1,38 @@
-"""The simulator backend: servo joints, an F/T sensor model, a plate with a threaded hole."""
+"""The simulator backend: servo joints, an F/T sensor model, a plate with a threaded hole.
 
-from .backend import SimBackend
+Its per-step code is numba kernels with an on-disk cache (DEVELOPERS.md). numba keys each
+cached kernel on its own source file only (numba/numba#1833, documented under "Cache" in
+numba's user guide): a kernel that calls kernels or reads layout constants defined in other
+files (plant_step -> contact_step, sense) would keep stale machine code after those files
+change. So the kernels here are cached in a directory named after a hash of every source file
+of this package and numba's version: any change here starts a fresh cache.
+"""
 
-__all__ = ["SimBackend"]
+import hashlib
+from pathlib import Path
+
+import numba
+
+_HERE = Path(__file__).resolve().parent
+
+
+def kernel_cache_dir() -> Path:
+    h = hashlib.sha256(numba.__version__.encode())
+    for f in sorted(_HERE.glob("*.py")):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    base = Path(numba.config.CACHE_DIR) if numba.config.CACHE_DIR else _HERE / "__pycache__"
+    return base / f"kernels-{h.hexdigest()[:16]}"
+
+
+# the kernels' cache locations are fixed when their modules are imported (@njit(cache=True))
+_user_cache_dir = numba.config.CACHE_DIR
+numba.config.CACHE_DIR = str(kernel_cache_dir())
+try:
+    from . import hole, joints, plant, sensor  # noqa: F401
+finally:
+    numba.config.CACHE_DIR = _user_cache_dir
+
+from .backend import SimBackend  # noqa: E402
+
+__all__ = ["SimBackend", "kernel_cache_dir"]

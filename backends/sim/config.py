@@ -63,6 +63,13 @@ class ContactModel(Strict):
     plate_damping_Ns_m: NonNegative = Field(20.0)
     friction: NonNegative = Field(0.15, description="Coulomb coefficient bolt/plate")
     friction_speed_mps: Positive = Field(1e-3, description="tanh smoothing speed of friction")
+    tip_face_tilt_rad: Positive = Field(
+        2e-4,
+        description=(
+            "tilt of the flat bolt tip against the plate over which its centre of pressure moves "
+            "from the centre to the rim (face and gripper compliance; tanh-smoothed)"
+        ),
+    )
     thread_axial_stiffness_N_m: Positive = Field(2.0e4)
     thread_axial_play_m: NonNegative = Field(1e-4)
     thread_lateral_stiffness_N_m: Positive = Field(2.0e4, description="flanks centre the bolt")

@@ -12,8 +12,11 @@ Regimes:
    tip from the hole axis: h = 0 on the plate; h = e - r_c on the 45-degree countersink
    (r_c = countersink radius - tip radius, the capture radius) with a rounded bottom. Penalty
    normal force k*depth + c*rate along the floor normal (which centres the bolt on the chamfer),
-   tanh-smoothed Coulomb friction against sliding, and on the flat plate the tilted tip disc
-   touching at its lowest point (so tilt makes a moment).
+   tanh-smoothed Coulomb friction against sliding, and on the flat plate the normal force
+   acting at the tip face's centre of pressure, which moves from the face's centre to the lowest
+   point of its rim as the tilt grows (so tilt makes a moment, at most F_n * r_tip, continuous
+   in the tilt: an effective rotational stiffness F_n * r_tip / tip_face_tilt_rad, about
+   120 N*m/rad at 5 N by default).
 2. Engaged: once the tip sits at the funnel bottom, pressed, the thread takes over. A helical
    constraint z = z_e - lead/(2 pi) (theta - theta_e) acts axially with flank play; the thread
    holds the bolt laterally (beyond a radial play) and, as it goes in, in tilt. Resisting torque
@@ -68,7 +71,8 @@ CROSS_TORQUE = 23  # resisting torque growth when cross-threaded [N*m/rad]
 JAM = 24  # 1.0: the thread seizes
 JAM_AFTER = 25  # ... after this much turning [rad]
 JAM_K = 26  # stiffness of the seized thread as a stop [N*m/rad]
-N_PARAMS = 27
+FACE_TILT = 27  # tilt over which the tip's centre of pressure moves from centre to rim [rad]
+N_PARAMS = 28
 
 # ---- state vector layout ----------------------------------------------------------------------
 ENGAGED = 0  # 1.0 while the thread holds the bolt
@@ -121,6 +125,7 @@ def contact_params(geometry: HoleGeometry, contact: ContactModel, faults: Faults
     P[JAM] = float(faults.jam)
     P[JAM_AFTER] = faults.jam_after_rad
     P[JAM_K] = faults.jam_stiffness_Nm_rad
+    P[FACE_TILT] = contact.tip_face_tilt_rad
     return P
 
 
@@ -178,14 +183,17 @@ def _floor_contact(P, S, x, y, z, vx, vy, vz, ax, ay, az, theta, omega, w):
     r_tip, r_c = P[R_TIP], P[R_C]
     h, nx, ny, nz = floor(P, x, y)
     e = math.hypot(x, y)
-    # lowest point of the tilted tip disc, faded in over the last 0.3 mm before the rim
+    # centre of pressure of the flat tip on the plate: moves from the tip's centre towards the
+    # lowest point of its rim as the tilt grows (over FACE_TILT, tanh-smoothed; a jump to the
+    # rim at zero tilt makes the wrist's rotational compliance chatter), faded in over the last
+    # 0.3 mm before the countersink's rim
     cx = cy = cz = 0.0
     sin_tilt = math.hypot(ax, ay)
     if sin_tilt > 1e-9 and e > r_c - 3e-4:
         fade = min(1.0, (e - (r_c - 3e-4)) / 3e-4) if not no_hole else 1.0
         wx, wy, wz = az * ax, az * ay, -1.0 + az * az  # -e_z minus its component along axis
-        wn = math.sqrt(wx * wx + wy * wy + wz * wz)
-        k = r_tip * fade / wn
+        wn = math.sqrt(wx * wx + wy * wy + wz * wz)  # = sin_tilt
+        k = r_tip * fade * math.tanh(wn / P[FACE_TILT]) / wn
         cx, cy, cz = wx * k, wy * k, wz * k
     elif 1e-9 < e < r_c and not no_hole:
         cx, cy = r_tip * x / e, r_tip * y / e  # far edge on the cone

@@ -1,20 +1,24 @@
 """Compile the simulator's numba kernels ahead of the first run.
 
 numba compiles a kernel on its first call (about 5 s for all of them on a 2-core machine) and
-keeps the machine code in `backends/sim/__pycache__` (or numba's user cache when that is not
-writable), so later processes load it in a fraction of a second. `python3 run.py` calls this
-once after installing, so that the first demo does not pay for compiling; a test checks that
-it compiles exactly the argument types the simulator passes.
+keeps the machine code in `backends/sim/__pycache__/kernels-<hash of the sources>` (or numba's
+user cache when that is not writable), so later processes load it in a fraction of a second.
+`python3 run.py` calls this once after installing, so that the first demo does not pay for
+compiling; it also removes the caches of earlier source versions (backends/sim/__init__.py
+says why there are versions). A test checks that it compiles exactly the argument types the
+simulator passes.
 
 Run: python -m backends.sim.warmup
 """
 
 from __future__ import annotations
 
+import shutil
 import time
 
 import numpy as np
 
+from . import kernel_cache_dir
 from .config import ContactModel, Faults, HoleGeometry, SensorConfig
 from .hole import HoleContact
 from .joints import servo_step
@@ -55,8 +59,22 @@ def compile_kernels() -> float:
     return time.perf_counter() - t0
 
 
+def prune_stale_caches() -> int:
+    """Delete the kernel caches of earlier source versions; returns how many."""
+    current = kernel_cache_dir()
+    stale = [d for d in current.parent.glob("kernels-*") if d.is_dir() and d != current]
+    for d in stale:
+        shutil.rmtree(d, ignore_errors=True)
+    return len(stale)
+
+
 def main() -> None:
-    print(f"simulator kernels ready in {compile_kernels():.1f} s", flush=True)
+    pruned = prune_stale_caches()
+    print(
+        f"simulator kernels ready in {compile_kernels():.1f} s"
+        + (f" ({pruned} stale caches removed)" if pruned else ""),
+        flush=True,
+    )
 
 
 if __name__ == "__main__":
