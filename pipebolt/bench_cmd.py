@@ -10,6 +10,7 @@ from . import REPO_ROOT
 BENCHES = {
     "cycle": "bench_cycle.py",
     "targets": "bench_targets.py",
+    "stiffness": "bench_stiffness.py",
     "admittance": "bench_admittance.py",
     "calibration": "bench_calibration.py",
     "stop": "bench_stop_latency.py",
