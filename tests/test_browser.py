@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import NOMINAL_PHASES
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
@@ -36,15 +37,7 @@ CHROMIUM_ARGS = [
     "--disable-sync",
 ]
 TOKEN = "browser-test-token-0123456789"
-PAST_APPROACH = {
-    "search",
-    "hole_found",
-    "screw_in",
-    "end_of_screwing",
-    "screw_out",
-    "retract",
-    "done",
-}
+PAST_APPROACH = set(NOMINAL_PHASES[NOMINAL_PHASES.index("search") :])
 SERVE = "{python} -m pipebolt.cli serve --api-port {api_port} --viser-port {viser_port}"
 
 
