@@ -149,3 +149,20 @@ def test_kernel_cache_moves_when_any_simulator_source_changes(tmp_path, monkeypa
     assert sim.kernel_cache_dir() == before  # deterministic
     (tmp_path / "hole.py").write_text((tmp_path / "hole.py").read_text() + "\n# edited\n")
     assert sim.kernel_cache_dir() != before
+
+
+def test_kernel_cache_falls_back_to_the_user_cache_when_the_package_is_read_only(
+    tmp_path, monkeypatch
+):
+    import backends.sim as sim
+
+    pkg = tmp_path / "pkg"
+    pkg.mkdir()
+    (pkg / "__pycache__").mkdir()
+    monkeypatch.setattr(sim, "_HERE", pkg)
+    monkeypatch.setattr(numba.config, "CACHE_DIR", "")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    monkeypatch.setattr(sim.os, "access", lambda path, mode: False)
+    assert sim.kernel_cache_dir().parent == tmp_path / "xdg" / "pipebolt" / "numba"
+    monkeypatch.setattr(numba.config, "CACHE_DIR", str(tmp_path / "mine"))
+    assert sim.kernel_cache_dir().parent == tmp_path / "mine"

@@ -9,6 +9,7 @@ of this package and numba's version: any change here starts a fresh cache.
 """
 
 import hashlib
+import os
 from pathlib import Path
 
 import numba
@@ -21,8 +22,23 @@ def kernel_cache_dir() -> Path:
     for f in sorted(_HERE.glob("*.py")):
         h.update(f.name.encode())
         h.update(f.read_bytes())
-    base = Path(numba.config.CACHE_DIR) if numba.config.CACHE_DIR else _HERE / "__pycache__"
-    return base / f"kernels-{h.hexdigest()[:16]}"
+    return _cache_base() / f"kernels-{h.hexdigest()[:16]}"
+
+
+def _cache_base() -> Path:
+    """NUMBA_CACHE_DIR if set; else this package's __pycache__ if writable; else the user's
+    cache directory (a read-only install: numba's own fallback there is keyed per file)."""
+    if numba.config.CACHE_DIR:
+        return Path(numba.config.CACHE_DIR)
+    in_tree = _HERE / "__pycache__"
+    try:
+        in_tree.mkdir(exist_ok=True)
+        if os.access(in_tree, os.W_OK):
+            return in_tree
+    except OSError:
+        pass
+    xdg = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(xdg) / "pipebolt" / "numba"
 
 
 # the kernels' cache locations are fixed when their modules are imported (@njit(cache=True))
