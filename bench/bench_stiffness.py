@@ -2,10 +2,10 @@
 given the true payload) with the plate and thread stiffness swept from the simulator's default
 2e4 N/m up to 1e6 N/m (a stiff arm on a steel flange). Prints, per stiffness, the result, the
 largest contact force and the contact overshoot (largest Fz in the contact phase / 5 N), the Fz
-RMS error while searching, and the ratio of the peak force to the baseline (the default
-stiffness, same run). Several seeds; medians.
+RMS error while searching, the controller's touch-down stiffness estimate, and the ratio of the
+peak force to the baseline (the default stiffness, same run). Several seeds; medians.
 
-Run: python bench/bench_stiffness.py [--seeds 3]. Prints figures; asserts nothing.
+Run: python bench/bench_stiffness.py [--seeds 5]. Prints figures; asserts nothing.
 """
 
 from __future__ import annotations
@@ -49,11 +49,12 @@ def trial(app, k: float, seed: int) -> dict:
         "peak_N": float(np.sqrt(rig.peak_force)),
         "overshoot": float(contact.max() / fz_goal) if len(contact) else float("nan"),
         "fz_rms": quality_metrics(rig).get("search_fz_rms_error_N"),
+        "k_est": sm.metrics.get("contact_stiffness_N_m", float("nan")),
     }
 
 
 def main() -> None:
-    seeds = 3
+    seeds = 5
     if "--seeds" in sys.argv:
         seeds = int(sys.argv[sys.argv.index("--seeds") + 1])
     compile_kernels()
@@ -65,11 +66,15 @@ def main() -> None:
         base_peak = base_peak or peak
         over = np.nanmedian([r["overshoot"] for r in rows])
         rms = [r["fz_rms"] for r in rows if r["fz_rms"] is not None]
-        results = ", ".join(sorted({r["result"] for r in rows}))
+        k_est = float(np.nanmedian([r["k_est"] for r in rows]))
+        n_ok = sum(r["result"] == "ok" for r in rows)
+        others = sorted({r["result"] for r in rows} - {"ok"})
+        results = f"ok {n_ok}/{len(rows)}" + (f" ({', '.join(others)})" if others else "")
         print(
             f"k = {k:8.0f} N/m: {results:<28} peak force median {peak:5.1f} N "
             f"({peak / base_peak:4.2f} x baseline)  contact overshoot {over:4.2f} x 5 N  "
-            f"search Fz rms {np.median(rms) if rms else float('nan'):.3f} N"
+            f"search Fz rms {np.median(rms) if rms else float('nan'):.3f} N  "
+            f"estimated stiffness {k_est:8.0f} N/m"
         )
 
 

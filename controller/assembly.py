@@ -91,6 +91,11 @@ class PhaseRecord:
     t_end: float | None = None
 
 
+def _z_scale(s: float) -> tuple[float, ...]:
+    """Inertia scale that multiplies only the z mass and damping."""
+    return (1.0, 1.0, s, 1.0, 1.0, 1.0)
+
+
 def _smoothstep(u: float) -> float:
     u = min(max(u, 0.0), 1.0)
     return u * u * (3 - 2 * u)
@@ -111,8 +116,6 @@ class AssemblyStateMachine:
             v = s.pitch_m * s.angular_speed_rad_s / TWO_PI
             self.spiral = ArchimedeanSpiral(v, s.angular_speed_rad_s)
         check_pitch(self.spiral, s.capture_radius_m)
-        k = cfg.screw.compliance_slowdown
-        self._screw_scale = (k, k, 1.0, k, k, 1.0)
         self.phase = Phase.IDLE
         self.result = Result.NONE
         self.reason = ""
@@ -126,6 +129,8 @@ class AssemblyStateMachine:
         self._tool_prev: pin.SE3 | None = None  # last cycle's oMtool while turning
         self._since: dict[str, float] = {}  # when each named hold condition became true
         self._s_seat: float | None = None  # axial position where screw_in began [m]
+        self.z_scale = 1.0
+        self._fz_raw = 0.0
 
     # ---- public ----------------------------------------------------------------------------
     @property
@@ -139,7 +144,13 @@ class AssemblyStateMachine:
     def start(self, t: float, oMtool: pin.SE3) -> None:
         self.result, self.reason = Result.NONE, ""
         self.history.clear()
-        self.metrics = {"search_time_s": float("nan"), "turns": 0.0, "spiral_radius_m": 0.0}
+        self.metrics = {
+            "search_time_s": float("nan"),
+            "turns": 0.0,
+            "spiral_radius_m": 0.0,
+            "contact_stiffness_N_m": float("nan"),
+        }
+        self.z_scale = 1.0  # z mass and damping scale for the estimated contact stiffness
         self.oMtask = None
         self.located_hole_task = None
         self.turned = 0.0
@@ -203,9 +214,18 @@ class AssemblyStateMachine:
         return ax * (px - ox) + ay * (py - oy) + az * (pz - oz)
 
     def update(
-        self, t: float, oMtool: pin.SE3, oMcmd: pin.SE3, wrench: np.ndarray, q: np.ndarray
+        self,
+        t: float,
+        oMtool: pin.SE3,
+        oMcmd: pin.SE3,
+        wrench: np.ndarray,
+        q: np.ndarray,
+        fz_raw: float | None = None,
     ) -> PhaseOutput:
-        """One cycle. wrench: compensated, filtered, tool frame, applied convention."""
+        """One cycle. wrench: compensated, filtered, tool frame, applied convention. fz_raw: the
+        same z force before the filter (the touch-down stiffness estimate needs it unlagged;
+        the filtered one is used when not given)."""
+        self._fz_raw = wrench[2] if fz_raw is None else fz_raw
         if self.phase in _TURNING:
             prev = oMtool if self._tool_prev is None else self._tool_prev
             # rotation since the last cycle, in tool axes: prev.rotation^T @ oMtool.rotation
@@ -287,25 +307,68 @@ class AssemblyStateMachine:
 
     # ---- contact: seek the contact force along tool z --------------------------------------
     def _enter_contact(self, t, oMcmd):
+        c = self.cfg.contact
+        fz_goal = self.cfg.gains.desired_wrench[2]
         self.out.modes = _SEEK
-        self.out.wrench_desired = self._wrench(fz=self.cfg.gains.desired_wrench[2])
+        self.out.wrench_desired = self._wrench(fz=fz_goal)
         self._contact_start = oMcmd.translation.tolist()
+        self._contact_axis = oMcmd.rotation[:, 2].tolist()  # tool z: towards the plate
+        # guarded seek: free-space speed = fz_goal / B_z, capped at seek_speed_mps
+        seek = fz_goal / (c.seek_speed_mps * self.cfg.gains.damping[2])
+        self.out.inertia_scale = _z_scale(min(max(seek, 1.0), c.max_stiffness_scale))
+        self._first_contact: tuple[float, float] | None = None  # (travel, fz) in contact
 
     def _contact(self, t, elapsed, oMtool, oMcmd, wrench, q):
         c = self.cfg.contact
         fz_goal = self.cfg.gains.desired_wrench[2]
+        if math.isnan(self.metrics["contact_stiffness_N_m"]):
+            self._estimate_stiffness(oMtool, fz_goal)
         if self._held(wrench[2] >= c.detect_fraction * fz_goal, t, c.hold_s):
             self.oMtask = pin.SE3(self.out.oMref.rotation, oMtool.translation.copy())
             self._enter(Phase.SEARCH, t, oMcmd)
         elif math.dist(oMcmd.translation.tolist(), self._contact_start) > c.max_travel_m:
             self.abort(t, Result.TIMEOUT, f"no contact within {c.max_travel_m * 1e3:g} mm", oMcmd)
 
+    def _screw_inertia(self) -> tuple[float, ...]:
+        """Screwing: x/y/rx/ry slowed by compliance_slowdown, z by the contact stiffness."""
+        k = self.cfg.screw.compliance_slowdown
+        return (k, k, self.z_scale, k, k, 1.0)
+
+    def _estimate_stiffness(self, oMtool: pin.SE3, fz_goal: float) -> None:
+        """Contact stiffness from two samples of the unfiltered force in contact (above 10 % of
+        the contact force) at least 2 um of travel apart: k = df / dx, with no need to know
+        where the touch happened. Then z mass and damping are scaled by stiffness /
+        design_stiffness (>= 1) for the rest of the assembly, so that the force loop gain k / B
+        stays where the base gains were tuned."""
+        c = self.cfg.contact
+        f = self._fz_raw
+        if f < 0.1 * fz_goal:
+            return
+        p, o, a = oMtool.translation.tolist(), self._contact_start, self._contact_axis
+        travel = a[0] * (p[0] - o[0]) + a[1] * (p[1] - o[1]) + a[2] * (p[2] - o[2])
+        if self._first_contact is None:
+            self._first_contact = (travel, f)
+            return
+        x1, f1 = self._first_contact
+        if abs(travel - x1) < 2e-6:
+            return
+        k = (f - f1) / (travel - x1)
+        if k <= 0.0:  # noise or a bounce between the samples: start again from this one
+            self._first_contact = (travel, f)
+            return
+        self.metrics["contact_stiffness_N_m"] = k
+        self.z_scale = min(max(k / c.design_stiffness_N_m, 1.0), c.max_stiffness_scale)
+        self.out.inertia_scale = _z_scale(self.z_scale)
+
     # ---- search: spiral in the task plane, keep fz; a held drop in z is the hole -----------
     def _enter_search(self, t, oMcmd):
         self.out.modes = _SEEK
+        self.out.inertia_scale = _z_scale(self.z_scale)
         self.out.wrench_desired = self._wrench(fz=self.cfg.gains.desired_wrench[2])
         self.out.oMref = self.oMtask.copy()
         self._tau = 0.0  # spiral time; stops while a drop is being confirmed
+        # a stiff contact slows the z loop (z_scale): the spiral slows so that z can follow
+        self._spiral_rate = self.z_scale ** -self.cfg.search.stiffness_slowdown_exponent
         self._t_last = t
         self._search_t0 = t
         self._s_top = 0.0  # highest tip position seen (axial, m): the plate level
@@ -322,7 +385,7 @@ class AssemblyStateMachine:
         drop = axial - self._s_top
         if not self._went_back and -self._s_top > s.drop_m:
             self._backwards = self._went_back = True  # touched down in the hole: go back
-        dt = t - self._t_last
+        dt = (t - self._t_last) * self._spiral_rate
         self._t_last = t
         if drop <= s.drop_m:  # the spiral waits while a drop is being confirmed
             self._tau += -dt if self._backwards else dt
@@ -350,6 +413,7 @@ class AssemblyStateMachine:
     # ---- hole found: X/Y free so the chamfer centres the bolt; wait until it is seated -----
     def _enter_hole_found(self, t, oMcmd):
         self.out.modes = _CENTRE
+        self.out.inertia_scale = _z_scale(self.z_scale)
         self.out.wrench_desired = self._wrench(fz=self.cfg.gains.desired_wrench[2])
         self._s_prev = None
         self._speed_f = 1.0
@@ -367,7 +431,7 @@ class AssemblyStateMachine:
     def _enter_screw_in(self, t, oMcmd):
         w = np.asarray(self.cfg.gains.desired_wrench, dtype=float)
         self.out.modes = _SCREW
-        self.out.inertia_scale = self._screw_scale
+        self.out.inertia_scale = self._screw_inertia()
         self.out.wrench_desired = w.copy()
         self.turned = 0.0
         self._s_seat = None
@@ -430,7 +494,7 @@ class AssemblyStateMachine:
     # ---- end of screwing: torque off, keep the push, then reverse --------------------------
     def _enter_end_of_screwing(self, t, oMcmd):
         self.out.modes = _SCREW
-        self.out.inertia_scale = self._screw_scale
+        self.out.inertia_scale = self._screw_inertia()
         self.out.wrench_desired = self._wrench(fz=self.cfg.gains.desired_wrench[2])
 
     def _end_of_screwing(self, t, elapsed, oMtool, oMcmd, wrench, q):
@@ -441,7 +505,7 @@ class AssemblyStateMachine:
     def _enter_screw_out(self, t, oMcmd):
         w = np.asarray(self.cfg.gains.desired_wrench, dtype=float)
         self.out.modes = _SCREW
-        self.out.inertia_scale = self._screw_scale
+        self.out.inertia_scale = self._screw_inertia()
         self.out.wrench_desired = -w
 
     def _screw_out(self, t, elapsed, oMtool, oMcmd, wrench, q):

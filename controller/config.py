@@ -101,6 +101,24 @@ class ContactConfig(Strict):
     )
     hold_s: Positive = Field(0.2, description="... held for this long [s]")
     max_travel_m: Positive = Field(0.03, description="no contact within this travel: timeout [m]")
+    seek_speed_mps: Positive = Field(
+        0.005,
+        description=(
+            "speed towards the plate while seeking contact: z mass and damping are raised until "
+            "the contact force over the damping gives this speed (never lowered) [m/s]"
+        ),
+    )
+    design_stiffness_N_m: Positive = Field(
+        4.0e4,
+        description=(
+            "contact stiffness the base z gains are tuned for; a stiffer contact (estimated on "
+            "touch-down from the unfiltered force and the travel) scales z mass and damping up "
+            "by the ratio for the rest of the assembly"
+        ),
+    )
+    max_stiffness_scale: float = Field(
+        50.0, ge=1.0, description="cap of that scale (and of the seek scale)"
+    )
 
 
 class SearchConfig(Strict):
@@ -117,6 +135,15 @@ class SearchConfig(Strict):
     drop_m: Positive = Field(0.4e-3, description="hole found when z drops by this much ... [m]")
     hold_s: Positive = Field(0.15, description="... for this long [s]")
     lateral_force_cap_N: Positive = Field(15.0, description="abort (force_limit) above [N]")
+    stiffness_slowdown_exponent: float = Field(
+        0.5,
+        ge=0.0,
+        le=1.0,
+        description=(
+            "on a contact stiffer than contact.design_stiffness_N_m the spiral's speed is divided "
+            "by (z mass and damping scale) ** this: the slower z loop must follow the chamfer"
+        ),
+    )
 
 
 class HoleFoundConfig(Strict):

@@ -228,7 +228,9 @@ class ControlCycle:
 
     def _assemble(self, m: Measurement, oMtool: pin.SE3) -> np.ndarray:
         sm = self.sm
-        out = sm.update(m.t, oMtool, self.oMcmd, self.wrench_tool, m.q)
+        out = sm.update(
+            m.t, oMtool, self.oMcmd, self.wrench_tool, m.q, fz_raw=float(self.wrench_raw_tool[2])
+        )
         if sm.phase != self._phase:  # bumpless: the new phase starts from the current command
             self._phase = sm.phase
             self.rule.reset()

@@ -50,6 +50,10 @@ def quality_metrics(rig: Rig) -> dict:
     return out
 
 
+def _finite_or_none(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else x
+
+
 def summarize(rig: Rig, wall_time_s: float, calibration: dict | None) -> dict:
     sm = rig.cycle.sm
     phases = sm.phases()
@@ -65,6 +69,8 @@ def summarize(rig: Rig, wall_time_s: float, calibration: dict | None) -> dict:
         "peak_force_N": math.sqrt(rig.peak_force),
         "peak_torque_Nm": math.sqrt(rig.peak_torque),
         "turns": sm.metrics.get("turns", 0.0),
+        "contact_stiffness_N_m": _finite_or_none(sm.metrics.get("contact_stiffness_N_m")),
+        "z_gain_scale": sm.z_scale,
         "end_of_screwing": getattr(sm, "end_reason", ""),
         "sim_time_s": sim_time,
         "wall_time_s": wall_time_s,

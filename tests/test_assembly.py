@@ -145,3 +145,53 @@ def test_spiral_pitch_wider_than_the_capture_radius_is_rejected():
     cfg = with_updates(ControllerConfig(), {"search": {"pitch_m": 0.004}})
     with pytest.raises(SpiralPitchError, match="pitch"):
         make(cfg)
+
+
+def _touch_down(sm: AssemblyStateMachine, d: Driver, k: float, speed: float = 0.005) -> None:
+    """Move the tool along its z into a plate 1 mm ahead at `speed` while the force (filtered and
+    unfiltered alike) follows F = k * penetration, up to 6 N; the tool then stays there."""
+    d.run(20, until=lambda: sm.phase == Phase.CONTACT)
+    z = d.pose.rotation[:, 2].copy()
+    start = d.pose.copy()
+    travel = 0.0
+    while sm.phase == Phase.CONTACT and d.t < 30:
+        d.t += DT
+        travel = min(travel + speed * DT, 1e-3 + 6.0 / k)
+        d.pose = start.copy()
+        d.pose.translation = start.translation + z * travel
+        d.wrench[2] = k * max(0.0, travel - 1e-3)
+        sm.update(d.t, d.pose, d.pose, d.wrench, d.q, fz_raw=float(d.wrench[2]))
+
+
+def test_contact_is_sought_at_the_capped_speed():
+    sm = make()
+    d = Driver(sm)
+    d.run(20, until=lambda: sm.phase == Phase.CONTACT)
+    c, g = sm.cfg.contact, sm.cfg.gains
+    # free-space speed = 5 N / (scale * B_z) = seek_speed_mps
+    scale = g.desired_wrench[2] / (c.seek_speed_mps * g.damping[2])
+    assert scale > 1.0
+    assert sm.out.inertia_scale == (1.0, 1.0, pytest.approx(scale), 1.0, 1.0, 1.0)
+
+
+@pytest.mark.parametrize("k", [1.0e5, 4.0e5])
+def test_stiff_touch_down_scales_z_mass_and_damping_and_slows_the_spiral(k):
+    sm = make()
+    d = Driver(sm)
+    _touch_down(sm, d, k)
+    assert sm.phase == Phase.SEARCH
+    assert sm.metrics["contact_stiffness_N_m"] == pytest.approx(k, rel=1e-6)
+    scale = k / sm.cfg.contact.design_stiffness_N_m
+    assert sm.z_scale == pytest.approx(scale)
+    assert sm.out.inertia_scale == (1.0, 1.0, pytest.approx(scale), 1.0, 1.0, 1.0)
+    d.run(2.0)  # the spiral runs at 1 / sqrt(scale) of its speed
+    want = sm.spiral.radius(2.0 * scale**-0.5)
+    assert sm.metrics["spiral_radius_m"] == pytest.approx(want, rel=0.02)
+
+
+def test_soft_touch_down_keeps_the_base_gains():
+    sm = make()
+    d = Driver(sm)
+    _touch_down(sm, d, 1.0e4)
+    assert sm.metrics["contact_stiffness_N_m"] == pytest.approx(1.0e4, rel=1e-6)
+    assert sm.z_scale == 1.0 and sm.out.inertia_scale == (1.0,) * 6

@@ -107,3 +107,24 @@ def test_touch_down_inside_the_countersink_is_still_found(make_rig, offset):
     assert sm.result == Result.OK, sm.reason
     x, y = sm.located_hole_task
     assert (x * x + y * y) ** 0.5 < 2.5e-3
+
+
+STIFF = {"contact": {"plate_stiffness_N_m": 3.0e5, "thread_axial_stiffness_N_m": 3.0e5}}
+
+
+def test_stiff_plate_is_estimated_on_touch_down_and_assembled(make_rig):
+    """15 x the default contact stiffness: the touch-down estimate scales z mass and damping
+    (and slows the spiral) so that the force loop holds 5 N instead of bouncing."""
+    rig = run(make_rig, sim={"seed": 21, **STIFF})
+    sm = rig.cycle.sm
+    assert sm.result == Result.OK, sm.reason
+    assert sm.metrics["contact_stiffness_N_m"] == pytest.approx(3.0e5, rel=0.1)
+    assert rig.peak_force**0.5 < 20.0
+
+
+def test_stiff_plate_bounces_without_the_stiffness_schedule(make_rig):
+    rig = run(
+        make_rig, sim={"seed": 21, **STIFF}, controller={"contact": {"max_stiffness_scale": 1.0}}
+    )
+    sm = rig.cycle.sm
+    assert sm.result == Result.TIMEOUT and "contact" in sm.reason
