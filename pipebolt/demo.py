@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from backends.sim.warmup import compile_kernels
 from controller.assembly import PHASE_CODES, Phase
 
 from .rig import Rig, assemble, build_rig, calibrate
@@ -89,7 +90,12 @@ def summarize(rig: Rig, wall_time_s: float, calibration: dict | None) -> dict:
 
 
 def run_demo(app: AppConfig, out_dir: Path | None, progress=None) -> dict:
-    """Run one calibrated assembly; write the three files into out_dir if given."""
+    """Run one calibrated assembly; write the three files into out_dir if given.
+
+    wall_time_s runs from building the rig to the end of the assembly: like the imports, the
+    one-off loading of the simulator's compiled kernels (numba's on-disk cache, ~0.2 s) is
+    done before it starts."""
+    compile_kernels()
     wall0 = time.perf_counter()
     rig = build_rig(app)
     calibration = None
