@@ -35,8 +35,19 @@ def baseline_us(kin, q, n=20000) -> float:
     return (time.perf_counter() - t) / n * 1e6
 
 
-def cycle_times(app) -> tuple[dict, list, list]:
+def calibrated_rig(app):
+    """A rig whose controller knows the true payload and sensor bias, as after the calibration
+    motion (not timed here: bench_calibration covers it), so the timed run is a nominal one."""
+    from controller.gravity import PayloadParams
+
     rig = build_rig(app, record=False)
+    p, b = rig.backend.payload_true, rig.backend.sensor.bias(rig.backend.t)
+    rig.cycle.set_payload(PayloadParams(p.mass_kg, p.com_m, b[:3], b[3:], p.gravity_dir_base))
+    return rig
+
+
+def cycle_times(app) -> tuple[dict, list, list, str]:
+    rig = calibrated_rig(app)
     b, c = rig.backend, rig.cycle
     c.start_assembly()
     per_phase: dict[str, list] = defaultdict(list)
@@ -57,7 +68,7 @@ def cycle_times(app) -> tuple[dict, list, list]:
         per_phase[c.sm.phase.value].append(t1 - t0)
         if c.sm.finished:
             break
-    return per_phase, ctrl, sim
+    return per_phase, ctrl, sim, c.sm.result.value
 
 
 def core_pipeline_times(app, n=20000) -> list:
@@ -68,7 +79,7 @@ def core_pipeline_times(app, n=20000) -> list:
     from controller.gravity import compensate
     from pipebolt.rig import run_until
 
-    rig = build_rig(app, record=False)
+    rig = calibrated_rig(app)
     c = rig.cycle
     c.start_assembly()
     run_until(rig, lambda: c.sm.phase.value == "screw_in", 60)
@@ -103,7 +114,7 @@ def main() -> None:
     app = load_config()
     rig = build_rig(app, record=False)
     base = baseline_us(rig.kin, rig.backend.read().q.copy())
-    per_phase, ctrl, sim = cycle_times(app)
+    per_phase, ctrl, sim, result = cycle_times(app)
     core = core_pipeline_times(app)
     print(f"baseline tool_state (FK + Jacobian): {base:.2f} us")
     print(
@@ -114,6 +125,7 @@ def main() -> None:
         f"full cycle (+ state machine, safety, bookkeeping): p50 {us(ctrl, 50):.1f} us  p99 {us(ctrl, 99):.1f} us  "
         f"(p50 = {us(ctrl, 50) / base:.1f} x baseline)   [target p50 <= 30, p99 <= 100]"
     )
+    print(f"  per phase, from one assembly (result: {result}):")
     for name, xs in per_phase.items():
         print(f"  {name:<16} n={len(xs):6d}  p50 {us(xs, 50):6.1f} us  p99 {us(xs, 99):6.1f} us")
     print(
