@@ -82,6 +82,8 @@ class PhaseOutput:
     # mass and damping multipliers per axis (same factor on both: the discrete stability,
     # which depends on dt*B/M and dt^2*K/M, is unchanged when K = 0)
     inertia_scale: tuple[float, ...] = _UNIT_SCALE
+    # holding still in free space: the cycle averages the readings to re-estimate the bias
+    tare: bool = False
 
 
 @dataclass
@@ -300,9 +302,11 @@ class AssemblyStateMachine:
             self._start.rotation @ pin.exp3(self._dlog * u),
             self._start.translation + u * (self._goal.translation - self._start.translation),
         )
+        hold = self.cfg.task.tare_s
+        self.out.tare = hold > 0.0 and elapsed > self._duration + 0.05  # settled at the goal
         if math.hypot(wrench[0], wrench[1], wrench[2]) > 2 * self.cfg.gains.desired_wrench[2] + 5.0:
             self.abort(t, Result.FORCE_LIMIT, "unexpected contact during the approach", oMcmd)
-        elif elapsed > self._duration + 0.2:
+        elif elapsed > self._duration + 0.05 + hold:
             self._enter(Phase.CONTACT, t, self._goal)
 
     # ---- contact: seek the contact force along tool z --------------------------------------

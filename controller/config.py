@@ -82,6 +82,15 @@ class TaskConfig(Strict):
     )
     standoff_m: Positive = Field(0.01, description="approach ends this far above the plate [m]")
     approach_speed_mps: Positive = Field(0.05, description="approach path speed [m/s]")
+    tare_s: float = Field(
+        0.2,
+        ge=0.0,
+        le=2.0,
+        description=(
+            "the approach ends holding still at the standoff for this long, in free space: the "
+            "sensor bias is re-estimated from those readings (tare; 0: no tare) [s]"
+        ),
+    )
 
 
 class PhaseTimeouts(Strict):

@@ -22,6 +22,7 @@ from .filters import LowPass
 from .gravity import PayloadParams
 from .kinematics import Kinematics
 from .safety import SafetyMonitor
+from .tare import Tare
 
 # the wrist turns the bolt in these phases: its own limit is the state machine's to judge
 _WRIST_TURNS = (Phase.SCREW_IN, Phase.SCREW_OUT)
@@ -45,6 +46,7 @@ class ControlCycle:
         self.cfg = cfg
         self.kin = kin
         self.payload = payload
+        self._tare = Tare()
         self.dt = cfg.dt
         s = cfg.safety
         self.base_gains = AdmittanceGains(
@@ -164,7 +166,7 @@ class ControlCycle:
             return self.q_cmd
         if self.mode == Mode.CALIBRATE:
             return self._calibrate(m, oMsensor)
-        return self._assemble(m, oMtool)
+        return self._assemble(m, oMtool, oMsensor)
 
     def _compensate_to_tool(self, raw: np.ndarray, rot_base_sensor: np.ndarray) -> np.ndarray:
         """sMt.actInv(compensate(raw, rot_base_sensor, payload)) with the constant parts folded
@@ -194,6 +196,7 @@ class ControlCycle:
         self.oMcmd = oMtool.copy()
         self.safety.reset(m.t)
         if mode == Mode.ASSEMBLE:
+            self._tare.reset()
             self.rule.reset()
             self.filter.reset(self.wrench_raw_tool)
             self._modes = None
@@ -226,11 +229,16 @@ class ControlCycle:
             self.mode = Mode.HOLD
         return q_cmd
 
-    def _assemble(self, m: Measurement, oMtool: pin.SE3) -> np.ndarray:
+    def _assemble(self, m: Measurement, oMtool: pin.SE3, oMsensor: pin.SE3) -> np.ndarray:
         sm = self.sm
         out = sm.update(
             m.t, oMtool, self.oMcmd, self.wrench_tool, m.q, fz_raw=float(self.wrench_raw_tool[2])
         )
+        if out.tare:
+            if m.wrench_fresh:
+                self._tare.add(m.wrench_raw, oMsensor.rotation, self.payload)
+        elif self._tare.n:
+            self._finish_tare()
         if sm.phase != self._phase:  # bumpless: the new phase starts from the current command
             self._phase = sm.phase
             self.rule.reset()
@@ -260,6 +268,14 @@ class ControlCycle:
         if sm.finished:
             self.mode = Mode.HOLD
         return q_cmd
+
+    def _finish_tare(self) -> None:
+        """The approach's still window ended: move the bias by the mean error seen in it."""
+        c = self._tare.correction()
+        self.set_payload(self._tare.apply(self.payload))
+        self.sm.metrics["tare_force_N"] = float(np.linalg.norm(c[:3]))
+        self.sm.metrics["tare_torque_Nm"] = float(np.linalg.norm(c[3:]))
+        self._tare.reset()
 
     def _set_modes(
         self, modes: tuple[int, ...], scale: tuple[float, ...], ramp_s: float = 0.0

@@ -72,6 +72,10 @@ def summarize(rig: Rig, wall_time_s: float, calibration: dict | None) -> dict:
         "turns": sm.metrics.get("turns", 0.0),
         "contact_stiffness_N_m": _finite_or_none(sm.metrics.get("contact_stiffness_N_m")),
         "z_gain_scale": sm.z_scale,
+        "tare_correction": {
+            "force_N": sm.metrics.get("tare_force_N"),
+            "torque_Nm": sm.metrics.get("tare_torque_Nm"),
+        },
         "end_of_screwing": getattr(sm, "end_reason", ""),
         "sim_time_s": sim_time,
         "wall_time_s": wall_time_s,
