@@ -14,6 +14,13 @@ Axis modes (control = tool frame):
 
 The *task frame* is frozen at contact: origin at the tip where it touched the plate, axes of the
 reference orientation, so its z points into the hole. Axial travel `s` is the tip's z in it.
+
+Besides the pose, modes and wrench, the output asks for two things the cycle carries out: a
+*tare* (the approach ends holding still in free space; the cycle re-estimates the sensor bias
+from those readings, controller/tare.py) and an *inertia scale* per axis (mass and damping
+multipliers): the contact is sought at a capped speed, the contact stiffness is estimated on
+touch-down, and a stiff contact scales the z mass and damping for the rest of the assembly
+(and slows the spiral) so that the force loop keeps the gain it was tuned with.
 """
 
 from __future__ import annotations
