@@ -4,7 +4,7 @@ convention (docs/conventions.md): weight of the tool + reaction of the environme
 
 `FTSensorModel` draws the random parts (bias, drift direction, noise blocks from the seeded
 Generator) and packs the constants; `sense` is the compiled per-sample kernel (the plant kernel
-calls it; `FTSensorModel.sample` calls it from Python)."""
+calls it, the backend books each call with `noise_row` / `took`)."""
 
 from __future__ import annotations
 
@@ -100,10 +100,6 @@ class FTSensorModel:
         self.reading = np.zeros(6)
         self.fresh = False
 
-    @property
-    def period(self) -> float:
-        return float(self.consts[PERIOD])
-
     def bias(self, t: float) -> np.ndarray:
         return self.bias0 + self.drift * t
 
@@ -120,22 +116,3 @@ class FTSensorModel:
         if fresh:
             self.noise_i += 1
             self.reading = reading
-
-    def sample(self, t: float, rot_base_sensor: np.ndarray, reaction_sensor: np.ndarray) -> None:
-        """Update the held reading if a sample is due at robot time t.
-
-        reaction_sensor: wrench the environment exerts on the tool, in the sensor frame about its
-        origin [N, N*m].
-        """
-        out = np.empty(6)  # a new array per sample: a Measurement may hold the previous one
-        i = self.noise_row()
-        fresh = sense(
-            self.consts,
-            self.clock,
-            float(t),
-            np.ascontiguousarray(rot_base_sensor, dtype=float),
-            np.asarray(reaction_sensor, dtype=float),
-            self.noise[i],
-            out,
-        )
-        self.took(fresh, out)

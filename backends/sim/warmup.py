@@ -23,7 +23,7 @@ from .config import ContactModel, Faults, HoleGeometry, SensorConfig
 from .hole import HoleContact
 from .joints import servo_step
 from .plant import initial_state, plant_step
-from .sensor import N_CONSTS, N_STATE, sense
+from .sensor import N_CONSTS, N_STATE
 
 
 def compile_kernels() -> float:
@@ -38,7 +38,6 @@ def compile_kernels() -> float:
     K[0] = 1.0 / SensorConfig().rate_hz
     eye_f = np.asfortranarray(np.eye(3))  # Pinocchio hands rotations out Fortran-ordered
     eye4 = np.eye(4)
-    sense(K, Ks, 0.0, np.eye(3), np.zeros(6), np.zeros(6), np.empty(6))
     plant_step(
         eye4,
         eye4,
