@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .gravity import PayloadParams, gravity_load
+from .gravity import PayloadParams, compensate
 
 
 class Tare:
@@ -25,9 +25,8 @@ class Tare:
 
     def add(self, raw: np.ndarray, rot_base_sensor: np.ndarray, payload: PayloadParams) -> None:
         """One fresh raw reading [N, N*m] (sensor frame) taken in free space."""
-        residual = raw - gravity_load(rot_base_sensor, payload)
-        residual -= payload._bias
-        self._sum += residual
+        # compensate() is -(raw - bias - weight load): the bias error with its sign flipped
+        self._sum -= compensate(raw, rot_base_sensor, payload)
         self.n += 1
 
     def correction(self) -> np.ndarray:
