@@ -139,7 +139,7 @@ class AssemblyStateMachine:
         self._since: dict[str, float] = {}  # when each named hold condition became true
         self._s_seat: float | None = None  # axial position where screw_in began [m]
         self.z_scale = 1.0
-        self._fz_raw = 0.0
+        self._wrench_raw = np.zeros(6)
 
     # ---- public ----------------------------------------------------------------------------
     @property
@@ -229,12 +229,12 @@ class AssemblyStateMachine:
         oMcmd: pin.SE3,
         wrench: np.ndarray,
         q: np.ndarray,
-        fz_raw: float | None = None,
+        wrench_raw: np.ndarray | None = None,
     ) -> PhaseOutput:
-        """One cycle. wrench: compensated, filtered, tool frame, applied convention. fz_raw: the
-        same z force before the filter (the touch-down stiffness estimate needs it unlagged;
-        the filtered one is used when not given)."""
-        self._fz_raw = wrench[2] if fz_raw is None else fz_raw
+        """One cycle. wrench: compensated, filtered, tool frame, applied convention. wrench_raw:
+        the same before the filter (the touch-down stiffness estimate needs it unlagged; the
+        filtered one is used when not given)."""
+        self._wrench_raw = wrench if wrench_raw is None else wrench_raw
         if self.phase in _TURNING:
             prev = oMtool if self._tool_prev is None else self._tool_prev
             # rotation since the last cycle, in tool axes: prev.rotation^T @ oMtool.rotation
@@ -352,7 +352,7 @@ class AssemblyStateMachine:
         design_stiffness (>= 1) for the rest of the assembly, so that the force loop gain k / B
         stays where the base gains were tuned."""
         c = self.cfg.contact
-        f = self._fz_raw
+        f = float(self._wrench_raw[2])
         if f < 0.1 * fz_goal:
             return
         p, o, a = oMtool.translation.tolist(), self._contact_start, self._contact_axis

@@ -231,9 +231,7 @@ class ControlCycle:
 
     def _assemble(self, m: Measurement, oMtool: pin.SE3, oMsensor: pin.SE3) -> np.ndarray:
         sm = self.sm
-        out = sm.update(
-            m.t, oMtool, self.oMcmd, self.wrench_tool, m.q, fz_raw=float(self.wrench_raw_tool[2])
-        )
+        out = sm.update(m.t, oMtool, self.oMcmd, self.wrench_tool, m.q, self.wrench_raw_tool)
         if out.tare:
             if m.wrench_fresh:
                 self._tare.add(m.wrench_raw, oMsensor.rotation, self.payload)

@@ -160,7 +160,7 @@ def _touch_down(sm: AssemblyStateMachine, d: Driver, k: float, speed: float = 0.
         d.pose = start.copy()
         d.pose.translation = start.translation + z * travel
         d.wrench[2] = k * max(0.0, travel - 1e-3)
-        sm.update(d.t, d.pose, d.pose, d.wrench, d.q, fz_raw=float(d.wrench[2]))
+        sm.update(d.t, d.pose, d.pose, d.wrench, d.q, wrench_raw=d.wrench)
 
 
 def test_contact_is_sought_at_the_capped_speed():
