@@ -23,7 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from backends.sim.warmup import compile_kernels
 from pipebolt.demo import run_demo
-from pipebolt.rig import build_rig
+from pipebolt.rig import build_rig, give_true_payload
 from pipebolt.settings import load_config
 
 
@@ -38,11 +38,8 @@ def baseline_us(kin, q, n=20000) -> float:
 def calibrated_rig(app):
     """A rig whose controller knows the true payload and sensor bias, as after the calibration
     motion (not timed here: bench_calibration covers it), so the timed run is a nominal one."""
-    from controller.gravity import PayloadParams
-
     rig = build_rig(app, record=False)
-    p, b = rig.backend.payload_true, rig.backend.sensor.bias(rig.backend.t)
-    rig.cycle.set_payload(PayloadParams(p.mass_kg, p.com_m, b[:3], b[3:], p.gravity_dir_base))
+    give_true_payload(rig)
     return rig
 
 

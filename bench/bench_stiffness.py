@@ -19,9 +19,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from backends.sim.warmup import compile_kernels
 from controller.assembly import Phase
-from controller.gravity import PayloadParams
 from pipebolt.demo import quality_metrics
-from pipebolt.rig import assemble, build_rig, sim_config_for
+from pipebolt.rig import assemble, build_rig, give_true_payload, sim_config_for
 from pipebolt.settings import load_config
 from pipebolt.telemetry import phase_code
 
@@ -35,8 +34,7 @@ def trial(app, k: float, seed: int) -> dict:
         **{"contact.plate_stiffness_N_m": k, "contact.thread_axial_stiffness_N_m": k},
     )
     rig = build_rig(a, record=True)
-    p, b = rig.backend.payload_true, rig.backend.sensor.bias(rig.backend.t)
-    rig.cycle.set_payload(PayloadParams(p.mass_kg, p.com_m, b[:3], b[3:], p.gravity_dir_base))
+    give_true_payload(rig)
     assemble(rig)
     rec = rig.recorder
     data, cols = rec.array(), rec.columns

@@ -122,6 +122,15 @@ def assemble(rig: Rig, on_tick=None, max_time_s: float = 400.0) -> None:
     run_until(rig, lambda: False, 0.2)  # a little settled tail for the plots
 
 
+def give_true_payload(rig: Rig, bias_error: np.ndarray | None = None) -> None:
+    """Skip the calibration motion on the simulator: hand the controller the true payload and
+    the sensor bias at this moment (plus bias_error (6,) [N, N*m] if given)."""
+    p, b = rig.backend.payload_true, rig.backend.sensor.bias(rig.backend.t)
+    if bias_error is not None:
+        b = b + bias_error
+    rig.cycle.set_payload(PayloadParams(p.mass_kg, p.com_m, b[:3], b[3:], p.gravity_dir_base))
+
+
 def sim_config_for(app: AppConfig, **sim_updates) -> AppConfig:
     """A copy of `app` with fields of its SimConfig replaced (validated)."""
     data = app.sim.model_dump()

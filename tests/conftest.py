@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from pipebolt.rig import build_rig, load_kinematics
+from pipebolt.rig import build_rig, give_true_payload, load_kinematics
 from pipebolt.settings import load_config, with_updates
 
 # the phases of a successful assembly, in order, as the issue names them (a contract)
@@ -46,9 +46,4 @@ def make_rig(app, kin):
     return make
 
 
-def give_true_payload(rig) -> None:
-    """Skip the calibration motion: hand the controller the simulator's true payload and bias."""
-    from controller.gravity import PayloadParams
-
-    p, b = rig.backend.payload_true, rig.backend.sensor.bias(rig.backend.t)
-    rig.cycle.set_payload(PayloadParams(p.mass_kg, p.com_m, b[:3], b[3:], p.gravity_dir_base))
+__all__ = ["NOMINAL_PHASES", "give_true_payload"]

@@ -9,15 +9,14 @@ import pytest
 from controller.assembly import Phase
 from controller.gravity import PayloadParams
 from controller.tare import Tare
-from pipebolt.rig import run_until
+from pipebolt.rig import give_true_payload, run_until
 
 ERR = np.array([0.5, -0.3, 0.4, 0.02, -0.01, 0.015])  # bias error handed to the controller
 
 
 def _rig_with_bias_error(make_rig, tare_s: float):
     rig = make_rig(controller={"task": {"tare_s": tare_s}}, record=False)
-    p, b = rig.backend.payload_true, rig.backend.sensor.bias(rig.backend.t) + ERR
-    rig.cycle.set_payload(PayloadParams(p.mass_kg, p.com_m, b[:3], b[3:], p.gravity_dir_base))
+    give_true_payload(rig, bias_error=ERR)
     c = rig.cycle
     c.start_assembly()
     assert run_until(rig, lambda: c.sm.phase == Phase.CONTACT, 20.0)
