@@ -192,12 +192,15 @@ def test_arm_config_reaches_urdf(view, monkeypatch):
     np.testing.assert_allclose(seen[-1], q)
     before = wrist_frame(handle).wxyz.copy()
     q[5] += 1.0
-    n = handle.update_count
     source.publish(source.message(2, q=q.tolist()))
-    assert wait_for(lambda: handle.update_count > n)
-    after = wrist_frame(handle).wxyz
-    angle = 2 * np.arccos(min(1.0, abs(float(np.dot(before, after)))))
-    assert angle == pytest.approx(1.0, abs=1e-6)
+
+    def wrist_angle() -> float:
+        after = wrist_frame(handle).wxyz
+        return 2 * np.arccos(min(1.0, abs(float(np.dot(before, after)))))
+
+    # wait for the frame itself: update_count may still be counting message 1's update
+    wait_for(lambda: abs(wrist_angle() - 1.0) < 1e-6)
+    assert wrist_angle() == pytest.approx(1.0, abs=1e-6)
 
 
 def test_located_hole_and_task_frame(view):
