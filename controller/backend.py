@@ -6,8 +6,13 @@ Lifecycle, as in ros2_control's hardware components::
     any state --close()--> CLOSED;  an error while ACTIVE --> FAULT (activate() recovers)
 
 `read()` and `write()` are only valid when ACTIVE. A backend never blocks longer than one period
-in `read()`; pacing (real time or as fast as possible) is the runner's job, except that a
-fieldbus backend may wait for its distributed clock there.
+in `read()`; pacing is the runner's job, except that a fieldbus backend may wait for its
+distributed clock there. A `realtime` backend (hardware) must be stepped at its period dt; a
+lockstep one (the simulator) advances one period per `write()` at whatever pace it is stepped.
+
+Optional capabilities, checked with `isinstance(backend, ...)`: `GroundTruth` (the simulator's
+true hole and payload, for tests, plots and summaries; never control input) and `SensorBias`
+(a hardware tare of the F/T sensor).
 """
 
 from __future__ import annotations
@@ -44,7 +49,9 @@ class Measurement:
 @runtime_checkable
 class Backend(Protocol):
     name: str
-    dt: float
+    dt: float  # control period [s]
+    t: float  # robot time [s]: cycles since configure() * dt
+    realtime: bool  # must be stepped at its period (hardware); False: lockstep, any pace
     state: BackendState
 
     def configure(self) -> None: ...
@@ -58,3 +65,20 @@ class Backend(Protocol):
     def deactivate(self) -> None: ...
 
     def close(self) -> None: ...
+
+
+@runtime_checkable
+class GroundTruth(Protocol):
+    """A backend that knows the true state of its world (the simulator)."""
+
+    def truth(self) -> dict: ...
+
+
+@runtime_checkable
+class SensorBias(Protocol):
+    """A backend whose F/T sensor can be zeroed in hardware."""
+
+    def bias_sensor(self) -> None:
+        """Zero the F/T sensor's reading in hardware at the current pose. Takes effect within a
+        few cycles, during which read() reports wrench_fresh=False."""
+        ...

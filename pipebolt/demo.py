@@ -1,27 +1,57 @@
-"""The headless demo: calibrate, approach, search, screw in and out on the simulator, and write
-summary.json, telemetry.csv and wrench.png."""
+"""The headless demo: calibrate, approach, search, screw in and out (on the simulator or any
+other backend), and write summary.json, telemetry.csv and wrench.png.
+
+A summary is made of controller-side data (phases, result, forces, turns, calibration); the
+simulator's ground truth (seed, true hole offset and tilt, true mass) is added when the backend
+has it (`GroundTruth`)."""
 
 from __future__ import annotations
 
 import json
 import math
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from backends.sim.warmup import compile_kernels
-from controller.assembly import PHASE_CODES, Phase
+from controller.assembly import PHASE_CODES, AssemblyStateMachine, Phase
+from controller.backend import GroundTruth
+from controller.calibration import CalibrationResult
 
-from .rig import Rig, assemble, build_rig, calibrate
+from .backend_factory import make_backend
+from .rig import Rig, assemble, build_rig, calibrate, load_kinematics
 from .settings import AppConfig
+from .telemetry import Recorder
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    """What a run's summary is made of, captured on the control thread when the run ends."""
+
+    app: AppConfig
+    sm: AssemblyStateMachine
+    t: float  # robot time at the end [s]
+    peak_force: float  # squared, as Rig keeps it
+    peak_torque: float
+    recorder: Recorder | None
+    truth: dict | None  # the simulator's ground truth (GroundTruth.truth()); None on hardware
+
+
+def capture(rig: Rig) -> RunOutcome:
+    b = rig.backend
+    truth = b.truth() if isinstance(b, GroundTruth) else None
+    return RunOutcome(
+        rig.app, rig.cycle.sm, b.t, rig.peak_force, rig.peak_torque, rig.recorder, truth
+    )
 
 
 def phase_rows(rec_array: np.ndarray, phase: Phase) -> np.ndarray:
     return rec_array[rec_array[:, 1] == PHASE_CODES[phase]]
 
 
-def quality_metrics(rig: Rig) -> dict:
+def quality_metrics(rig: Rig | RunOutcome) -> dict:
     """The figures the targets are judged by, from the recorded telemetry."""
     rec = rig.recorder
     data = rec.array()
@@ -55,11 +85,10 @@ def _finite_or_none(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else x
 
 
-def summarize(rig: Rig, wall_time_s: float, calibration: dict | None) -> dict:
-    sm = rig.cycle.sm
+def summarize(run: RunOutcome, wall_time_s: float, calibration: dict | None) -> dict:
+    sm = run.sm
     phases = sm.phases()
-    sim_time = rig.backend.t
-    truth = rig.backend.truth()
+    sim_time = run.t
     search_time = sm.metrics.get("search_time_s", float("nan"))
     summary = {
         "success": sm.success,
@@ -67,8 +96,8 @@ def summarize(rig: Rig, wall_time_s: float, calibration: dict | None) -> dict:
         "reason": sm.reason,
         "phases": phases,
         "search_time_s": None if math.isnan(search_time) else search_time,
-        "peak_force_N": math.sqrt(rig.peak_force),
-        "peak_torque_Nm": math.sqrt(rig.peak_torque),
+        "peak_force_N": math.sqrt(run.peak_force),
+        "peak_torque_Nm": math.sqrt(run.peak_torque),
         "turns": sm.metrics.get("turns", 0.0),
         "contact_stiffness_N_m": _finite_or_none(sm.metrics.get("contact_stiffness_N_m")),
         "z_gain_scale": sm.z_scale,
@@ -80,49 +109,79 @@ def summarize(rig: Rig, wall_time_s: float, calibration: dict | None) -> dict:
         "sim_time_s": sim_time,
         "wall_time_s": wall_time_s,
         "realtime_factor": sim_time / wall_time_s if wall_time_s > 0 else None,
-        "seed": rig.app.sim.seed,
-        "hole_offset_mm": [1e3 * v for v in truth["hole_offset_m"]],
-        "hole_tilt_deg": math.degrees(truth["hole_tilt_rad"]),
         "located_hole_mm": None
         if sm.located_hole_task is None
         else [1e3 * v for v in sm.located_hole_task],
-        "cross_threaded_in_sim": truth["cross_threaded"],
         "calibration": calibration,
     }
-    summary.update(quality_metrics(rig))
+    if run.truth is not None:
+        summary.update(simulated_truth(run.app, run.truth))
+    summary.update(quality_metrics(run))
     return summary
 
 
-def run_demo(app: AppConfig, out_dir: Path | None, progress=None) -> dict:
-    """Run one calibrated assembly; write the three files into out_dir if given.
+def simulated_truth(app: AppConfig, truth: dict) -> dict:
+    """The simulated cell behind a run: its seed, true hole offset and tilt, cross-threading."""
+    return {
+        "seed": app.sim.seed,
+        "hole_offset_mm": [1e3 * v for v in truth["hole_offset_m"]],
+        "hole_tilt_deg": math.degrees(truth["hole_tilt_rad"]),
+        "cross_threaded_in_sim": truth["cross_threaded"],
+    }
+
+
+def run_demo(
+    app: AppConfig,
+    out_dir: Path | None,
+    progress=None,
+    *,
+    backend: str = "sim",
+    backend_opts: dict | None = None,
+) -> dict:
+    """Run one calibrated assembly on `backend` (make_backend's kind and opts); write the
+    three files into out_dir if given.
 
     wall_time_s runs from building the rig to the end of the assembly: like the imports, the
-    one-off loading of the simulator's compiled kernels (numba's on-disk cache, ~0.2 s) is
-    done before it starts."""
-    compile_kernels()
+    one-off loading of the simulator's compiled kernels (numba's on-disk cache, ~0.2 s) and a
+    hardware backend's bring-up are done before it starts."""
+    if backend == "sim":
+        compile_kernels()
+        return _run_demo(app, out_dir, progress)
+    kin = load_kinematics(app)
+    made = make_backend(app, backend, kin=kin, **(backend_opts or {}))
+    try:
+        return _run_demo(app, out_dir, progress, kin, made)
+    finally:
+        made.deactivate()
+        made.close()
+
+
+def _run_demo(app, out_dir, progress, kin=None, backend=None) -> dict:
     wall0 = time.perf_counter()
-    rig = build_rig(app)
+    rig = build_rig(app, kin=kin, backend=backend)
     calibration = None
     if rig.cycle.calibration_poses is not None:
         calibrate(rig, progress)
         cal = rig.cycle.calibration
         if cal is not None and cal.result is not None:
-            r = cal.result
-            calibration = {
-                **r.params.to_dict(),
-                "residual_rms": {
-                    "force_N": r.residual_rms_force_N,
-                    "torque_Nm": r.residual_rms_torque_Nm,
-                },
-                "true_mass_kg": rig.backend.payload_true.mass_kg,
-            }
+            calibration = calibration_summary(cal.result)
+            if isinstance(rig.backend, GroundTruth):
+                calibration["true_mass_kg"] = rig.backend.truth()["payload"].mass_kg
         else:
             calibration = {"error": rig.cycle.fault}
     assemble(rig, progress)
-    summary = summarize(rig, time.perf_counter() - wall0, calibration)
+    summary = summarize(capture(rig), time.perf_counter() - wall0, calibration)
     if out_dir is not None:
         write_outputs(rig, summary, Path(out_dir))
     return summary
+
+
+def calibration_summary(r: CalibrationResult) -> dict:
+    """The identified payload and the fit's residuals, as a run's summary keeps them."""
+    return {
+        **r.params.to_dict(),
+        "residual_rms": {"force_N": r.residual_rms_force_N, "torque_Nm": r.residual_rms_torque_Nm},
+    }
 
 
 def write_outputs(rig: Rig, summary: dict, out: Path) -> None:
@@ -141,9 +200,11 @@ def write_outputs(rig: Rig, summary: dict, out: Path) -> None:
     t0 = summary["phases"][0]["t_start"] if summary["phases"] else 0.0
     sel = data[:, 0] >= t0 - 0.5
     i = cols.index("fx")
-    title = (
-        f"pipebolt demo, seed {summary['seed']}: {summary['result']} "
-        f"(hole offset {summary['hole_offset_mm'][0]:.1f}, {summary['hole_offset_mm'][1]:.1f} mm, "
-        f"tilt {summary['hole_tilt_deg']:.2f} deg)"
-    )
+    title = f"pipebolt demo: {summary['result']}"
+    if "hole_offset_mm" in summary:  # a simulated cell
+        x, y = summary["hole_offset_mm"]
+        title = (
+            f"pipebolt demo, seed {summary['seed']}: {summary['result']} "
+            f"(hole offset {x:.1f}, {y:.1f} mm, tilt {summary['hole_tilt_deg']:.2f} deg)"
+        )
     wrench_figure(data[sel, 0], data[sel, i : i + 6], summary["phases"], out / "wrench.png", title)

@@ -45,6 +45,36 @@ class LoopStats:
         }
 
 
+class Deadlines:
+    """Absolute release times every period_s [s] (perf_counter time): a late cycle does not
+    shift the ones after it, but a cycle more than a period late re-anchors the schedule at
+    its end instead of catching up with a burst. period_s None: no pacing (never late)."""
+
+    def __init__(self, period_s: float | None):
+        self.period_s = period_s
+        self.release = time.perf_counter()
+
+    def advance(self, end: float) -> bool:
+        """The cycle released at `release` ended at `end`: move to the next release; returns
+        whether the cycle overran its deadline."""
+        if self.period_s is None:
+            return False
+        deadline = self.release + self.period_s
+        self.release = deadline if end < deadline + self.period_s else end
+        return end > deadline
+
+    def sleep(self) -> None:
+        """Until the next release (at once without pacing)."""
+        if self.period_s is not None:
+            sleep_until(self.release)
+
+    def wait(self, end: float) -> bool:
+        """advance(end), then sleep until the next release; returns whether it overran."""
+        late = self.advance(end)
+        self.sleep()
+        return late
+
+
 def sleep_until(t: float, spin_s: float = 3e-4) -> None:
     """Sleep until spin_s before t (perf_counter time), then spin on perf_counter."""
     remaining = t - time.perf_counter() - spin_s

@@ -1,8 +1,9 @@
 """Assemble a controller and a backend from the configuration, and run them in lockstep.
 
 This is the I/O side of the controller: it owns the loop (read -> cycle -> write) and the
-clock. `run_until` runs as fast as the CPU allows (robot time advances by dt per cycle); the
-controller process paces the same loop in real time.
+clock (robot time `backend.t`). `run_until` steps the simulator as fast as the CPU allows
+(robot time advances by dt per cycle) and a real-time backend at its period, on the absolute
+deadlines the controller process's loop uses too.
 """
 
 from __future__ import annotations
@@ -16,12 +17,14 @@ import pinocchio as pin
 
 from backends.sim.backend import SimBackend, hole_frame
 from backends.sim.config import SimConfig
-from controller.backend import Measurement
+from controller.backend import Backend, Measurement, SensorBias
 from controller.cycle import ControlCycle, Mode
 from controller.gravity import PayloadParams
 from controller.kinematics import Kinematics
 from controller.payload import nominal_payload
 
+from .backend_factory import make_backend
+from .pacing import Deadlines
 from .settings import AppConfig, resolve
 from .telemetry import CAL_CODE, Recorder, phase_code
 
@@ -30,7 +33,7 @@ from .telemetry import CAL_CODE, Recorder, phase_code
 class Rig:
     app: AppConfig
     kin: Kinematics
-    backend: SimBackend
+    backend: Backend
     cycle: ControlCycle
     oMhole_nominal: pin.SE3
     nominal_payload: PayloadParams
@@ -38,6 +41,7 @@ class Rig:
     peak_force: float = 0.0
     peak_torque: float = 0.0
     track_peaks: bool = False
+    deadlines: Deadlines | None = None  # headless pacing of a real-time backend
 
 
 def load_kinematics(app: AppConfig) -> Kinematics:
@@ -51,16 +55,22 @@ def load_kinematics(app: AppConfig) -> Kinematics:
     )
 
 
-def build_rig(app: AppConfig, *, record: bool = True, kin: Kinematics | None = None) -> Rig:
+def build_rig(
+    app: AppConfig,
+    *,
+    record: bool = True,
+    kin: Kinematics | None = None,
+    backend: Backend | None = None,
+) -> Rig:
+    """A controller on `backend` (an active one; default: a fresh simulated cell from app.sim,
+    sharing `kin` with the controller)."""
     c = app.controller
     kin = kin or load_kinematics(app)
     mass, com = nominal_payload(kin.urdf_path, c.robot.sensor_frame)
     nominal = PayloadParams(mass, com, np.zeros(3), np.zeros(3))
     oMhole = hole_frame(c.task.hole_position_base, c.task.hole_normal_base)
-    q_home = kin.q_home if kin.q_home is not None else np.zeros(kin.nq)
-    backend = SimBackend(app.sim, kin, q_home, oMhole, (mass, com), dt=c.dt)
-    backend.configure()
-    backend.activate()
+    if backend is None:
+        backend = make_backend(app, "sim", kin=kin)
     poses = kin.calibration_poses if len(kin.calibration_poses) >= 3 else None
     cycle = ControlCycle(c, kin, nominal, oMhole, poses)
     recorder = Recorder(kin.nq, c.telemetry_decimation) if record else None
@@ -98,7 +108,7 @@ def run_until(
     t_end = rig.backend.t + max_time_s
     next_tick = rig.backend.t
     while rig.backend.t < t_end:
-        step(rig)
+        paced_step(rig)
         if done():
             return True
         if on_tick is not None and rig.backend.t >= next_tick:
@@ -107,16 +117,58 @@ def run_until(
     return done()
 
 
+def paced_step(rig: Rig) -> Measurement:
+    """step(), then for a real-time backend wait for the next absolute deadline (the same
+    pacing as the controller process's loop); the simulator runs on at once."""
+    m = step(rig)
+    if rig.backend.realtime:
+        if rig.deadlines is None:
+            rig.deadlines = Deadlines(rig.backend.dt)
+        rig.deadlines.wait(time.perf_counter())
+    return m
+
+
+BIAS_SETTLE_CYCLES = 50  # holding still after a hardware sensor bias, before the motion
+
+
+class CalibrationStart:
+    """Starts the calibration motion on a rig. A backend that can zero its F/T sensor in
+    hardware (SensorBias) is biased first, and the rig holds still for BIAS_SETTLE_CYCLES."""
+
+    def __init__(self, rig: Rig):
+        self.rig = rig
+        self.holding = 0
+        if isinstance(rig.backend, SensorBias):
+            rig.backend.bias_sensor()
+            self.holding = BIAS_SETTLE_CYCLES
+        else:
+            rig.cycle.start_calibration()
+
+    def pending(self) -> bool:
+        """Ask once per cycle: True while the motion has not begun. The last True starts it
+        (the cycle begins it in its next step)."""
+        if self.holding == 0:
+            return False
+        self.holding -= 1
+        if self.holding == 0:
+            self.rig.cycle.start_calibration()
+        return True
+
+
 def calibrate(rig: Rig, on_tick=None) -> None:
-    rig.cycle.start_calibration()
-    step(rig)
+    """Zero the sensor in hardware if the backend can (holding still while it settles), then
+    run the calibration motion."""
+    start = CalibrationStart(rig)
+    while start.pending():
+        paced_step(rig)
+    paced_step(rig)
     run_until(rig, lambda: rig.cycle.mode != Mode.CALIBRATE, 120.0, on_tick)
 
 
 def assemble(rig: Rig, on_tick=None, max_time_s: float = 400.0) -> None:
     rig.cycle.start_assembly()
     rig.track_peaks = True
-    step(rig)
+    paced_step(rig)
     run_until(rig, lambda: rig.cycle.sm.finished, max_time_s, on_tick)
     rig.track_peaks = False
     run_until(rig, lambda: False, 0.2)  # a little settled tail for the plots
@@ -125,7 +177,10 @@ def assemble(rig: Rig, on_tick=None, max_time_s: float = 400.0) -> None:
 def give_true_payload(rig: Rig, bias_error: np.ndarray | None = None) -> None:
     """Skip the calibration motion on the simulator: hand the controller the true payload and
     the sensor bias at this moment (plus bias_error (6,) [N, N*m] if given)."""
-    p, b = rig.backend.payload_true, rig.backend.sensor.bias(rig.backend.t)
+    sim = rig.backend
+    if not isinstance(sim, SimBackend):
+        raise TypeError(f"give_true_payload needs the simulator, not the {sim.name} backend")
+    p, b = sim.payload_true, sim.sensor.bias(sim.t)
     if bias_error is not None:
         b = b + bias_error
     rig.cycle.set_payload(PayloadParams(p.mass_kg, p.com_m, b[:3], b[3:], p.gravity_dir_base))

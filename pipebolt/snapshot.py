@@ -1,5 +1,6 @@
-"""One telemetry message of the controller session (docs/link-protocol.md): built on the loop
-thread from the cycle's state, sent by the link to the server, fanned out to the browsers."""
+"""The controller session's two views of its cycle: one telemetry message (docs/link-protocol.md),
+built on the loop thread, sent by the link to the server and fanned out to the browsers; and
+the status that `status` answers (GET /api/v1/status)."""
 
 from __future__ import annotations
 
@@ -57,6 +58,32 @@ def telemetry_snapshot(
             "rate_hz": round(stats.rate_hz, 1),
             "overrun_fraction": stats.overruns / max(1, stats.cycles),
         },
+    }
+
+
+def status_view(
+    cyc: ControlCycle,
+    *,
+    state: str,
+    run_id: int | None,
+    backend: str,
+    priority: str,
+    stats: LoopStats,
+    fault: dict | None,
+) -> dict:
+    calibrating = cyc.mode == Mode.CALIBRATE
+    sm = cyc.sm
+    return {
+        "state": state,
+        "phase": "calibrate" if calibrating else sm.phase.value,
+        "result": sm.result.value or None,
+        "reason": sm.reason or cyc.fault or None,
+        "backend": backend,
+        "run_id": run_id,
+        "calibration_progress": cyc.calibration.progress if calibrating else None,
+        "priority": priority,
+        "loop": stats.as_dict(),
+        "fault": fault,
     }
 
 

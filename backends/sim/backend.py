@@ -62,6 +62,7 @@ def draw_hole(nominal: pin.SE3, cfg: SimConfig, rng: np.random.Generator) -> Hol
 
 class SimBackend:
     name = "sim"
+    realtime = False  # lockstep: write() advances one period, at any pace
 
     def __init__(
         self,
