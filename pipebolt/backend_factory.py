@@ -46,6 +46,12 @@ def make_backend(app: AppConfig, kind: str = "sim", *, kin: Kinematics, **opts) 
     return backend
 
 
+def release(backend: Backend) -> None:
+    """Done with a backend: disable it (a hardware cell holds, its drives off) and close it."""
+    backend.deactivate()
+    backend.close()
+
+
 def _sim(app: AppConfig, kin: Kinematics) -> SimBackend:
     c = app.controller
     mass, com = nominal_payload(kin.urdf_path, c.robot.sensor_frame)

@@ -22,7 +22,9 @@ def run_console_demo(app, args) -> int:
         or secrets.token_urlsafe(18)
     )
     opts = argparse.Namespace(
-        backend="sim",
+        backend=getattr(args, "backend", "sim"),
+        ifname=getattr(args, "ifname", None),
+        ethercat_config=getattr(args, "ethercat_config", None),
         host=getattr(args, "host", "127.0.0.1"),
         api_port=getattr(args, "api_port", 8000),
         viser_port=getattr(args, "viser_port", 8080),

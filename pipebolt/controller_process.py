@@ -1,6 +1,7 @@
 """The controller process: a Session (the real-time loop) behind the link's websocket server.
 
     python -m pipebolt.controller_process --link-port P --data-dir D --config C
+        [--backend sim|ethercat --ifname IF --ethercat-config PATH]
 
 No web code here (no FastAPI, viser or uvicorn). Prints one JSON line `{"event": "ready", ...}`
 on stdout once the link listens. SIGTERM / SIGINT: stop the arm (hold), close the open run's
@@ -20,6 +21,7 @@ from pathlib import Path
 
 from controller.errors import PipeboltError
 
+from .backend_factory import add_backend_options, backend_options
 from .link import DEFAULT_TELEMETRY_HZ, LinkServer
 from .session import Session
 from .settings import DEFAULT_CONFIG, AppConfig, load_config
@@ -38,7 +40,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--host", default="127.0.0.1", help="link address (keep it local)")
     p.add_argument("--data-dir", type=Path, default=Path("var"), help="gains.json, runs.sqlite")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="TOML (or AppConfig JSON)")
-    p.add_argument("--backend", choices=["sim"], default="sim")
+    add_backend_options(p)
     p.add_argument(
         "--speed",
         type=float,
@@ -91,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
             args.data_dir,
             speed=None if args.speed <= 0 else args.speed,
             telemetry_hz=args.telemetry_hz,
+            backend=args.backend,
+            backend_opts=backend_options(args),
         )
     except (PipeboltError, ValueError, OSError) as exc:
         print(f"pipebolt controller: {exc}", file=sys.stderr)

@@ -20,7 +20,7 @@ from controller.assembly import PHASE_CODES, AssemblyStateMachine, Phase
 from controller.backend import GroundTruth
 from controller.calibration import CalibrationResult
 
-from .backend_factory import make_backend
+from .backend_factory import make_backend, release
 from .rig import Rig, assemble, build_rig, calibrate, load_kinematics
 from .settings import AppConfig
 from .telemetry import Recorder
@@ -152,8 +152,7 @@ def run_demo(
     try:
         return _run_demo(app, out_dir, progress, kin, made)
     finally:
-        made.deactivate()
-        made.close()
+        release(made)
 
 
 def _run_demo(app, out_dir, progress, kin=None, backend=None) -> dict:

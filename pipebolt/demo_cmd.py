@@ -1,4 +1,5 @@
-"""`pipebolt demo`: one simulated assembly, headless (files) or with the operator console."""
+"""`pipebolt demo`: one assembly (on the simulator unless --backend says otherwise), headless
+(files) or with the operator console."""
 
 from __future__ import annotations
 
@@ -7,9 +8,18 @@ import json
 import sys
 from pathlib import Path
 
-from controller.errors import PipeboltError
+from controller.errors import ConfigError, PipeboltError
 
+from .backend_factory import add_backend_options, backend_options
 from .settings import DEFAULT_CONFIG, load_config
+
+# the options that describe the simulated cell (argparse dest -> flag)
+SIM_OPTIONS = {
+    "seed": "--seed",
+    "hole_offset": "--hole-offset",
+    "tilt_deg": "--tilt-deg",
+    "fault": "--fault",
+}
 
 
 def parse_offset_mm(text: str) -> list[float]:
@@ -44,6 +54,7 @@ def register(sub) -> None:
     )
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration file")
+    add_backend_options(p)
     console = p.add_argument_group("console (without --headless)")
     console.add_argument("--host", default="127.0.0.1", help="address the API and 3D view bind to")
     console.add_argument("--api-port", type=int, default=8000, help="REST API and dashboard port")
@@ -80,6 +91,13 @@ def run(args) -> int:
     from .settings import with_updates
 
     try:
+        backend_opts = backend_options(args)
+        given = [flag for key, flag in SIM_OPTIONS.items() if getattr(args, key, None) is not None]
+        if args.backend != "sim" and given:
+            raise ConfigError(
+                f"{', '.join(given)}: options of the simulated cell; the {args.backend} backend "
+                "drives a real one"
+            )
         app = load_config(args.config)
         app = app.model_copy(update={"sim": with_updates(app.sim, sim_overrides(args))})
     except PipeboltError as exc:
@@ -96,8 +114,13 @@ def run(args) -> int:
     from .progress import Progress
 
     progress = Progress()
-    summary = run_demo(app, args.out, progress)
-    progress.close()
+    try:
+        summary = run_demo(app, args.out, progress, backend=args.backend, backend_opts=backend_opts)
+    except PipeboltError as exc:  # a backend that cannot be built or brought up
+        print(f"pipebolt demo: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        progress.close()
     print(
         json.dumps(
             {

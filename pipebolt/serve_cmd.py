@@ -12,13 +12,16 @@ import subprocess
 import sys
 from pathlib import Path
 
+from controller.errors import ConfigError
+
+from .backend_factory import add_backend_options, backend_argv, backend_options
 from .link import request_sync, wait_ready
 from .settings import DEFAULT_CONFIG
 
 
 def register(sub) -> None:
     p = sub.add_parser("serve", help="run the controller and the operator console (API, 3D view)")
-    p.add_argument("--backend", choices=["sim"], default="sim", help="what the controller drives")
+    add_backend_options(p)
     p.add_argument("--host", default="127.0.0.1", help="address of the API and the 3D view")
     p.add_argument("--api-port", type=int, default=8000, help="REST API and dashboard port")
     p.add_argument("--viser-port", type=int, default=8080, help="3D view port")
@@ -65,7 +68,14 @@ def load_run_server():
 class ControllerProcess:
     """The controller as a child process (same python), on link port `port`."""
 
-    def __init__(self, data_dir: Path, config: Path, port: int, backend: str = "sim"):
+    def __init__(
+        self,
+        data_dir: Path,
+        config: Path,
+        port: int,
+        backend: str = "sim",
+        backend_opts: dict | None = None,
+    ):
         self.port = port
         self.url = f"ws://127.0.0.1:{port}"
         cmd = [
@@ -78,8 +88,7 @@ class ControllerProcess:
             str(data_dir),
             "--config",
             str(config),
-            "--backend",
-            backend,
+            *backend_argv(backend, backend_opts or {}),
             "--exit-with-parent",  # never an orphan holding the arm after we die
         ]
         # its own process group: Ctrl-C reaches the parent only, which stops the child in order
@@ -130,9 +139,14 @@ def serve(args, config: Path, on_ready=None) -> int:
             file=sys.stderr,
         )
         return 2
+    try:
+        backend_opts = backend_options(args)
+    except ConfigError as exc:
+        print(f"pipebolt: {exc}", file=sys.stderr)
+        return 2
     run_server = load_run_server()
     args.data_dir.mkdir(parents=True, exist_ok=True)
-    ctl = ControllerProcess(args.data_dir, config, free_port(), args.backend)
+    ctl = ControllerProcess(args.data_dir, config, free_port(), args.backend, backend_opts)
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         status = ctl.wait_ready()

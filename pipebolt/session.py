@@ -28,7 +28,7 @@ from controller.backend import BackendState
 from controller.cycle import Mode
 from controller.errors import ConfigError
 
-from .backend_factory import PER_RUN, make_backend
+from .backend_factory import PER_RUN, make_backend, release
 from .gains_file import GainsFile
 from .mailbox import Mailbox
 from .pacing import Deadlines, LoopStats, raise_priority
@@ -85,6 +85,7 @@ class Session(GainsCommands):
         kin = load_kinematics(app)
         hw = make_backend(app, backend, kin=kin, **(backend_opts or {}))
         if hw.realtime and speed != 1.0:
+            release(hw)
             raise ConfigError(f"the {hw.name} backend runs in real time: speed must be 1")
         self.rig = build_rig(app, record=False, kin=kin, backend=hw)
         self._load_gains()
@@ -124,8 +125,7 @@ class Session(GainsCommands):
             self._thread.join(timeout)
         self.runs.close(timeout)
         if self.backend_kind not in PER_RUN and not self._loop_alive():
-            self.rig.backend.deactivate()
-            self.rig.backend.close()
+            release(self.rig.backend)
 
     def __enter__(self) -> Session:
         return self.open()
