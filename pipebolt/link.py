@@ -21,25 +21,19 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from pydantic import ValidationError
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
 
-COMMANDS = (
-    "status",
-    "start",
-    "stop",
-    "calibrate",
-    "reset",
-    "get_gains",
-    "set_gains",
-    "telemetry_rate",
-    "telemetry",
+from .link_protocol import (
+    COMMANDS,
+    DEFAULT_TELEMETRY_HZ,
+    MAX_TELEMETRY_HZ,
+    Message,
+    error_reply,
+    reply,
 )
-DEFAULT_TELEMETRY_HZ = 50.0
-MAX_TELEMETRY_HZ = 200.0
-Message = dict[str, Any]
+from .refusals import Rejected
 
 
 def _dumps(msg: Message) -> str:
@@ -57,24 +51,6 @@ def _finite(x: Any) -> Any:
     if isinstance(x, list | tuple):
         return [_finite(v) for v in x]
     return x
-
-
-def reply(msg_id: Any, data: Any = None) -> Message:
-    return {"id": msg_id, "ok": True, "status": 200, "error": "", "field": "", "data": data or {}}
-
-
-def error_reply(msg_id: Any, exc: BaseException) -> Message:
-    """The reply of a failed command: 409 Conflict, 422 bad argument, 500 anything else."""
-    status = getattr(exc, "status", None)
-    field = getattr(exc, "field", "") or ""
-    if isinstance(exc, ValidationError):
-        status = 422
-        err = exc.errors()[0]
-        field = ".".join(str(p) for p in err["loc"])
-    elif status is None:
-        status = 422 if isinstance(exc, ValueError | TypeError) else 500
-    text = str(exc) or type(exc).__name__
-    return {"id": msg_id, "ok": False, "status": status, "error": text, "field": field, "data": {}}
 
 
 # ---- controller side ------------------------------------------------------------------------
@@ -155,7 +131,7 @@ class LinkServer:
     async def _run(self, ws: ServerConnection, cmd: Any, args: dict) -> Any:
         s = self.session
         if not isinstance(args, dict):
-            raise _ArgumentError("args must be a JSON object", "args")
+            raise Rejected("args must be a JSON object", "args")
         if cmd == "status":
             return s.status()
         if cmd == "telemetry":
@@ -173,11 +149,11 @@ class LinkServer:
         if cmd == "telemetry_rate":
             hz = args.get("hz")
             if not isinstance(hz, int | float) or not 1.0 <= hz <= MAX_TELEMETRY_HZ:
-                raise _ArgumentError(f"hz = {hz!r}: must be within [1, {MAX_TELEMETRY_HZ:g}]", "hz")
+                raise Rejected(f"hz = {hz!r}: must be within [1, {MAX_TELEMETRY_HZ:g}]", "hz")
             self._rates[ws] = float(hz)
             s.set_telemetry_rate(max(self._rates.values()))
             return {"hz": float(hz)}
-        raise _ArgumentError(f"unknown command {cmd!r}; commands are: {', '.join(COMMANDS)}", "cmd")
+        raise Rejected(f"unknown command {cmd!r}; commands are: {', '.join(COMMANDS)}", "cmd")
 
     async def _send_telemetry(self, ws: ServerConnection) -> None:
         """Newest snapshot and new events at this connection's rate; never a backlog."""
@@ -196,14 +172,6 @@ class LinkServer:
                     await ws.send(_dumps(snap))
                 next_t = max(next_t + 1.0 / self._rates.get(ws, self.telemetry_hz), loop.time())
                 await asyncio.sleep(next_t - loop.time())
-
-
-class _ArgumentError(ValueError):
-    status = 422
-
-    def __init__(self, message: str, field: str):
-        super().__init__(message)
-        self.field = field
 
 
 async def _send(ws, msg: Message) -> None:
