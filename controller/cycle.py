@@ -14,7 +14,7 @@ import numpy as np
 import pinocchio as pin
 
 from .admittance import AdmittanceGains, AdmittanceRule, check_stability
-from .assembly import FORCE, POSITION, AssemblyStateMachine, Phase, Result
+from .assembly import FORCE, POSITION, AssemblyStateMachine, Modes, Phase, Result
 from .backend import Measurement
 from .calibration_routine import CalibrationRoutine
 from .config import ControllerConfig, GainsConfig
@@ -71,7 +71,7 @@ class ControlCycle:
         self.fault = ""
         self._stop = False
         self._pending: Mode | None = None  # a start asked for, begun at the next cycle
-        self._modes: tuple[int, ...] | None = None
+        self._modes: Modes | None = None
         self._scale: tuple[float, ...] | None = None
         self._phase: Phase | None = None
         self.q_cmd: np.ndarray = np.zeros(kin.nq)  # set from the first measurement
@@ -240,7 +240,8 @@ class ControlCycle:
         if sm.phase != self._phase:  # bumpless: the new phase starts from the current command
             self._phase = sm.phase
             self.rule.reset()
-        if out.modes is not self._modes or out.inertia_scale is not self._scale:
+        # by value: a phase that rebuilt an equal tuple must not reset the gains
+        if out.modes != self._modes or out.inertia_scale != self._scale:
             self._set_modes(out.modes, out.inertia_scale)
         self.wrench_desired = out.wrench_desired
         err = out.wrench_desired - self.wrench_tool
@@ -275,9 +276,7 @@ class ControlCycle:
         self.sm.metrics["tare_torque_Nm"] = float(np.linalg.norm(c[3:]))
         self._tare.reset()
 
-    def _set_modes(
-        self, modes: tuple[int, ...], scale: tuple[float, ...], ramp_s: float = 0.0
-    ) -> None:
+    def _set_modes(self, modes: Modes, scale: tuple[float, ...], ramp_s: float = 0.0) -> None:
         """Gains of a phase: base gains, zero stiffness on FORCE axes, scaled M and B."""
         self._modes, self._scale = modes, scale
         self._selected = tuple(mo != POSITION for mo in modes)

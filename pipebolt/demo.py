@@ -76,7 +76,7 @@ def summarize(rig: Rig, wall_time_s: float, calibration: dict | None) -> dict:
             "force_N": sm.metrics.get("tare_force_N"),
             "torque_Nm": sm.metrics.get("tare_torque_Nm"),
         },
-        "end_of_screwing": getattr(sm, "end_reason", ""),
+        "end_of_screwing": sm.end_reason,
         "sim_time_s": sim_time,
         "wall_time_s": wall_time_s,
         "realtime_factor": sim_time / wall_time_s if wall_time_s > 0 else None,

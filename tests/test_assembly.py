@@ -53,6 +53,13 @@ class Driver:
         self.run(1.0, until=lambda: self.sm.phase == Phase.SEARCH)
         assert self.sm.phase == Phase.SEARCH
 
+    def to_screw_in(self) -> None:
+        """Search, a held drop (the hole), then seated: screw_in begins."""
+        self.to_search()
+        self.drop = 1e-3
+        self.run(5.0, until=lambda: self.sm.phase == Phase.SCREW_IN)
+        assert self.sm.phase == Phase.SCREW_IN
+
 
 def test_approach_ends_at_the_standoff_facing_the_hole():
     sm = make()
@@ -111,9 +118,8 @@ def test_spiral_reaching_its_end_is_hole_not_found_then_retract():
 def test_abort_while_threaded_backs_out_first():
     sm = make()
     d = Driver(sm)
-    d.to_search()
-    sm._enter(Phase.SCREW_IN, d.t, d.pose)
-    sm.turned = 1.0
+    d.to_screw_in()
+    sm.thread.turned = 1.0
     sm.abort(d.t, Result.FORCE_LIMIT, "test", d.pose)
     assert sm.phase == Phase.SCREW_OUT and sm.result == Result.FORCE_LIMIT
     sm.abort(d.t, Result.JAM, "second", d.pose)  # the first cause is kept

@@ -1,0 +1,61 @@
+"""What the state machine says: its phases, its result codes, and what a phase's update asks
+for next (go on to a phase, or fail with a result)."""
+
+from __future__ import annotations
+
+import enum
+from typing import NamedTuple, TypeAlias
+
+import pinocchio as pin
+
+
+class Phase(enum.StrEnum):
+    IDLE = "idle"
+    APPROACH = "approach"
+    CONTACT = "contact"
+    SEARCH = "search"
+    HOLE_FOUND = "hole_found"
+    SCREW_IN = "screw_in"
+    END_OF_SCREWING = "end_of_screwing"
+    SCREW_OUT = "screw_out"
+    RETRACT = "retract"
+    DONE = "done"
+
+
+PHASE_CODES = {p: i for i, p in enumerate(Phase)}
+
+# the bolt is in the thread: a failure backs it out (screw_out) before the retract
+THREADED = (Phase.SCREW_IN, Phase.END_OF_SCREWING)
+# the wrist turns the bolt: the machine integrates the rotation about tool z every cycle
+TURNING = (Phase.SCREW_IN, Phase.END_OF_SCREWING, Phase.SCREW_OUT)
+
+
+class Result(enum.StrEnum):
+    NONE = ""
+    OK = "ok"
+    HOLE_NOT_FOUND = "hole_not_found"
+    CROSS_THREAD = "cross_thread"
+    JAM = "jam"
+    FORCE_LIMIT = "force_limit"
+    TIMEOUT = "timeout"
+    JOINT_LIMIT = "joint_limit"
+    SENSOR_FAULT = "sensor_fault"
+    TRACKING_ERROR = "tracking_error"
+    STOPPED = "stopped"
+
+
+class Next(NamedTuple):
+    """Go on to `phase`, starting from `oMcmd` (None: this cycle's commanded pose)."""
+
+    phase: Phase
+    oMcmd: pin.SE3 | None = None
+
+
+class Abort(NamedTuple):
+    """Fail with `result`: the machine backs out of the thread if needed, then retracts."""
+
+    result: Result
+    reason: str
+
+
+Step: TypeAlias = Next | Abort | None  # what a phase's update returns: None stays in the phase

@@ -1,0 +1,79 @@
+"""Contact: seek the contact force along tool z at a capped speed, estimate the contact
+stiffness on touch-down, and freeze the task frame once the force has held."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import pinocchio as pin
+
+from .codes import Abort, Next, Phase, Result, Step
+from .hold import Hold
+from .output import SEEK, push, z_scale
+from .reading import Reading
+
+if TYPE_CHECKING:
+    from .machine import AssemblyStateMachine
+
+
+@dataclass(slots=True)
+class ContactState:
+    start: list[float]  # the commanded tip position when the seek began [m]
+    axis: list[float]  # tool z at that moment, towards the plate (base axes)
+    first: tuple[float, float] | None = None  # (travel [m], fz [N]): first sample in contact
+    touch: Hold = field(default_factory=Hold)  # the contact force held
+
+
+def enter_contact(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> ContactState:
+    c = sm.cfg.contact
+    fz_goal = sm.cfg.gains.desired_wrench[2]
+    sm.out.modes = SEEK
+    sm.out.wrench_desired = push(fz_goal)
+    # guarded seek: free-space speed = fz_goal / B_z, capped at seek_speed_mps
+    seek = fz_goal / (c.seek_speed_mps * sm.cfg.gains.damping[2])
+    sm.out.inertia_scale = z_scale(min(max(seek, 1.0), c.max_stiffness_scale))
+    return ContactState(oMcmd.translation.tolist(), oMcmd.rotation[:, 2].tolist())
+
+
+def update_contact(sm: AssemblyStateMachine, st: ContactState, r: Reading) -> Step:
+    c = sm.cfg.contact
+    fz_goal = sm.cfg.gains.desired_wrench[2]
+    if math.isnan(sm.metrics["contact_stiffness_N_m"]):
+        _estimate_stiffness(sm, st, r, fz_goal)
+    if st.touch.held(r.wrench[2] >= c.detect_fraction * fz_goal, r.t, c.hold_s):
+        sm.oMtask = pin.SE3(sm.out.oMref.rotation, r.oMtool.translation.copy())
+        return Next(Phase.SEARCH)
+    if math.dist(r.oMcmd.translation.tolist(), st.start) > c.max_travel_m:
+        return Abort(Result.TIMEOUT, f"no contact within {c.max_travel_m * 1e3:g} mm")
+    return None
+
+
+def _estimate_stiffness(
+    sm: AssemblyStateMachine, st: ContactState, r: Reading, fz_goal: float
+) -> None:
+    """Contact stiffness from two samples of the unfiltered force in contact (above 10 % of
+    the contact force) at least 2 um of travel apart: k = df / dx, with no need to know
+    where the touch happened. Then z mass and damping are scaled by stiffness /
+    design_stiffness (>= 1) for the rest of the assembly, so that the force loop gain k / B
+    stays where the base gains were tuned."""
+    c = sm.cfg.contact
+    f = float(r.wrench_raw[2])
+    if f < 0.1 * fz_goal:
+        return
+    p, o, a = r.oMtool.translation.tolist(), st.start, st.axis
+    travel = a[0] * (p[0] - o[0]) + a[1] * (p[1] - o[1]) + a[2] * (p[2] - o[2])
+    if st.first is None:
+        st.first = (travel, f)
+        return
+    x1, f1 = st.first
+    if abs(travel - x1) < 2e-6:
+        return
+    k = (f - f1) / (travel - x1)
+    if k <= 0.0:  # noise or a bounce between the samples: start again from this one
+        st.first = (travel, f)
+        return
+    sm.metrics["contact_stiffness_N_m"] = k
+    sm.z_scale = min(max(k / c.design_stiffness_N_m, 1.0), c.max_stiffness_scale)
+    sm.out.inertia_scale = z_scale(sm.z_scale)

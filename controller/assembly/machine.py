@@ -1,0 +1,205 @@
+"""AssemblyStateMachine: runs the phase table (table.py) and keeps what outlives a phase: the
+result, the history, the metrics, the task frame, the contact's z gain scale and the thread."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from ..config import ControllerConfig
+from .codes import THREADED, TURNING, Abort, Phase, Result, Step
+from .output import PhaseOutput
+from .reading import Reading
+from .search import make_spiral
+from .table import PHASES, PhaseSpec
+from .task_frame import TaskFrame
+from .thread import ThreadState
+
+TWO_PI = 2 * math.pi
+
+
+@dataclass
+class PhaseRecord:
+    name: str
+    t_start: float
+    t_end: float | None = None
+
+
+@dataclass(slots=True)
+class ActivePhase:
+    """The phase in progress: its table entry, its own state, when it began and its limit."""
+
+    spec: PhaseSpec
+    state: Any
+    t0: float  # [s]
+    timeout_s: float | None
+
+
+class AssemblyStateMachine:
+    def __init__(
+        self, cfg: ControllerConfig, oMhole_nominal: pin.SE3, wrist_limits: tuple[float, float]
+    ):
+        """wrist_limits: (lower, upper) of the last joint, which turns the bolt [rad]. Raises
+        SpiralPitchError if the configured spiral is too coarse for the capture radius."""
+        self.cfg = cfg
+        self.oMhole = oMhole_nominal
+        self.wrist_limits = wrist_limits
+        self.spiral = make_spiral(cfg.search)
+        self.phase = Phase.IDLE
+        self.result = Result.NONE
+        self.reason = ""
+        self.history: list[PhaseRecord] = []
+        self.out = PhaseOutput(pin.SE3.Identity())
+        self.metrics: dict[str, float] = {}
+        self.z_scale = 1.0  # z mass and damping scale for the estimated contact stiffness
+        self.thread = ThreadState()
+        self._task: TaskFrame | None = None  # frozen at contact
+        self._active = ActivePhase(PHASES[Phase.IDLE], None, 0.0, None)
+        self._reading = Reading()  # refilled every cycle
+
+    # ---- public ----------------------------------------------------------------------------
+    @property
+    def finished(self) -> bool:
+        return self.phase == Phase.DONE
+
+    @property
+    def success(self) -> bool:
+        return self.result == Result.OK
+
+    @property
+    def turned(self) -> float:
+        """Rotation of the bolt about tool z since screw_in began [rad]."""
+        return self.thread.turned
+
+    @property
+    def end_reason(self) -> str:
+        """Why screwing ended well ("target_turns", "wrist_limit"); "" before that."""
+        return self.thread.end_reason
+
+    def start(self, t: float, oMtool: pin.SE3) -> None:
+        self.result, self.reason = Result.NONE, ""
+        self.history.clear()
+        self.metrics = {
+            "search_time_s": float("nan"),
+            "turns": 0.0,
+            "spiral_radius_m": 0.0,
+            "contact_stiffness_N_m": float("nan"),
+        }
+        self.z_scale = 1.0
+        self.oMtask = None
+        self.thread = ThreadState()
+        self._enter(Phase.APPROACH, t, oMtool)
+
+    def abort(self, t: float, result: Result, reason: str, oMcmd: pin.SE3) -> None:
+        """Fail with `result`; the bolt is backed out of the thread first, then retracted."""
+        if not self._fail(result, reason):
+            return
+        if self.phase in THREADED and abs(self.thread.turned) > 0.05:
+            self._enter(Phase.SCREW_OUT, t, oMcmd)
+        elif self.phase != Phase.RETRACT:
+            self._enter(Phase.RETRACT, t, oMcmd)
+        else:  # already retracting: stop where we are
+            self._enter(Phase.DONE, t, oMcmd)
+
+    def hold(self, t: float, result: Result, reason: str, oMcmd: pin.SE3) -> None:
+        """Fail and hold in place (no retract): the sensor or the drives cannot be trusted."""
+        if self._fail(result, reason):
+            self._enter(Phase.DONE, t, oMcmd)
+
+    def stop(self, t: float, oMcmd: pin.SE3) -> None:
+        if self.phase not in (Phase.DONE, Phase.IDLE):
+            self.result, self.reason = Result.STOPPED, "stopped by the operator"
+            self._enter(Phase.DONE, t, oMcmd)
+
+    @property
+    def oMtask(self) -> pin.SE3 | None:
+        """The task frame (None before contact). Replace it, do not modify it in place: its
+        origin and axes are kept as plain floats for the per-cycle arithmetic."""
+        return None if self._task is None else self._task.oMtask
+
+    @oMtask.setter
+    def oMtask(self, oMtask: pin.SE3 | None) -> None:
+        self._task = None if oMtask is None else TaskFrame(oMtask)
+
+    @property
+    def located_hole_task(self) -> tuple[float, float] | None:
+        """Where the search found the hole, in the task plane [m] (None until then)."""
+        return None if self._task is None else self._task.hole_xy
+
+    @located_hole_task.setter
+    def located_hole_task(self, xy: tuple[float, float]) -> None:
+        assert self._task is not None  # the search runs in the task frame
+        self._task.hole_xy = xy
+
+    def axial(self, oMtool: pin.SE3) -> float:
+        """Tip travel along the task z (into the hole) since contact [m]."""
+        task = self._task
+        return 0.0 if task is None else task.along(2, oMtool)
+
+    def task_xy(self, oMtool: pin.SE3) -> tuple[float, float]:
+        task = self._task
+        if task is None:
+            return 0.0, 0.0
+        return task.along(0, oMtool), task.along(1, oMtool)
+
+    def update(
+        self,
+        t: float,
+        oMtool: pin.SE3,
+        oMcmd: pin.SE3,
+        wrench: np.ndarray,
+        q: np.ndarray,
+        wrench_raw: np.ndarray | None = None,
+    ) -> PhaseOutput:
+        """One cycle. wrench: compensated, filtered, tool frame, applied convention. wrench_raw:
+        the same before the filter (the touch-down stiffness estimate needs it unlagged; the
+        filtered one is used when not given)."""
+        if self.phase in TURNING and self.thread.turn(oMtool, self.cfg.dt):
+            self.metrics["turns"] = self.thread.turned / TWO_PI
+        a = self._active
+        elapsed = t - a.t0
+        if a.timeout_s is not None and elapsed > a.timeout_s:
+            reason = f"{self.phase.value} took longer than {a.timeout_s:g} s"
+            self.abort(t, Result.TIMEOUT, reason, oMcmd)
+            return self.out
+        r = self._reading
+        r.t, r.elapsed, r.oMtool, r.oMcmd, r.q = t, elapsed, oMtool, oMcmd, q
+        r.wrench = wrench.tolist()
+        r.wrench_raw = wrench if wrench_raw is None else wrench_raw
+        step = a.spec.update(self, a.state, r)
+        if step is not None:
+            self._take(step, t, oMcmd)
+        return self.out
+
+    def phases(self) -> list[dict]:
+        return [{"name": h.name, "t_start": h.t_start, "t_end": h.t_end} for h in self.history]
+
+    # ---- transitions -----------------------------------------------------------------------
+    def _take(self, step: Step, t: float, oMcmd: pin.SE3) -> None:
+        if isinstance(step, Abort):
+            self.abort(t, step.result, step.reason, oMcmd)
+        elif step is not None:
+            self._enter(step.phase, t, oMcmd if step.oMcmd is None else step.oMcmd)
+
+    def _fail(self, result: Result, reason: str) -> bool:
+        """Keep the first failure's cause; False when no run is in progress."""
+        if self.phase in (Phase.DONE, Phase.IDLE):
+            return False
+        if self.result == Result.NONE:
+            self.result, self.reason = result, reason
+        return True
+
+    def _enter(self, phase: Phase, t: float, oMcmd: pin.SE3) -> None:
+        if self.history and self.history[-1].t_end is None:
+            self.history[-1].t_end = t
+        self.history.append(PhaseRecord(phase.value, t))
+        spec = PHASES[phase]
+        self.phase = phase
+        self.thread.tool_prev = None  # the rotation is counted from the phase's first cycle
+        self.out = PhaseOutput(oMcmd.copy())
+        timeout = None if spec.timeout is None else spec.timeout(self.cfg.timeouts)
+        self._active = ActivePhase(spec, spec.enter(self, t, oMcmd), t, timeout)

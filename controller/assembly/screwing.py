@@ -1,0 +1,133 @@
+"""The threaded phases: screw_in (push and turn, everything else compliant; progress judged
+per turn), end_of_screwing (torque off, keep the push) and screw_out (pull and turn back until
+the thread lets go). The turned angle and the seat live in the machine's ThreadState."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pinocchio as pin
+
+from .codes import Abort, Next, Phase, Result, Step
+from .hold import Hold
+from .output import SCREW, push
+from .reading import Reading
+from .thread import ThreadState
+
+if TYPE_CHECKING:
+    from .machine import AssemblyStateMachine
+
+TWO_PI = 2 * math.pi
+
+
+def _enter_screwing(sm: AssemblyStateMachine, wrench_desired: np.ndarray) -> None:
+    """Every axis force-controlled: x/y/rx/ry slowed by compliance_slowdown, z by the contact
+    stiffness."""
+    k = sm.cfg.screw.compliance_slowdown
+    sm.out.modes = SCREW
+    sm.out.inertia_scale = (k, k, sm.z_scale, k, k, 1.0)
+    sm.out.wrench_desired = wrench_desired
+
+
+def _stalled(sm: AssemblyStateMachine, stall: Hold, t: float) -> bool:
+    """Rotation slower than stall_speed for stall_s while torque is applied."""
+    sc = sm.cfg.screw
+    return stall.held(abs(sm.thread.omega_z) < sc.stall_speed_rad_s, t, sc.stall_s)
+
+
+# ---- screw in: push and turn; judge the axial progress per progress_check_rad -----------------
+@dataclass(slots=True)
+class ScrewInState:
+    next_check: float  # the turned angle of the next progress check [rad]
+    stall: Hold = field(default_factory=Hold)
+
+
+def enter_screw_in(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> ScrewInState:
+    w = np.asarray(sm.cfg.gains.desired_wrench, dtype=float)
+    _enter_screwing(sm, w.copy())
+    sm.thread = ThreadState()
+    return ScrewInState(sm.cfg.screw.progress_check_rad)
+
+
+def update_screw_in(sm: AssemblyStateMachine, st: ScrewInState, r: Reading) -> Step:
+    sc, th = sm.cfg.screw, sm.thread
+    s = sm.axial(r.oMtool)
+    if th.s_seat is None:
+        th.s_seat = s
+    turns = th.turned / TWO_PI
+    if th.turned >= st.next_check:
+        st.next_check += sc.progress_check_rad
+        expected = sc.thread_pitch_m * th.turned / TWO_PI
+        advance = s - th.s_seat
+        sm.metrics["advance_ratio"] = advance / expected
+        if advance < sc.min_progress_ratio * expected:
+            return Abort(
+                Result.CROSS_THREAD,
+                f"advanced {advance * 1e3:.2f} mm in {turns:.2f} turns, "
+                f"expected {expected * 1e3:.2f} mm",
+            )
+    if th.turned >= sc.target_turns * TWO_PI:
+        th.end_reason = "target_turns"
+        return Next(Phase.END_OF_SCREWING)
+    if r.q[-1] >= sm.wrist_limits[1] - sc.wrist_margin_rad:
+        if th.turned >= sc.min_turns * TWO_PI:
+            th.end_reason = "wrist_limit"
+            return Next(Phase.END_OF_SCREWING)
+        return Abort(
+            Result.JOINT_LIMIT,
+            f"wrist joint limit after {turns:.2f} turns (< min_turns {sc.min_turns:g})",
+        )
+    torque = abs(r.wrench[5])
+    if torque > sc.jam_torque_Nm:
+        return Abort(
+            Result.JAM,
+            f"thread torque {torque:.2f} N*m above {sc.jam_torque_Nm:g} N*m "
+            f"after {turns:.2f} turns",
+        )
+    if _stalled(sm, st.stall, r.t):
+        return Abort(Result.JAM, f"rotation stalled after {turns:.2f} turns with torque applied")
+    return None
+
+
+# ---- end of screwing: torque off, keep the push, then reverse ---------------------------------
+def enter_end_of_screwing(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> None:
+    _enter_screwing(sm, push(sm.cfg.gains.desired_wrench[2]))
+
+
+def update_end_of_screwing(sm: AssemblyStateMachine, st: None, r: Reading) -> Step:
+    return Next(Phase.SCREW_OUT) if r.elapsed >= sm.cfg.screw.dwell_s else None
+
+
+# ---- screw out: pull and turn back until the thread lets go -----------------------------------
+@dataclass(slots=True)
+class ScrewOutState:
+    free: Hold = field(default_factory=Hold)  # the thread no longer holds the pull
+    stall: Hold = field(default_factory=Hold)
+
+
+def enter_screw_out(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> ScrewOutState:
+    w = np.asarray(sm.cfg.gains.desired_wrench, dtype=float)
+    _enter_screwing(sm, -w)
+    return ScrewOutState()
+
+
+def update_screw_out(sm: AssemblyStateMachine, st: ScrewOutState, r: Reading) -> Step:
+    """Released when the thread stops holding the pull (|fz| falls below 30 % of it) near
+    the start angle, with the tip above the seat: then the bolt is free."""
+    sc, th = sm.cfg.screw, sm.thread
+    s = sm.axial(r.oMtool)
+    seat = th.s_seat if th.s_seat is not None else s
+    pull = sm.cfg.gains.desired_wrench[2]
+    free = r.wrench[2] > -0.3 * pull and s < seat and th.turned < 0.25 * TWO_PI
+    if st.free.held(free, r.t, 0.1):
+        return Next(Phase.RETRACT)
+    if th.turned < -sc.reverse_turn_margin * TWO_PI:
+        return Abort(Result.JAM, "the bolt did not come out of the thread")
+    if r.q[-1] <= sm.wrist_limits[0] + sc.wrist_margin_rad:
+        return Abort(Result.JOINT_LIMIT, "wrist joint limit while screwing out")
+    if _stalled(sm, st.stall, r.t):
+        return Abort(Result.JAM, "rotation stalled while screwing out")
+    return None
