@@ -7,12 +7,21 @@ import pinocchio as pin
 import pytest
 
 from backends.sim.backend import hole_frame
-from controller.assembly import FORCE, POSITION, AssemblyStateMachine, Phase, Result
-from controller.config import ControllerConfig
+from controller.assembly import (
+    FORCE,
+    PHASES,
+    POSITION,
+    THREADED,
+    AssemblyStateMachine,
+    Phase,
+    Result,
+)
+from controller.config import ControllerConfig, PhaseTimeouts
 from controller.errors import SpiralPitchError
 from pipebolt.settings import with_updates
 
 DT = 0.001
+TWO_PI = 2 * np.pi
 
 
 def make(cfg: ControllerConfig | None = None) -> AssemblyStateMachine:
@@ -31,6 +40,7 @@ class Driver:
         self.wrench = np.zeros(6)
         self.q = np.zeros(6)
         self.drop = 0.0
+        self.spin = 0.0  # the measured tool turned about its z [rad]
         sm.start(self.t, self.pose)
 
     def run(self, seconds: float, until=None) -> None:
@@ -45,6 +55,8 @@ class Driver:
         m = self.pose.copy()
         if self.sm.oMtask is not None:
             m.translation = m.translation + self.sm.oMtask.rotation[:, 2] * self.drop
+        if self.spin:
+            m.rotation = m.rotation @ pin.exp3(np.array([0.0, 0.0, self.spin]))
         return m
 
     def to_search(self) -> None:
@@ -201,3 +213,132 @@ def test_soft_touch_down_keeps_the_base_gains():
     _touch_down(sm, d, 1.0e4)
     assert sm.metrics["contact_stiffness_N_m"] == pytest.approx(1.0e4, rel=1e-6)
     assert sm.z_scale == 1.0 and sm.out.inertia_scale == (1.0,) * 6
+
+
+# ---- the phase table -----------------------------------------------------------------------
+SEAT = 1e-3  # the scripted drop into the hole [m]
+
+
+def scripted(d: Driver, until, seconds: float = 30.0) -> None:
+    """A nominal assembly, scripted per phase: the plate pushes back 5 N from the start, the
+    hole is under the contact point, the bolt turns at one turn per second and the thread
+    advances it by its pitch per turn; it turns back in screw_out and comes up past the seat."""
+    sm = d.sm
+    pitch = sm.cfg.screw.thread_pitch_m
+    d.wrench[2] = 5.0
+    for _ in range(round(seconds / DT)):
+        if sm.phase in (Phase.SEARCH, Phase.HOLE_FOUND):
+            d.drop = SEAT
+        elif sm.phase in (Phase.SCREW_IN, Phase.SCREW_OUT):
+            d.spin += (TWO_PI if sm.phase == Phase.SCREW_IN else -TWO_PI) * DT
+            d.drop = SEAT + pitch * d.spin / TWO_PI
+        d.run(DT)
+        if until():
+            return
+
+
+def test_every_phase_has_a_table_entry():
+    assert set(PHASES) == set(Phase)
+    for phase, spec in PHASES.items():
+        assert callable(spec.enter) and callable(spec.update), phase
+
+
+def test_each_phase_takes_its_own_timeout_from_the_config():
+    names = list(PhaseTimeouts.model_fields)
+    timeouts = PhaseTimeouts(**{name: 1.0 + i for i, name in enumerate(names)})
+    used = {}
+    for phase, spec in PHASES.items():
+        if phase in (Phase.IDLE, Phase.DONE):
+            assert spec.timeout is None
+            continue
+        value = spec.timeout(timeouts)
+        used[phase] = names[round(value - 1.0)]
+    assert used == {phase: f"{phase.value}_s" for phase in used}
+    assert sorted(used.values()) == sorted(names)  # every configured timeout is used
+
+
+def test_a_scripted_assembly_goes_through_every_phase_in_order():
+    sm = make()
+    d = Driver(sm)
+    scripted(d, until=lambda: sm.finished)
+    assert sm.result == Result.OK, sm.reason
+    assert [p["name"] for p in sm.phases()] == [p.value for p in Phase if p != Phase.IDLE]
+    assert sm.end_reason == "target_turns"
+    assert sm.metrics["turns"] == pytest.approx(1.0, abs=0.01)
+    assert sm.metrics["advance_ratio"] == pytest.approx(1.0, abs=0.01)
+    assert sm.located_hole_task == pytest.approx((0.0, 0.0), abs=1e-9)
+
+
+def test_no_phase_adds_an_attribute_to_the_machine():
+    sm = make()
+    before = set(vars(sm))
+    assert len(before) <= 15
+    assert sm.end_reason == "" and sm.turned == 0.0  # readable before any run
+    d = Driver(sm)
+    scripted(d, until=lambda: sm.finished)
+    d.run(0.1)
+    assert set(vars(sm)) == before
+
+
+# (phase, its timeout [s] shorter than the script stays in it, where the abort leads)
+TIMEOUTS = [
+    (Phase.APPROACH, 0.1, Phase.RETRACT),
+    (Phase.CONTACT, 0.1, Phase.RETRACT),
+    (Phase.SEARCH, 0.05, Phase.RETRACT),
+    (Phase.HOLE_FOUND, 0.05, Phase.RETRACT),
+    (Phase.SCREW_IN, 0.2, Phase.SCREW_OUT),  # threaded: back out first
+    (Phase.END_OF_SCREWING, 0.2, Phase.SCREW_OUT),
+    (Phase.SCREW_OUT, 0.2, Phase.RETRACT),
+    (Phase.RETRACT, 0.2, Phase.DONE),
+]
+
+
+@pytest.mark.parametrize(("phase", "limit", "then"), TIMEOUTS, ids=[p for p, _, _ in TIMEOUTS])
+def test_a_phase_that_overruns_its_configured_timeout_aborts(phase, limit, then):
+    sm = make(with_updates(ControllerConfig(), {"timeouts": {f"{phase.value}_s": limit}}))
+    d = Driver(sm)
+    scripted(d, until=lambda: sm.phase == phase)
+    t0 = d.t
+    scripted(d, until=lambda: sm.phase != phase)
+    assert sm.result == Result.TIMEOUT
+    assert sm.reason == f"{phase.value} took longer than {limit:g} s"
+    assert d.t - t0 == pytest.approx(limit, abs=1.5 * DT)
+    assert sm.phase == then
+
+
+def _script_into(phase: Phase) -> tuple[AssemblyStateMachine, Driver]:
+    """A machine scripted into `phase` (a threaded phase: once the bolt has turned)."""
+    sm = make()
+    d = Driver(sm)
+    scripted(d, until=lambda: sm.phase == phase and (phase not in THREADED or sm.turned > 0.1))
+    assert sm.phase == phase
+    return sm, d
+
+
+# where an abort leads from each phase: out of the thread first, a retract stops where it is
+ABORTS = {
+    Phase.APPROACH: Phase.RETRACT,
+    Phase.CONTACT: Phase.RETRACT,
+    Phase.SEARCH: Phase.RETRACT,
+    Phase.HOLE_FOUND: Phase.RETRACT,
+    Phase.SCREW_IN: Phase.SCREW_OUT,
+    Phase.END_OF_SCREWING: Phase.SCREW_OUT,
+    Phase.SCREW_OUT: Phase.RETRACT,
+    Phase.RETRACT: Phase.DONE,
+}
+
+
+@pytest.mark.parametrize("phase", list(ABORTS))
+def test_abort_leads_safely_out_of_every_phase(phase):
+    sm, d = _script_into(phase)
+    sm.abort(d.t, Result.FORCE_LIMIT, "first", d.pose)
+    assert sm.phase == ABORTS[phase]
+    assert sm.result == Result.FORCE_LIMIT and sm.reason == "first"
+
+
+@pytest.mark.parametrize("phase", list(ABORTS))
+def test_hold_ends_every_phase_at_once(phase):
+    sm, d = _script_into(phase)
+    sm.hold(d.t, Result.SENSOR_FAULT, "stale", d.pose)
+    assert sm.phase == Phase.DONE and sm.result == Result.SENSOR_FAULT and sm.reason == "stale"
+    assert sm.phases()[-1]["t_end"] == d.t

@@ -70,6 +70,22 @@ def test_accepted_gains_ramp_during_a_run(make_rig):
     assert c.cfg.gains.damping[0] == 600.0
 
 
+def test_an_equal_rebuilt_mode_tuple_is_no_mode_change(make_rig):
+    """The cycle compares the phase's modes and inertia scale by value: a phase that rebuilt
+    an equal tuple every cycle must not re-apply the gains (that would cancel this ramp)."""
+    rig = make_rig(sim={"seed": 2}, record=False)
+    give_true_payload(rig)
+    c = rig.cycle
+    c.start_assembly()
+    run_until(rig, lambda: c.sm.phase == Phase.SEARCH, 20)
+    c.set_gains(GainsConfig(damping=[600.0, 600.0, 600.0, 0.5, 0.5, 0.1]), ramp_s=0.5)
+    for _ in range(100):
+        out = c.sm.out
+        out.modes, out.inertia_scale = tuple(list(out.modes)), tuple(list(out.inertia_scale))
+        step(rig)
+    assert c.sm.phase == Phase.SEARCH and c.rule.ramping
+
+
 def test_compensated_wrench_is_zero_in_free_space_with_the_true_payload(make_rig):
     rig = make_rig(
         sim={
