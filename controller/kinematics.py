@@ -16,11 +16,8 @@ import pinocchio as pin
 from numpy.typing import ArrayLike
 from scipy.linalg import lapack
 
+from controller.dls import SIGMA_SINGULAR, dls, limit_step
 from controller.errors import ConfigError, FrameNotFoundError, IKError
-
-SIGMA_SINGULAR = 0.05  # smallest singular value [m/rad or rad/rad] below which damping grows
-DAMPING_SINGULAR = 0.05**2  # damping added at an exact singularity [same unit as sigma^2]
-_EYE6 = np.eye(6)
 
 
 class Kinematics:
@@ -319,8 +316,8 @@ class Kinematics:
         self, q: np.ndarray, A: np.ndarray, err: np.ndarray, damping: float, max_step: float
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """DLS step on err through A, inside the joint limits: (q_next, err, clipped)."""
-        dq = _dls(A, err, damping)
-        q_free = q + _limit_step(dq, max_step)
+        dq = dls(A, err, damping)
+        q_free = q + limit_step(dq, max_step)
         q_next = np.minimum(np.maximum(q_free, self.lower), self.upper)
         clipped = q_next != q_free
         if clipped.any():
@@ -328,9 +325,9 @@ class Kinematics:
             step_held = q_next[clipped] - q[clipped]
             A_free = A.copy()
             A_free[:, clipped] = 0.0
-            dq = _dls(A_free, err - A[:, clipped] @ step_held, damping)
+            dq = dls(A_free, err - A[:, clipped] @ step_held, damping)
             dq[clipped] = 0.0
-            q_next = q + _limit_step(dq, max_step)
+            q_next = q + limit_step(dq, max_step)
             q_next[clipped] += step_held
             q_next = np.minimum(np.maximum(q_next, self.lower), self.upper)
         return q_next, err, clipped
@@ -372,36 +369,6 @@ class Kinematics:
         return q
 
 
-def _dls(A: np.ndarray, err: np.ndarray, damping: float) -> np.ndarray:
-    """Damped least squares dq = A^T (A A^T + lambda^2 I)^-1 err, lambda^2 growing near
-    singularities (Maciejewski & Klein): + DAMPING_SINGULAR * (1 - (sigma_min/SIGMA_SINGULAR)^2).
-
-    Fast path: one Cholesky solve with the base damping. Every Cholesky pivot^2 is >= the
-    smallest eigenvalue of A A^T + lambda^2 I, and a pivot goes to zero at a singularity, so
-    the (costlier) eigenvalue is computed only when a pivot^2 falls below SIGMA_SINGULAR^2.
-    """
-    AAt = A @ A.T
-    n = len(AAt)
-    eye = _EYE6 if n == 6 else np.eye(n)
-    c, x, info = lapack.dposv(AAt + damping * eye, err)
-    if info == 0 and np.diagonal(c).min() ** 2 >= SIGMA_SINGULAR**2:
-        return A.T @ x
-    sigma2_min = lapack.dsyev(AAt, compute_v=0)[0][0]
-    lam2 = damping
-    if sigma2_min < SIGMA_SINGULAR**2:
-        lam2 += DAMPING_SINGULAR * (1.0 - max(sigma2_min, 0.0) / SIGMA_SINGULAR**2)
-    _, x, info = lapack.dposv(AAt + lam2 * eye, err)
-    if info != 0:  # only with NaN in A: no step rather than garbage
-        return np.zeros(A.shape[1])
-    return A.T @ x
-
-
 def _within(values: list[float], lower: list[float], upper: list[float]) -> bool:
     """lower <= values <= upper for every joint (plain floats: cheaper than numpy here)."""
     return all(map(operator.le, lower, values)) and all(map(operator.le, values, upper))
-
-
-def _limit_step(dq: np.ndarray, max_step: float) -> np.ndarray:
-    """dq scaled down (direction kept) so that no joint moves more than max_step [rad]."""
-    largest = np.abs(dq).max()
-    return dq * (max_step / largest) if largest > max_step else dq
