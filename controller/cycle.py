@@ -19,7 +19,7 @@ from .backend import Measurement
 from .calibration_routine import CalibrationRoutine
 from .config import ControllerConfig, GainsConfig
 from .filters import LowPass
-from .gravity import PayloadParams
+from .gravity import PayloadParams, compensation_map
 from .kinematics import Kinematics
 from .safety import SafetyMonitor
 from .tare import Tare
@@ -180,12 +180,9 @@ class ControlCycle:
         return self._fold_matrix.dot(u)
 
     def _fold_payload(self) -> None:
-        """compensate() is linear in [R^T m g d; raw; 1]: tool wrench = A @ that, with
-        A = [T load, -T, T bias] and T the sensor-to-tool wrench transform."""
+        """The payload's compensation_map: tool wrench = A @ [R^T m g d; raw; 1]."""
         p = self.payload
-        T = self.sMt.inverse().toDualActionMatrix()  # sensor-frame wrench -> tool frame
-        self._weight_base = p._weight_base
-        self._fold_matrix = np.hstack((T @ p._load_matrix, -T, (T @ p._bias)[:, None]))
+        self._fold_matrix, self._weight_base = compensation_map(p, self.sMt)
         self._fold_input = np.zeros(10)
         self._fold_input[9] = 1.0
         self._folded_payload = p

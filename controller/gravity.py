@@ -59,8 +59,9 @@ class PayloadParams:
     force_bias_N: np.ndarray  # unit suffix, docs/conventions.md
     torque_bias_Nm: np.ndarray
     gravity_dir_base: np.ndarray = field(default=_LEVEL_GRAVITY_DIR)  # type: ignore[arg-type]  # __post_init__ makes it an array
-    # Precomputed for compensate(): weight in the base frame [N], [I; S(c)], bias [f; t].
-    _weight_base: np.ndarray = field(init=False, repr=False)
+    # Derived: the weight m g d in the base frame [N] (what the simulator's sensor model and
+    # compensation_map use); for compensate() also [I; S(c)] and the bias [f; t].
+    weight_base: np.ndarray = field(init=False, repr=False)
     _load_matrix: np.ndarray = field(init=False, repr=False)
     _bias: np.ndarray = field(init=False, repr=False)
 
@@ -90,7 +91,7 @@ class PayloadParams:
             "force_bias_N": bias_f,
             "torque_bias_Nm": bias_t,
             "gravity_dir_base": direction,
-            "_weight_base": mass * G * direction,
+            "weight_base": mass * G * direction,
             "_load_matrix": load_matrix,
             "_bias": bias,
         }
@@ -124,7 +125,7 @@ def gravity_load(rot_base_sensor: np.ndarray, params: PayloadParams) -> np.ndarr
     rot_base_sensor: (3, 3) orientation of the sensor frame in the base frame.
     Returns (6,) [f; c x f] with f = R^T (m g d) [N] and the torque about the sensor origin [N*m].
     """
-    force_sensor = params._weight_base @ rot_base_sensor  # = R^T w, in sensor frame
+    force_sensor = params.weight_base @ rot_base_sensor  # = R^T w, in sensor frame
     return params._load_matrix @ force_sensor
 
 
@@ -135,10 +136,27 @@ def compensate(raw: np.ndarray, rot_base_sensor: np.ndarray, params: PayloadPara
     validation beyond numpy's own, three small allocations (about 2 us on a desktop CPU, see
     bench/bench_calibration.py).
     """
-    wrench = params._load_matrix @ (params._weight_base @ rot_base_sensor)
+    wrench = params._load_matrix @ (params.weight_base @ rot_base_sensor)
     wrench += params._bias
     wrench -= raw
     return wrench
+
+
+def compensation_map(params: PayloadParams, sMt: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
+    """compensate() followed by transform_wrench(., sMt) as one linear map, for the hot path.
+
+    compensate() is linear in u = [R^T w; raw; 1] (10,), with w = m g d the weight in the base
+    frame and R = rot_base_sensor. With T the (6, 6) sensor-to-tool wrench transform,
+
+        wrench_tool = A @ u,    A = [T [I; S(c)], -T, T bias]   (6, 10),
+
+    the wrench the tool applies, tool frame and origin. Returns (A, w); the caller fills u with
+    ``w @ R`` (= R^T w), the raw reading and a 1, so a cycle costs one (6, 10) product.
+    sMt: pose of the tool in the sensor frame (``Kinematics.sensor_M_tool()``).
+    """
+    T = sMt.inverse().toDualActionMatrix()  # sensor-frame wrench -> tool frame
+    A = np.hstack((T @ params._load_matrix, -T, (T @ params._bias)[:, None]))
+    return A, params.weight_base
 
 
 def transform_wrench(wrench_a: np.ndarray, aMb: pin.SE3) -> np.ndarray:

@@ -11,6 +11,7 @@ from controller.gravity import (
     G,
     PayloadParams,
     compensate,
+    compensation_map,
     gravity_load,
     transform_wrench,
 )
@@ -100,6 +101,28 @@ def test_transform_wrench_by_hand():
     wrench_b = transform_wrench(wrench_a, aMb)
     np.testing.assert_allclose(wrench_b, np.concatenate([f_b, t_b]), atol=1e-12)
     np.testing.assert_allclose(transform_wrench(wrench_b, aMb.inverse()), wrench_a, atol=1e-12)
+
+
+def test_compensation_map_is_compensate_then_transform_wrench():
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        params = PayloadParams(
+            mass_kg=rng.uniform(0.0, 5.0),
+            com_m=rng.normal(scale=0.05, size=3),
+            force_bias_N=rng.normal(scale=5.0, size=3),
+            torque_bias_Nm=rng.normal(scale=0.3, size=3),
+            gravity_dir_base=random_rotation(rng) @ np.array([0.0, 0.0, -1.0]),
+        )
+        sMt = pin.SE3(random_rotation(rng), rng.normal(scale=0.2, size=3))
+        A, weight_base = compensation_map(params, sMt)
+        assert A.shape == (6, 10)
+        np.testing.assert_array_equal(weight_base, params.mass_kg * G * params.gravity_dir_base)
+        for _ in range(5):
+            R = random_rotation(rng)
+            raw = raw_reading(R, params, contact_sensor=rng.normal(scale=10.0, size=6))
+            u = np.concatenate([weight_base @ R, raw, [1.0]])
+            expected = transform_wrench(compensate(raw, R, params), sMt)
+            np.testing.assert_allclose(A @ u, expected, rtol=0, atol=1e-12)
 
 
 def test_pure_translation_moves_torque_only():

@@ -59,5 +59,7 @@ def test_tare_keeps_the_weight_model_at_other_poses():
     fixed = t.apply(payload)
     R2 = pin.SE3.Random().rotation
     np.testing.assert_allclose(
-        gravity_load(R2, fixed) + fixed._bias, gravity_load(R2, payload) + true_bias, atol=1e-12
+        gravity_load(R2, fixed) + np.concatenate([fixed.force_bias_N, fixed.torque_bias_Nm]),
+        gravity_load(R2, payload) + true_bias,
+        atol=1e-12,
     )

@@ -85,7 +85,7 @@ class FTSensorModel:
         quantised = bool((quantum > 0).all())
         K = np.zeros(N_CONSTS)
         K[PERIOD] = 1.0 / cfg.rate_hz
-        K[WEIGHT : WEIGHT + 3] = payload._weight_base
+        K[WEIGHT : WEIGHT + 3] = payload.weight_base
         K[COM : COM + 3] = payload.com_m
         K[BIAS0 : BIAS0 + 6] = b
         K[DRIFT : DRIFT + 6] = drift_dir
