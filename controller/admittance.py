@@ -38,20 +38,16 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from controller.config import AXES, GainsConfig
 from controller.errors import ConfigError, UnstableGainsError
 
 Vector6 = Sequence[float] | np.ndarray
-AXES = ("x", "y", "z", "rx", "ry", "rz")
 DEFAULT_MARGIN = 0.9
-_UNITS = {
-    "mass": ("kg", "kg*m^2"),
-    "damping": ("N*s/m", "N*m*s/rad"),
-    "stiffness": ("N/m", "N*m/rad"),
-}
+_BOUNDS = GainsConfig.bounds()  # mass > 0, damping > 0, stiffness >= 0, with their units
 
 
 def _unit(field: str, axis: int) -> str:
-    return _UNITS[field][axis >= 3]
+    return _BOUNDS[field].units[axis >= 3]
 
 
 def _vector6(
@@ -71,10 +67,10 @@ def _vector6(
 
 @dataclass(frozen=True, eq=False)
 class AdmittanceGains:
-    """Diagonal M, B, K in the control frame, axes x, y, z, rx, ry, rz.
-
-    mass: [kg] x3, [kg*m^2] x3, > 0. damping: [N*s/m] x3, [N*m*s/rad] x3, > 0.
-    stiffness: [N/m] x3, [N*m/rad] x3, >= 0; 0 means pure force control on that axis.
+    """Diagonal M, B, K in the control frame, axes x, y, z, rx, ry, rz, within the bounds of
+    the same fields of GainsConfig (mass and damping > 0, stiffness >= 0; 0 means pure force
+    control on that axis), in [kg], [N*s/m], [N/m] for x, y, z and [kg*m^2], [N*m*s/rad],
+    [N*m/rad] for rx, ry, rz. Out of bounds: ConfigError naming the field and axis.
     """
 
     mass: np.ndarray
@@ -82,15 +78,9 @@ class AdmittanceGains:
     stiffness: np.ndarray
 
     def __post_init__(self) -> None:
-        for field, strict in (("mass", True), ("damping", True), ("stiffness", False)):
+        for field in ("mass", "damping", "stiffness"):
             arr = _vector6(field, getattr(self, field))
-            bad = arr <= 0.0 if strict else arr < 0.0
-            if bad.any():
-                i = int(np.argmax(bad))
-                need = "> 0" if strict else ">= 0"
-                raise ConfigError(
-                    f"{field}[{i}] ({AXES[i]}) = {arr[i]:g} {_unit(field, i)}: must be {need}"
-                )
+            _BOUNDS[field].check(field, arr.tolist())
             object.__setattr__(self, field, arr)
 
     def blend(self, other: AdmittanceGains, s: float) -> AdmittanceGains:

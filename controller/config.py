@@ -1,15 +1,24 @@
-"""Typed, validated controller configuration. Units and bounds live in the field descriptions.
+"""Typed, validated controller configuration. Units in the field descriptions, bounds in the types.
 
 The files in config/ are loaded into these models (see pipebolt.settings); tests and the README
-use those same files.
+use those same files. The checks that need more than one field (stability of the gains at dt,
+the filter below Nyquist, the spiral pitch against the capture radius) are in
+controller/config_checks.py.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Annotated, Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
+from pydantic_core import core_schema
+
+from controller.errors import ConfigError
+
+AXES = ("x", "y", "z", "rx", "ry", "rz")  # the control frame's axes: the order of every 6-vector
 
 
 def _finite(values: list[float]) -> list[float]:
@@ -20,11 +29,86 @@ def _finite(values: list[float]) -> list[float]:
 
 
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3), AfterValidator(_finite)]
-Vec6 = Annotated[list[float], Field(min_length=6, max_length=6), AfterValidator(_finite)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
-AXES = ("x", "y", "z", "rx", "ry", "rz")
+
+@dataclass(frozen=True)
+class Bound:
+    """What a gain must be, as pydantic metadata: a float, or a 6-vector in the control frame
+    with the bound on each element, finite and > gt (or >= ge) when given.
+
+    units: one unit for a float ``("Hz",)``, or that of x, y, z and that of rx, ry, rz for a
+    6-vector ``("kg", "kg*m^2")``. A value out of bounds raises ConfigError (``field`` = the
+    field's name) naming the element, its axis, the value, the unit and the range:
+    ``mass[2] (z) = -1.0 kg: must be finite and > 0``.
+    """
+
+    units: tuple[str, ...]
+    gt: float | None = None
+    ge: float | None = None
+
+    @property
+    def size(self) -> int:
+        return 6 if len(self.units) == 2 else 1
+
+    @property
+    def allowed(self) -> str:
+        """The range in words: 'finite', 'finite and > 0', 'finite and >= 0'."""
+        if self.gt is not None:
+            return f"finite and > {self.gt:g}"
+        if self.ge is not None:
+            return f"finite and >= {self.ge:g}"
+        return "finite"
+
+    def allows(self, v: float) -> bool:
+        if not math.isfinite(v):
+            return False
+        return (self.gt is None or v > self.gt) and (self.ge is None or v >= self.ge)
+
+    def check(self, name: str, value: float | Sequence[float]) -> None:
+        """Raise ConfigError naming the first value out of bounds (a float or 6 elements)."""
+        if self.size == 1:
+            v = float(value)  # type: ignore[arg-type]
+            if not self.allows(v):
+                raise ConfigError(f"{name} = {v} {self.units[0]}: must be {self.allowed}", name)
+            return
+        for i, v in enumerate(value):  # type: ignore[arg-type]
+            if not self.allows(float(v)):
+                unit = self.units[i >= 3]
+                raise ConfigError(
+                    f"{name}[{i}] ({AXES[i]}) = {float(v)} {unit}: must be {self.allowed}", name
+                )
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready: size, units, gt / ge (null when not bounded), the range in words."""
+        return {
+            "size": self.size,
+            "units": list(self.units),
+            "gt": self.gt,
+            "ge": self.ge,
+            "allowed": self.allowed,
+        }
+
+    # ---- pydantic: validate with check(), document the bound in the JSON schema ----------
+    def __get_pydantic_core_schema__(self, source: Any, handler: Any) -> core_schema.CoreSchema:
+        inner: core_schema.CoreSchema = core_schema.float_schema()
+        if self.size == 6:
+            inner = core_schema.list_schema(inner, min_length=6, max_length=6)
+        return core_schema.with_info_after_validator_function(self._validate, inner)
+
+    def __get_pydantic_json_schema__(self, schema: Any, handler: Any) -> dict[str, Any]:
+        js = handler(schema)
+        target = js["items"] if self.size == 6 else js
+        if self.gt is not None:
+            target["exclusiveMinimum"] = self.gt
+        if self.ge is not None:
+            target["minimum"] = self.ge
+        return js
+
+    def _validate(self, value: Any, info: core_schema.ValidationInfo) -> Any:
+        self.check(info.field_name or "value", value)
+        return value
 
 
 class Strict(BaseModel):
@@ -32,33 +116,101 @@ class Strict(BaseModel):
 
 
 class GainsConfig(Strict):
-    """Admittance gains in the control (tool) frame: x, y, z, then rx, ry, rz."""
+    """Admittance gains in the control (tool) frame: x, y, z, then rx, ry, rz (AXES).
 
-    mass: Vec6 = Field(
+    Every bound is the ``Bound`` in a field's type: ``GainsConfig.bounds()`` lists them for the
+    admittance rule, the REST API and the dashboard.
+    """
+
+    mass: Annotated[list[float], Bound(("kg", "kg*m^2"), gt=0.0)] = Field(
         [2.0, 2.0, 2.0, 0.01, 0.01, 0.002],
-        description="virtual mass [kg] (x,y,z) and inertia [kg*m^2] (rx,ry,rz), > 0",
+        description="virtual mass [kg] (x, y, z) and inertia [kg*m^2] (rx, ry, rz)",
     )
-    damping: Vec6 = Field(
+    damping: Annotated[list[float], Bound(("N*s/m", "N*m*s/rad"), gt=0.0)] = Field(
         [400.0, 400.0, 400.0, 0.5, 0.5, 0.1],
-        description="virtual damping [N*s/m], [N*m*s/rad], > 0",
+        description="virtual damping [N*s/m] (x, y, z), [N*m*s/rad] (rx, ry, rz)",
     )
-    stiffness: Vec6 = Field(
+    stiffness: Annotated[list[float], Bound(("N/m", "N*m/rad"), ge=0.0)] = Field(
         [5000.0, 5000.0, 5000.0, 20.0, 20.0, 20.0],
         description=(
-            "virtual stiffness [N/m], [N*m/rad], >= 0, used on spring axes; force-controlled "
-            "axes of a phase use 0"
+            "virtual stiffness [N/m] (x, y, z), [N*m/rad] (rx, ry, rz), used on spring axes; "
+            "force-controlled axes of a phase use 0"
         ),
     )
-    desired_wrench: Vec6 = Field(
+    desired_wrench: Annotated[list[float], Bound(("N", "N*m"))] = Field(
         [0.0, 0.0, 5.0, 0.0, 0.0, 0.1],
         description=(
-            "wrench the tool applies while screwing in [N, N*m]: fz is the contact force of "
-            "contact, search and screwing; tz the screwing torque (screw_out uses -fz, -tz)"
+            "wrench the tool applies while screwing in [N] (x, y, z), [N*m] (rx, ry, rz): fz is "
+            "the contact force of contact, search and screwing; tz the screwing torque "
+            "(screw_out uses -fz, -tz)"
         ),
     )
-    filter_cutoff_hz: Positive = Field(
-        50.0, description="cut-off of the first-order wrench low-pass [Hz], < 1/(2 dt)"
+    filter_cutoff_hz: Annotated[float, Bound(("Hz",), gt=0.0)] = Field(
+        50.0,
+        description="cut-off of the first-order wrench low-pass [Hz]; the loop also needs it "
+        "below the Nyquist frequency 1 / (2 dt)",
     )
+
+    @classmethod
+    def bounds(cls) -> dict[str, Bound]:
+        """Field name -> its Bound, in field order."""
+        return {
+            name: next(m for m in f.metadata if isinstance(m, Bound))
+            for name, f in cls.model_fields.items()
+        }
+
+    def with_changes(self, changes: dict) -> GainsConfig:
+        """These gains with some fields replaced, validated. Raises ConfigError whose ``field``
+        names the field (empty if `changes` is not a non-empty dict) and whose message gives the
+        value and what is allowed; unknown names list the known ones."""
+        names = ", ".join(type(self).model_fields)
+        if not isinstance(changes, dict) or not changes:
+            raise ConfigError(f"give any of {names}")
+        for key in changes:
+            if key not in type(self).model_fields:
+                raise ConfigError(f"unknown gain {key!r}; gains are: {names}", str(key))
+        try:
+            return type(self).model_validate({**self.model_dump(), **changes})
+        except ValidationError as exc:
+            err = exc.errors()[0]
+            raise ConfigError(explain_error(err, type(self)), _dotted(err["loc"])) from None
+
+
+def _dotted(loc: tuple) -> str:
+    return ".".join(str(p) for p in loc)
+
+
+def explain_error(err: Any, model: type[BaseModel], prefix: str = "") -> str:
+    """One pydantic error as 'field = value: what is allowed' (field dotted, after `prefix`).
+
+    A Bound's own message already names the field, element and value; an unknown key lists the
+    keys `model` (the top model that was validated) allows at that place.
+    """
+    loc = tuple(err["loc"])
+    where = prefix + _dotted(loc)
+    cause = (err.get("ctx") or {}).get("error")
+    if isinstance(cause, ConfigError) and loc and str(cause).startswith(str(loc[-1])):
+        return prefix + _dotted((*loc[:-1], str(cause)))
+    if err["type"] == "extra_forbidden":
+        known = _section(model, loc[:-1])
+        allowed = f"; allowed here: {', '.join(known)}" if known else ""
+        return f"{where}: unknown key{allowed}"
+    msg = str(cause) if cause is not None else err["msg"]
+    if err["type"] == "missing":
+        return f"{where}: {msg}"
+    return f"{where} = {err['input']!r}: {msg}"
+
+
+def _section(model: type[BaseModel], loc: tuple) -> list[str]:
+    """The field names of the nested model at `loc` (empty if `loc` is not a model)."""
+    for part in loc:
+        f = model.model_fields.get(str(part))
+        if f is None or not (
+            isinstance(f.annotation, type) and issubclass(f.annotation, BaseModel)
+        ):
+            return []
+        model = f.annotation
+    return list(model.model_fields)
 
 
 class RobotConfig(Strict):

@@ -6,7 +6,12 @@ class PipeboltError(Exception):
 
 
 class ConfigError(PipeboltError, ValueError):
-    """A configuration value is missing, malformed or out of range."""
+    """A configuration value is missing, malformed or out of range; `field` names it when known
+    (a dotted path below the checked model, e.g. ``mass`` or ``search.pitch_m``)."""
+
+    def __init__(self, message: str, field: str = ""):
+        super().__init__(message)
+        self.field = field
 
 
 class FrameNotFoundError(PipeboltError, KeyError):

@@ -38,7 +38,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from controller.assembly import Result
-from controller.config import AXES, GainsConfig
+from controller.config import GainsConfig
 from controller.cycle import Mode
 from controller.errors import ConfigError, PipeboltError, UnstableGainsError
 
@@ -56,7 +56,6 @@ RUNS_DB = "runs.sqlite"
 TAIL_S = 0.2  # recorded after the assembly ends, as the headless demo does
 HOLD_RESULTS = (Result.SENSOR_FAULT, Result.TRACKING_ERROR)  # the arm cannot be trusted: fault
 START_ARGS = ("seed", "hole_offset_mm", "tilt_deg", "fault")
-GAIN_BOUNDS = {"mass": "> 0", "damping": "> 0", "stiffness": ">= 0", "desired_wrench": "finite"}
 
 
 class State(enum.StrEnum):
@@ -261,26 +260,10 @@ class Session:
         return gains.model_dump()
 
     def check_gains(self, changes: dict) -> GainsConfig:
-        if not isinstance(changes, dict) or not changes:
-            raise Rejected(f"give any of {', '.join(GainsConfig.model_fields)}")
-        for key in changes:
-            if key not in GainsConfig.model_fields:
-                raise Rejected(
-                    f"unknown gain {key!r}; gains are: {', '.join(GainsConfig.model_fields)}", key
-                )
-        merged = {**self.get_gains(), **changes}
         try:
-            gains = GainsConfig.model_validate(merged)
-        except ValidationError as exc:
-            err = exc.errors()[0]
-            field = ".".join(str(p) for p in err["loc"])
-            top = str(err["loc"][0])
-            desc = GainsConfig.model_fields[top].description or ""
-            raise Rejected(f"{field}: {err['msg']} ({desc})", field) from None
-        for name, bound in GAIN_BOUNDS.items():
-            for i, v in enumerate(getattr(gains, name)):
-                if (bound == "> 0" and v <= 0) or (bound == ">= 0" and v < 0):
-                    raise Rejected(f"{name}[{i}] ({AXES[i]}) = {v:g}: must be {bound}", name)
+            gains = self.rig.cycle.cfg.gains.with_changes(changes)
+        except ConfigError as exc:
+            raise Rejected(str(exc), exc.field) from None
         try:
             self.rig.cycle.check_gains(gains)
         except UnstableGainsError as exc:

@@ -8,7 +8,8 @@ from pathlib import Path
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from backends.sim.config import SimConfig
-from controller.config import ControllerConfig
+from controller import config_checks
+from controller.config import ControllerConfig, explain_error
 from controller.errors import ConfigError
 
 from . import CONFIG_DIR, REPO_ROOT
@@ -23,7 +24,9 @@ class AppConfig(BaseModel):
 
 
 def load_config(path: str | Path | None = None) -> AppConfig:
-    """Read and validate a TOML file; errors name the field and what is allowed."""
+    """Read and validate a TOML file, the cross-field checks included (controller.config_checks).
+    Raises ConfigError naming the file and, one line each, every field, its value and what is
+    allowed."""
     path = Path(path) if path is not None else DEFAULT_CONFIG
     try:
         data = tomllib.loads(path.read_text())
@@ -32,10 +35,18 @@ def load_config(path: str | Path | None = None) -> AppConfig:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from None
     try:
-        return AppConfig.model_validate(data)
+        app = AppConfig.model_validate(data)
     except ValidationError as exc:
-        lines = [f"{'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()]
-        raise ConfigError(f"{path}: invalid configuration:\n  " + "\n  ".join(lines)) from None
+        lines = [explain_error(e, AppConfig) for e in exc.errors()]
+        raise _invalid(path, lines) from None
+    lines = ["controller." + line for line in config_checks.problems(app.controller)]
+    if lines:
+        raise _invalid(path, lines)
+    return app
+
+
+def _invalid(path: Path, lines: list[str]) -> ConfigError:
+    return ConfigError(f"{path}: invalid configuration:\n  " + "\n  ".join(lines))
 
 
 def resolve(path: str) -> Path:

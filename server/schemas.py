@@ -1,93 +1,55 @@
-"""Request and response bodies of the REST API, with units and bounds in the descriptions.
+"""Request and response bodies of the REST API, with units in the descriptions.
 
 Vectors of 6 are in the control (tool) frame, axes x, y, z, rx, ry, rz (docs/conventions.md).
+The gain bodies are built from controller.config.GainsConfig: its fields, types and bounds.
 """
 
 from __future__ import annotations
 
-import math
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, create_model
 
-AXES = ("x", "y", "z", "rx", "ry", "rz")
+from controller.config import AXES, GainsConfig
+
 State = Literal["idle", "calibrating", "running", "stopping", "stopped", "fault"]
 
 
-def _vector6(name: str, lower: float | None, strict: bool, units: tuple[str, str]):
-    """A validator for a 6-vector whose message names the element, its axis and the range."""
-    need = "finite" if lower is None else f"finite and {'>' if strict else '>='} {lower:g}"
-
-    def check(values: list[float]) -> list[float]:
-        for i, v in enumerate(values):
-            bad = not math.isfinite(v) or (
-                lower is not None and (v <= lower if strict else v < lower)
-            )
-            if bad:
-                unit = units[i >= 3]
-                raise ValueError(f"{name}[{i}] ({AXES[i]}) = {v} {unit}: must be {need}")
-        return values
-
-    return Annotated[
-        list[float],
-        Field(min_length=6, max_length=6),
-        AfterValidator(check),
-    ]
+def _gain_fields(optional: bool) -> dict[str, Any]:
+    """GainsConfig's fields with their types (and so their bounds) and descriptions; optional:
+    each may be left out (None)."""
+    fields: dict[str, Any] = {}
+    for name, f in GainsConfig.model_fields.items():
+        kind = f.rebuild_annotation()  # Annotated[..., Bound(...)]: validates and documents it
+        if optional:
+            fields[name] = (kind | None, Field(None, description=f.description))
+        else:
+            fields[name] = (kind, Field(description=f.description))
+    return fields
 
 
-Mass6 = _vector6("mass", 0.0, True, ("kg", "kg*m^2"))
-Damping6 = _vector6("damping", 0.0, True, ("N*s/m", "N*m*s/rad"))
-Stiffness6 = _vector6("stiffness", 0.0, False, ("N/m", "N*m/rad"))
-Wrench6 = _vector6("desired_wrench", None, False, ("N", "N*m"))
-
-
-def _cutoff(v: float) -> float:
-    if not (math.isfinite(v) and v > 0):
-        raise ValueError(f"filter_cutoff_hz = {v} Hz: must be finite and > 0")
-    return v
-
-
-class Gains(BaseModel):
-    """Admittance gains and the wrench the tool applies while screwing in."""
-
-    mass: Mass6 = Field(
-        description="virtual mass [kg] (x, y, z) and inertia [kg*m^2] (rx, ry, rz); each > 0"
-    )
-    damping: Damping6 = Field(description="virtual damping [N*s/m] x3, [N*m*s/rad] x3; each > 0")
-    stiffness: Stiffness6 = Field(
-        description="virtual stiffness [N/m] x3, [N*m/rad] x3; each >= 0 (0 = force control)"
-    )
-    desired_wrench: Wrench6 = Field(
-        description="wrench the tool applies [N] x3, [N*m] x3 (fz > 0 pushes into the hole)"
-    )
-    filter_cutoff_hz: Annotated[float, AfterValidator(_cutoff)] = Field(
-        description="wrench low-pass cut-off [Hz], > 0 (the controller also needs < 1/(2 dt))"
-    )
-
-
-class GainsUpdate(BaseModel):
-    """Any subset of the gains. Applied all together or not at all."""
-
+class _GainsUpdateBase(BaseModel):
     model_config = ConfigDict(
         extra="forbid",
         json_schema_extra={"examples": [{"damping": [400, 400, 300, 0.5, 0.5, 0.1]}]},
     )
 
-    mass: Mass6 | None = Field(None, description=Gains.model_fields["mass"].description)
-    damping: Damping6 | None = Field(None, description=Gains.model_fields["damping"].description)
-    stiffness: Stiffness6 | None = Field(
-        None, description=Gains.model_fields["stiffness"].description
-    )
-    desired_wrench: Wrench6 | None = Field(
-        None, description=Gains.model_fields["desired_wrench"].description
-    )
-    filter_cutoff_hz: Annotated[float, AfterValidator(_cutoff)] | None = Field(
-        None, description=Gains.model_fields["filter_cutoff_hz"].description
-    )
-
     def changes(self) -> dict[str, Any]:
         """The fields the client set (explicit nulls are dropped)."""
         return self.model_dump(exclude_none=True)
+
+
+Gains = create_model(
+    "Gains",
+    __doc__="Admittance gains and the wrench the tool applies while screwing in.",
+    **_gain_fields(optional=False),
+)
+GainsUpdate = create_model(
+    "GainsUpdate",
+    __base__=_GainsUpdateBase,
+    __doc__="Any subset of the gains. Applied all together or not at all.",
+    **_gain_fields(optional=True),
+)
 
 
 class LoopStats(BaseModel):
@@ -138,10 +100,37 @@ class Run(BaseModel):
     has_telemetry: bool = False
 
 
+class GainBound(BaseModel):
+    """What one gain field must be (controller.config.Bound)."""
+
+    size: int = Field(description="6: one value per axis; 1: a single value")
+    units: list[str] = Field(description="of x, y, z and of rx, ry, rz; or the one unit")
+    gt: float | None = Field(description="every value must be > this (null: no such bound)")
+    ge: float | None = Field(description="every value must be >= this (null: no such bound)")
+    allowed: str = Field(description="the range in words, e.g. 'finite and > 0'")
+    description: str = Field(description="what the field is")
+
+
 class ApiConfig(BaseModel):
     viser_port: int = Field(description="port of the viser 3D view on the same host")
     telemetry_rate_hz: float = Field(description="default rate of WS /api/v1/telemetry [Hz]")
     api_version: str
+    axes: list[str] = Field(description="axis names of every 6-vector, in order")
+    gain_bounds: dict[str, GainBound] = Field(
+        description="per gain field of GET/PUT /gains, in order: its bounds and units"
+    )
+
+
+def axes() -> list[str]:
+    return list(AXES)
+
+
+def gain_bounds() -> dict[str, GainBound]:
+    """The bounds of GainsConfig's fields, as GET /config reports them."""
+    return {
+        name: GainBound(**b.as_dict(), description=GainsConfig.model_fields[name].description or "")
+        for name, b in GainsConfig.bounds().items()
+    }
 
 
 class Detail(BaseModel):

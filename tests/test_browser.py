@@ -10,6 +10,7 @@ missing browser is a failure. PIPEBOLT_TEST_SERVE replaces the serve command (a 
 from __future__ import annotations
 
 import io
+import json
 import os
 import shlex
 import socket
@@ -182,4 +183,44 @@ def test_dashboard_start_view_stop(serve, browser):
 
     page.click("#stop")
     _wait(page, "document.getElementById('state').textContent === 'stopped'", 30)
+    assert not errors, errors
+
+
+def test_gains_editor_is_built_from_config(serve, browser):
+    """Axis names, fields and bounds come from GET /config: a value out of bounds is refused in
+    the page with the bound's words, a good one is applied."""
+    api_port, _ = serve
+    base = f"http://127.0.0.1:{api_port}/api/v1"
+    with urllib.request.urlopen(f"{base}/config", timeout=5) as r:
+        cfg = json.load(r)
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    page.set_default_timeout(30_000)
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(f"http://127.0.0.1:{api_port}/")
+    page.fill("#token", TOKEN)
+    page.click("#token-form button[type=submit]")
+    _wait(page, "document.querySelector('input[name=mass]')?.value !== ''", 30)
+    assert page.locator("#gains-head th").all_text_contents()[1:] == cfg["axes"]
+    vectors = [n for n, b in cfg["gain_bounds"].items() if b["size"] == 6]
+    assert page.locator("#gains-rows th").all_text_contents() == vectors
+    assert page.locator("#gains-rows input").count() == 6 * len(vectors)
+    with urllib.request.urlopen(f"{base}/gains", timeout=5) as r:
+        gains = json.load(r)
+    mass_z = page.locator('input[name=mass][data-index="2"]')
+    assert float(mass_z.input_value()) == gains["mass"][2]
+
+    mass_z.fill("-1")
+    page.click("#gains-form button[type=submit]")
+    text = page.locator('.field-error[data-field="mass"]').text_content()
+    assert text == f"mass[2] (z) = -1: must be {cfg['gain_bounds']['mass']['allowed']}"
+    page.click("#gains-reload")
+    _wait(page, "document.getElementById('gains-msg').textContent === ''", 10)
+    cutoff = page.locator("#g-filter_cutoff_hz")
+    cutoff.fill("40")
+    page.click("#gains-form button[type=submit]")
+    _wait(page, "document.getElementById('gains-msg').textContent.startsWith('applied')", 20)
+    assert page.locator("#gains-msg").text_content() == "applied: filter_cutoff_hz"
+    with urllib.request.urlopen(f"{base}/gains", timeout=5) as r:
+        assert json.load(r)["filter_cutoff_hz"] == 40.0
     assert not errors, errors

@@ -438,11 +438,33 @@ def test_protect_reads(link: FakeLink) -> None:
 
 
 def test_config(client: TestClient) -> None:
-    assert client.get(f"{API}/config").json() == {
-        "viser_port": 8080,
-        "telemetry_rate_hz": 30.0,
-        "api_version": "1",
+    body = client.get(f"{API}/config").json()
+    bounds = body.pop("gain_bounds")
+    axes = body.pop("axes")
+    assert body == {"viser_port": 8080, "telemetry_rate_hz": 30.0, "api_version": "1"}
+    assert axes == ["x", "y", "z", "rx", "ry", "rz"]
+    assert list(bounds) == list(GAINS)  # every field of GET /gains, in order
+    assert {k: (b["size"], b["gt"], b["ge"]) for k, b in bounds.items()} == {
+        "mass": (6, 0.0, None),
+        "damping": (6, 0.0, None),
+        "stiffness": (6, None, 0.0),
+        "desired_wrench": (6, None, None),
+        "filter_cutoff_hz": (1, 0.0, None),
     }
+    assert bounds["mass"]["units"] == ["kg", "kg*m^2"] and bounds["mass"]["allowed"] == (
+        "finite and > 0"
+    )
+    assert "[kg]" in bounds["mass"]["description"]
+
+
+def test_gain_bounds_in_the_openapi_schema(client: TestClient) -> None:
+    schemas = client.get("/openapi.json").json()["components"]["schemas"]
+    for name in ("Gains", "GainsUpdate"):
+        props = schemas[name]["properties"]
+        mass = props["mass"] if name == "Gains" else props["mass"]["anyOf"][0]
+        assert mass["items"]["exclusiveMinimum"] == 0 and mass["minItems"] == 6
+        stiffness = props["stiffness"] if name == "Gains" else props["stiffness"]["anyOf"][0]
+        assert stiffness["items"]["minimum"] == 0
 
 
 def test_openapi_documents_codes(client: TestClient) -> None:

@@ -10,8 +10,6 @@ const PLOT_WINDOW_S = 30;
 const PLOT_DRAW_HZ = 10;
 const STATUS_POLL_S = 3;
 const TOKEN_KEY = "pipebolt.token";
-const AXES = ["x", "y", "z", "rx", "ry", "rz"];
-const GAIN_VECTORS = ["mass", "damping", "stiffness", "desired_wrench"];
 const FAILED_STATES = new Set(["fault"]);
 // result codes that are not failures: "ok", and "stopped" (the operator pressed Stop)
 const BENIGN_RESULTS = new Set(["ok", "success", "stopped"]);
@@ -273,25 +271,45 @@ function drawPlot() {
 setInterval(drawPlot, 1000 / PLOT_DRAW_HZ);
 
 // ---- gains editor ---------------------------------------------------------------------------------
+// Built from GET /config: the axis names and, per gain field, its size (6 or 1), units and bounds.
 const gainsForm = $("gains-form");
+let gainSpec = null;   // {axes, bounds: {name: {size, units, gt, ge, allowed, description}}}
 let gainsShown = null;
-(function buildGainRows() {
+const gainNames = (size) => Object.keys(gainSpec.bounds).filter((n) => gainSpec.bounds[n].size === size);
+
+function buildGainsEditor(cfg) {
+  gainSpec = { axes: cfg.axes, bounds: cfg.gain_bounds };
+  $("gains-axes").textContent = `${cfg.axes.join(", ")} (SI)`;
+  $("gains-head").innerHTML = "<tr><th></th>" + cfg.axes.map((a) => `<th>${a}</th>`).join("") + "</tr>";
+  const minAttr = (b) => (b.gt ?? b.ge) === null ? "" : ` min="${b.gt ?? b.ge}"`;
   const body = $("gains-rows");
-  for (const name of GAIN_VECTORS) {
-    const tr = document.createElement("tr");
-    tr.innerHTML = `<th>${name}</th>` + AXES.map((a, i) =>
-      `<td><input type="number" step="any" name="${name}" data-index="${i}" aria-label="${name} ${a}"></td>`).join("") +
+  body.textContent = "";
+  for (const name of gainNames(6)) {
+    const b = gainSpec.bounds[name], tr = document.createElement("tr");
+    tr.title = `${b.description}; each ${b.allowed}`;
+    tr.innerHTML = `<th>${name}</th>` + cfg.axes.map((a, i) =>
+      `<td><input type="number" step="any"${minAttr(b)} name="${name}" data-index="${i}" aria-label="${name} ${a} [${b.units[i >= 3 ? 1 : 0]}]"></td>`).join("") +
       `<td><span class="field-error" data-field="${name}"></span></td>`;
     body.appendChild(tr);
   }
-})();
+  const scalars = $("gains-scalars");
+  scalars.textContent = "";
+  for (const name of gainNames(1)) {
+    const b = gainSpec.bounds[name], row = document.createElement("div");
+    row.className = "row"; row.title = `${b.description}; ${b.allowed}`;
+    row.innerHTML = `<label for="g-${name}">${name} [${b.units[0]}]</label>` +
+      `<input id="g-${name}" name="${name}" type="number" step="any"${minAttr(b)}>` +
+      `<span class="field-error" data-field="${name}"></span>`;
+    scalars.appendChild(row);
+  }
+}
 
 function fillGains(g) {
   gainsShown = g;
-  for (const name of GAIN_VECTORS) {
+  for (const name of gainNames(6)) {
     gainsForm.querySelectorAll(`input[name="${name}"]`).forEach((el) => { el.value = g[name][+el.dataset.index]; });
   }
-  $("g-filter_cutoff_hz").value = g.filter_cutoff_hz;
+  for (const name of gainNames(1)) $(`g-${name}`).value = g[name];
 }
 function clearGainErrors() {
   gainsForm.querySelectorAll(".field-error").forEach((el) => { el.textContent = ""; });
@@ -306,7 +324,7 @@ function showGainError(field, text) {
 }
 // 422 bodies: FastAPI's {detail: [{loc: ["body", field, ...], msg}]}, or {detail, field}.
 function gainErrors(data) {
-  const fields = new Set([...GAIN_VECTORS, "filter_cutoff_hz"]);
+  const names = Object.keys(gainSpec.bounds), fields = new Set(names);
   const out = [];
   const d = data && data.detail;
   if (Array.isArray(d)) {
@@ -314,12 +332,21 @@ function gainErrors(data) {
   } else {
     const field = (data && (data.field || (d && d.field))) || null;
     let text = detailText(data);
-    out.push([fields.has(field) ? field : (GAIN_VECTORS.concat(["filter_cutoff_hz"]).find((f) => text.startsWith(f)) || null), text]);
+    out.push([fields.has(field) ? field : (names.find((f) => text.startsWith(f)) || null), text]);
   }
   return out;
 }
+// the first value outside its field's bounds, in words (null: all within)
+function outOfBounds(name, vals) {
+  const b = gainSpec.bounds[name];
+  const i = vals.findIndex((v) => !(isFinite(v) && (b.gt === null || v > b.gt) && (b.ge === null || v >= b.ge)));
+  if (i < 0) return null;
+  const which = b.size === 6 ? `[${i}] (${gainSpec.axes[i]})` : "";
+  return `${name}${which} = ${Number.isNaN(vals[i]) ? "empty" : vals[i]}: must be ${b.allowed}`;
+}
 
 async function loadGains() {
+  if (!gainSpec) return;  // loadConfig loads them once the editor is built
   const r = await api("GET", "/gains");
   if (r.ok) { clearGainErrors(); fillGains(r.data); }
   else $("gains-msg").textContent = `gains: ${r.status === 401 ? "token needed" : detailText(r.data) || r.status}`;
@@ -327,17 +354,18 @@ async function loadGains() {
 
 gainsForm.addEventListener("submit", async (ev) => {
   ev.preventDefault();
+  if (!gainSpec) return;
   clearGainErrors();
   const update = {};
   let bad = false;
-  for (const name of GAIN_VECTORS) {
-    const vals = [...gainsForm.querySelectorAll(`input[name="${name}"]`)].map((el) => el.value.trim() === "" ? NaN : Number(el.value));
-    if (vals.some((v) => !isFinite(v))) { showGainError(name, "6 finite numbers needed"); bad = true; continue; }
-    if (!gainsShown || vals.some((v, i) => v !== gainsShown[name][i])) update[name] = vals;
+  for (const name of Object.keys(gainSpec.bounds)) {
+    const inputs = [...gainsForm.querySelectorAll(`input[name="${name}"]`)];
+    const vals = inputs.map((el) => el.value.trim() === "" ? NaN : Number(el.value));
+    const err = outOfBounds(name, vals);
+    if (err) { showGainError(name, err); bad = true; continue; }
+    const shown = gainsShown && (gainSpec.bounds[name].size === 6 ? gainsShown[name] : [gainsShown[name]]);
+    if (!shown || vals.some((v, i) => v !== shown[i])) update[name] = gainSpec.bounds[name].size === 6 ? vals : vals[0];
   }
-  const fc = Number($("g-filter_cutoff_hz").value);
-  if (!isFinite(fc) || $("g-filter_cutoff_hz").value.trim() === "") { showGainError("filter_cutoff_hz", "a finite number needed"); bad = true; }
-  else if (!gainsShown || fc !== gainsShown.filter_cutoff_hz) update.filter_cutoff_hz = fc;
   if (bad) return;
   if (!Object.keys(update).length) { $("gains-msg").textContent = "nothing changed"; return; }
   const r = await api("PUT", "/gains", update);
@@ -395,6 +423,8 @@ async function loadConfig() {
   if (!r.ok) { setTimeout(loadConfig, 3000); return; }
   viserUrl = `http://${location.hostname}:${r.data.viser_port}/`;
   ui.viser.src = viserUrl;
+  buildGainsEditor(r.data);
+  loadGains();
 }
 $("view-toggle").addEventListener("click", (ev) => {
   const on = ui.viser.getAttribute("src") === null || ui.viser.getAttribute("src") === "about:blank";
@@ -406,5 +436,4 @@ $("view-toggle").addEventListener("click", (ev) => {
 loadConfig();
 telemetry.connect();
 pollStatus();
-loadGains();
 loadRuns();

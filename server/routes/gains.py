@@ -36,7 +36,8 @@ async def get_gains(commands: CommandsDep) -> Gains:
     },
 )
 async def put_gains(update: GainsUpdate, commands: CommandsDep) -> Gains:
-    """Any subset of the fields; the rest keep their values. Values must be finite, mass and
-    damping > 0, stiffness >= 0, cut-off > 0. The controller then checks stability for its
-    control period; it applies all of the change or none of it. Returns the gains now in use."""
+    """Any subset of the fields; the rest keep their values. Each value must be within its
+    field's bounds (this schema, or `gain_bounds` of GET /config). The controller then checks
+    stability for its control period; it applies all of the change or none of it. Returns the
+    gains now in use."""
     return Gains.model_validate(await commands.set_gains(update))
