@@ -56,7 +56,7 @@ def _vector6(
     """A read-only float (6,) copy of ``value``; NaN (and inf unless allowed) is a ConfigError."""
     arr = np.array(value, dtype=float).reshape(-1)
     if arr.shape != (6,):
-        raise ConfigError(f"{name} must have 6 values (x, y, z, rx, ry, rz), got {arr.size}")
+        raise ConfigError(f"{name} must have 6 values ({', '.join(AXES)}), got {arr.size}")
     bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
     if bad.any():
         i = int(np.argmax(bad))
