@@ -43,7 +43,7 @@ from controller.errors import ConfigError, UnstableGainsError
 
 Vector6 = Sequence[float] | np.ndarray
 DEFAULT_MARGIN = 0.9
-_BOUNDS = GainsConfig.bounds()  # mass > 0, damping > 0, stiffness >= 0, with their units
+_BOUNDS = GainsConfig.bounds()  # the one source of the gains' bounds and units
 
 
 def _unit(field: str, axis: int) -> str:
@@ -67,10 +67,9 @@ def _vector6(
 
 @dataclass(frozen=True, eq=False)
 class AdmittanceGains:
-    """Diagonal M, B, K in the control frame, axes x, y, z, rx, ry, rz, within the bounds of
-    the same fields of GainsConfig (mass and damping > 0, stiffness >= 0; 0 means pure force
-    control on that axis), in [kg], [N*s/m], [N/m] for x, y, z and [kg*m^2], [N*m*s/rad],
-    [N*m/rad] for rx, ry, rz. Out of bounds: ConfigError naming the field and axis.
+    """Diagonal M, B, K in the control frame, axes AXES, within the bounds and in the units of
+    GainsConfig's fields of the same names (``GainsConfig.bounds()``); a stiffness of 0 means
+    pure force control on that axis. Out of bounds: ConfigError naming the field and axis.
     """
 
     mass: np.ndarray

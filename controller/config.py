@@ -28,7 +28,14 @@ def _finite(values: list[float]) -> list[float]:
     return values
 
 
+def _nonzero(values: list[float]) -> list[float]:
+    if not any(values):
+        raise ValueError("the zero vector has no direction (any other length is normalised)")
+    return values
+
+
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3), AfterValidator(_finite)]
+Direction3 = Annotated[Vec3, AfterValidator(_nonzero)]
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 
@@ -228,7 +235,7 @@ class TaskConfig(Strict):
     hole_position_base: Vec3 = Field(
         [0.58, 0.0, 0.40], description="nominal hole centre on the plate surface, base frame [m]"
     )
-    hole_normal_base: Vec3 = Field(
+    hole_normal_base: Direction3 = Field(
         [-1.0, 0.0, 0.0],
         description="nominal plate normal, pointing out of the plate towards the robot (unit)",
     )

@@ -44,10 +44,3 @@ def problems(cfg: ControllerConfig) -> list[str]:
     except SpiralPitchError as exc:
         found.append(f"search.pitch_m = {s.pitch_m!r}: {exc}")
     return found
-
-
-def check(cfg: ControllerConfig) -> None:
-    """Raise ConfigError listing every problem() of `cfg`."""
-    found = problems(cfg)
-    if found:
-        raise ConfigError("invalid configuration:\n  " + "\n  ".join(found))

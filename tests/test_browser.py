@@ -219,8 +219,11 @@ def test_gains_editor_is_built_from_config(serve, browser):
     cutoff = page.locator("#g-filter_cutoff_hz")
     cutoff.fill("40")
     page.click("#gains-form button[type=submit]")
-    _wait(page, "document.getElementById('gains-msg').textContent.startsWith('applied')", 20)
-    assert page.locator("#gains-msg").text_content() == "applied: filter_cutoff_hz"
+    _wait(page, "document.getElementById('gains-msg').textContent !== ''", 20)
+    assert page.locator("#gains-msg").text_content() == "applied: filter_cutoff_hz", (
+        page.locator("#gains-msg").text_content(),
+        page.locator(".field-error").all_text_contents(),
+    )
     with urllib.request.urlopen(f"{base}/gains", timeout=5) as r:
         assert json.load(r)["filter_cutoff_hz"] == 40.0
     assert not errors, errors

@@ -47,6 +47,10 @@ BAD = [
     ),
     ("[sim]\nseeed = 3\n", "sim.seeed: unknown key; allowed here: seed, servo, sensor,"),
     ('[controller]\ndt = "fast"\n', "controller.dt = 'fast': Input should be a valid number"),
+    (
+        "[controller.task]\nhole_normal_base = [0.0, 0.0, 0.0]\n",
+        "controller.task.hole_normal_base = [0.0, 0.0, 0.0]: the zero vector has no direction",
+    ),
 ]
 
 
