@@ -4,7 +4,7 @@ Token -> Start -> the phase advances past approach -> the embedded 3D view rende
 variance of the viser canvas) -> Stop -> state stopped. Needs Debian's chromium at
 /usr/bin/chromium (never `playwright install`); skipped without it unless CI is set, where a
 missing browser is a failure. PIPEBOLT_TEST_SERVE replaces the serve command (a template with
-{python}, {api_port} and {viser_port}), e.g. to point the test at a stand-in server.
+{python}, {api_port}, {viser_port} and {data_dir}), e.g. to point the test at a stand-in server.
 """
 
 from __future__ import annotations
@@ -39,7 +39,10 @@ CHROMIUM_ARGS = [
 ]
 TOKEN = "browser-test-token-0123456789"
 PAST_APPROACH = set(NOMINAL_PHASES[NOMINAL_PHASES.index("search") :])
-SERVE = "{python} -m pipebolt.cli serve --api-port {api_port} --viser-port {viser_port}"
+SERVE = (
+    "{python} -m pipebolt.cli serve --api-port {api_port} --viser-port {viser_port}"
+    " --data-dir {data_dir}"
+)
 
 
 def _in_ci() -> bool:
@@ -81,15 +84,14 @@ def _wait_http(url: str, proc: subprocess.Popen, timeout: float) -> None:
 @pytest.fixture(scope="module")
 def serve(tmp_path_factory, chromium_path):
     api_port, viser_port = _free_port(), _free_port()
+    data_dir = tmp_path_factory.mktemp("serve-data")  # not the repo's var/: gains persist there
     template = os.environ.get("PIPEBOLT_TEST_SERVE", SERVE)
     cmd = shlex.split(
-        template.format(python=sys.executable, api_port=api_port, viser_port=viser_port)
+        template.format(
+            python=sys.executable, api_port=api_port, viser_port=viser_port, data_dir=data_dir
+        )
     )
-    env = {
-        **os.environ,
-        "PIPEBOLT_TOKEN": TOKEN,
-        "PIPEBOLT_DATA_DIR": str(tmp_path_factory.mktemp("serve-data")),
-    }
+    env = {**os.environ, "PIPEBOLT_TOKEN": TOKEN, "PIPEBOLT_DATA_DIR": str(data_dir)}
     proc = subprocess.Popen(
         cmd,
         env=env,
@@ -189,12 +191,14 @@ def test_dashboard_start_view_stop(serve, browser):
 def test_gains_editor_is_built_from_config(serve, browser):
     """Axis names, fields and bounds come from GET /config: a value out of bounds is refused in
     the page with the bound's words, a good one is applied."""
-    api_port, _ = serve
+    api_port, viser_port = serve
     base = f"http://127.0.0.1:{api_port}/api/v1"
     with urllib.request.urlopen(f"{base}/config", timeout=5) as r:
         cfg = json.load(r)
     page = browser.new_page(viewport={"width": 1400, "height": 1000})
-    page.set_default_timeout(30_000)
+    page.set_default_timeout(60_000)  # a busy 2-core box
+    # no 3D view here: its software WebGL would only slow the page down
+    page.route(f"http://127.0.0.1:{viser_port}/**", lambda route: route.abort())
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
     page.goto(f"http://127.0.0.1:{api_port}/")
@@ -214,8 +218,9 @@ def test_gains_editor_is_built_from_config(serve, browser):
     page.click("#gains-form button[type=submit]")
     text = page.locator('.field-error[data-field="mass"]').text_content()
     assert text == f"mass[2] (z) = -1: must be {cfg['gain_bounds']['mass']['allowed']}"
-    page.click("#gains-reload")
-    _wait(page, "document.getElementById('gains-msg').textContent === ''", 10)
+    page.click("#gains-reload")  # refills the form and clears the error in one step
+    _wait(page, "document.querySelector('.field-error[data-field=mass]').textContent === ''", 20)
+    assert float(mass_z.input_value()) == gains["mass"][2]
     cutoff = page.locator("#g-filter_cutoff_hz")
     cutoff.fill("40")
     page.click("#gains-form button[type=submit]")
