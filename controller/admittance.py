@@ -38,7 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from controller.config import AXES, GainsConfig
+from controller.axes import AXES
+from controller.config import GainsConfig
 from controller.errors import ConfigError, UnstableGainsError
 
 Vector6 = Sequence[float] | np.ndarray

@@ -10,7 +10,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, create_model
 
-from controller.config import AXES, GainsConfig
+from controller.axes import AXES
+from controller.config import GainsConfig
 
 State = Literal["idle", "calibrating", "running", "stopping", "stopped", "fault"]
 

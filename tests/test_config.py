@@ -8,7 +8,8 @@ import math
 import pytest
 
 from controller.admittance import AdmittanceGains
-from controller.config import AXES, Bound, ControllerConfig, GainsConfig
+from controller.axes import AXES, Bound
+from controller.config import ControllerConfig, GainsConfig
 from controller.config_checks import problems
 from controller.errors import ConfigError
 from pipebolt.settings import with_updates
