@@ -38,20 +38,17 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from controller.axes import AXES
+from controller.config import GainsConfig
 from controller.errors import ConfigError, UnstableGainsError
 
 Vector6 = Sequence[float] | np.ndarray
-AXES = ("x", "y", "z", "rx", "ry", "rz")
 DEFAULT_MARGIN = 0.9
-_UNITS = {
-    "mass": ("kg", "kg*m^2"),
-    "damping": ("N*s/m", "N*m*s/rad"),
-    "stiffness": ("N/m", "N*m/rad"),
-}
+_BOUNDS = GainsConfig.bounds()  # the one source of the gains' bounds and units
 
 
 def _unit(field: str, axis: int) -> str:
-    return _UNITS[field][axis >= 3]
+    return _BOUNDS[field].units[axis >= 3]
 
 
 def _vector6(
@@ -60,7 +57,7 @@ def _vector6(
     """A read-only float (6,) copy of ``value``; NaN (and inf unless allowed) is a ConfigError."""
     arr = np.array(value, dtype=float).reshape(-1)
     if arr.shape != (6,):
-        raise ConfigError(f"{name} must have 6 values (x, y, z, rx, ry, rz), got {arr.size}")
+        raise ConfigError(f"{name} must have 6 values ({', '.join(AXES)}), got {arr.size}")
     bad = np.isnan(arr) if allow_inf else ~np.isfinite(arr)
     if bad.any():
         i = int(np.argmax(bad))
@@ -71,10 +68,9 @@ def _vector6(
 
 @dataclass(frozen=True, eq=False)
 class AdmittanceGains:
-    """Diagonal M, B, K in the control frame, axes x, y, z, rx, ry, rz.
-
-    mass: [kg] x3, [kg*m^2] x3, > 0. damping: [N*s/m] x3, [N*m*s/rad] x3, > 0.
-    stiffness: [N/m] x3, [N*m/rad] x3, >= 0; 0 means pure force control on that axis.
+    """Diagonal M, B, K in the control frame, axes AXES, within the bounds and in the units of
+    GainsConfig's fields of the same names (``GainsConfig.bounds()``); a stiffness of 0 means
+    pure force control on that axis. Out of bounds: ConfigError naming the field and axis.
     """
 
     mass: np.ndarray
@@ -82,15 +78,9 @@ class AdmittanceGains:
     stiffness: np.ndarray
 
     def __post_init__(self) -> None:
-        for field, strict in (("mass", True), ("damping", True), ("stiffness", False)):
+        for field in ("mass", "damping", "stiffness"):
             arr = _vector6(field, getattr(self, field))
-            bad = arr <= 0.0 if strict else arr < 0.0
-            if bad.any():
-                i = int(np.argmax(bad))
-                need = "> 0" if strict else ">= 0"
-                raise ConfigError(
-                    f"{field}[{i}] ({AXES[i]}) = {arr[i]:g} {_unit(field, i)}: must be {need}"
-                )
+            _BOUNDS[field].check(field, arr.tolist())
             object.__setattr__(self, field, arr)
 
     def blend(self, other: AdmittanceGains, s: float) -> AdmittanceGains:

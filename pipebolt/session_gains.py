@@ -4,15 +4,10 @@ and apply the admittance gains. A part of `Session` (pipebolt/session.py), which
 
 from __future__ import annotations
 
-from pydantic import ValidationError
-
-from controller.config import AXES, GainsConfig
+from controller.config import GainsConfig
 from controller.errors import ConfigError, UnstableGainsError
 
 from .refusals import Rejected
-
-GAIN_BOUNDS = {"mass": "> 0", "damping": "> 0", "stiffness": ">= 0", "desired_wrench": "finite"}
-
 
 class GainsCommands:
     def _load_gains(self) -> None:
@@ -40,26 +35,12 @@ class GainsCommands:
         return gains.model_dump()
 
     def check_gains(self, changes: dict) -> GainsConfig:
-        if not isinstance(changes, dict) or not changes:
-            raise Rejected(f"give any of {', '.join(GainsConfig.model_fields)}")
-        for key in changes:
-            if key not in GainsConfig.model_fields:
-                raise Rejected(
-                    f"unknown gain {key!r}; gains are: {', '.join(GainsConfig.model_fields)}", key
-                )
-        merged = {**self.get_gains(), **changes}
+        """The current gains with `changes` applied, validated by GainsConfig (the one schema
+        of the bounds) and for stability at dt. Raises Rejected naming the field."""
         try:
-            gains = GainsConfig.model_validate(merged)
-        except ValidationError as exc:
-            err = exc.errors()[0]
-            field = ".".join(str(p) for p in err["loc"])
-            top = str(err["loc"][0])
-            desc = GainsConfig.model_fields[top].description or ""
-            raise Rejected(f"{field}: {err['msg']} ({desc})", field) from None
-        for name, bound in GAIN_BOUNDS.items():
-            for i, v in enumerate(getattr(gains, name)):
-                if (bound == "> 0" and v <= 0) or (bound == ">= 0" and v < 0):
-                    raise Rejected(f"{name}[{i}] ({AXES[i]}) = {v:g}: must be {bound}", name)
+            gains = self.rig.cycle.cfg.gains.with_changes(changes)
+        except ConfigError as exc:
+            raise Rejected(str(exc), exc.field) from None
         try:
             self.rig.cycle.check_gains(gains)
         except UnstableGainsError as exc:
