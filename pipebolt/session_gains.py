@@ -9,6 +9,7 @@ from controller.errors import ConfigError, UnstableGainsError
 
 from .refusals import Rejected
 
+
 class GainsCommands:
     def _load_gains(self) -> None:
         """Apply gains.json, if there is one, to the rig and the next runs' configuration."""
