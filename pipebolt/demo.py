@@ -21,6 +21,7 @@ from controller.backend import GroundTruth
 from controller.calibration import CalibrationResult
 
 from .backend_factory import make_backend, release
+from .jsonsafe import json_safe
 from .rig import Rig, assemble, build_rig, calibrate, load_kinematics
 from .settings import AppConfig
 from .telemetry import Recorder
@@ -81,10 +82,6 @@ def quality_metrics(rig: Rig | RunOutcome) -> dict:
     return out
 
 
-def _finite_or_none(x: float | None) -> float | None:
-    return None if x is None or not math.isfinite(x) else x
-
-
 def summarize(run: RunOutcome, wall_time_s: float, calibration: dict | None) -> dict:
     sm = run.sm
     phases = sm.phases()
@@ -99,7 +96,7 @@ def summarize(run: RunOutcome, wall_time_s: float, calibration: dict | None) -> 
         "peak_force_N": math.sqrt(run.peak_force),
         "peak_torque_Nm": math.sqrt(run.peak_torque),
         "turns": sm.metrics.get("turns", 0.0),
-        "contact_stiffness_N_m": _finite_or_none(sm.metrics.get("contact_stiffness_N_m")),
+        "contact_stiffness_N_m": json_safe(sm.metrics.get("contact_stiffness_N_m")),
         "z_gain_scale": sm.z_scale,
         "tare_correction": {
             "force_N": sm.metrics.get("tare_force_N"),

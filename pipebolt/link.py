@@ -15,7 +15,6 @@ import asyncio
 import contextlib
 import itertools
 import json
-import math
 import sys
 import time
 from collections.abc import Callable
@@ -25,6 +24,7 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
 
+from .jsonsafe import json_safe
 from .link_protocol import (
     COMMANDS,
     DEFAULT_TELEMETRY_HZ,
@@ -40,17 +40,7 @@ def _dumps(msg: Message) -> str:
     try:
         return json.dumps(msg, separators=(",", ":"), allow_nan=False)
     except ValueError:  # JSON has no NaN/inf: send them as null
-        return json.dumps(_finite(msg), separators=(",", ":"), allow_nan=False)
-
-
-def _finite(x: Any) -> Any:
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
-    return x
+        return json.dumps(json_safe(msg), separators=(",", ":"), allow_nan=False)
 
 
 # ---- controller side ------------------------------------------------------------------------

@@ -10,7 +10,6 @@ Between jobs the thread appends the running run's new telemetry rows to its part
 from __future__ import annotations
 
 import csv
-import math
 import os
 import queue
 import sys
@@ -19,11 +18,9 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import numpy as np
 
 from .demo import RunOutcome, summarize
+from .jsonsafe import json_safe
 from .runstore import RunStore
 from .telemetry import Recorder
 
@@ -121,7 +118,7 @@ class RunWriter:
         summary["success"] = job.state == "finished" and job.result == "ok"
         csv = _csv_bytes(job.outcome.recorder, self.tmp_dir)
         self.store.finish_run(
-            job.run_id, job.state, job.result, summary["success"], _json_safe(summary), csv
+            job.run_id, job.state, job.result, summary["success"], json_safe(summary), csv
         )
         self.store.partial_path(job.run_id).unlink(missing_ok=True)
         self._emit(
@@ -140,16 +137,3 @@ def _csv_bytes(recorder: Recorder | None, tmp_dir: Path) -> bytes | None:
         path = Path(d) / "telemetry.csv"
         recorder.write_csv(path)
         return path.read_bytes()
-
-
-def _json_safe(x: Any) -> Any:
-    """JSON has no NaN or inf: write them as null."""
-    if isinstance(x, float) and not math.isfinite(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _json_safe(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_json_safe(v) for v in x]
-    if isinstance(x, np.generic):
-        return _json_safe(x.item())
-    return x

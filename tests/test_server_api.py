@@ -336,6 +336,7 @@ def test_put_gains_422_not_finite(client, link, literal) -> None:
     (err,) = r.json()["detail"]
     assert err["loc"] == ["body", "desired_wrench"]
     assert "desired_wrench[2] (z)" in err["msg"] and "must be finite" in err["msg"]
+    assert err["input"] == [0, 0, None, 0, 0, 0]  # JSON has no NaN: written as null
     assert link.gains == GAINS
 
 
