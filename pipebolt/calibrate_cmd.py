@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import logging
 import math
 import os
 import sys
@@ -21,6 +22,8 @@ import pinocchio as pin
 
 from controller.calibration import CalibrationResult, identify_lstsq, identify_six_point
 from controller.errors import CalibrationError
+
+log = logging.getLogger("pipebolt.calibrate")
 
 COLUMNS = ("qw", "qx", "qy", "qz", "fx", "fy", "fz", "tx", "ty", "tz")
 QUAT_NORM_TOL = 1e-3
@@ -131,7 +134,7 @@ def _write_atomically(path: Path, text: str) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.estimate_gravity_dir and args.method != "lstsq":
-        print("pipebolt calibrate: --estimate-gravity-dir needs --method lstsq", file=sys.stderr)
+        log.error("--estimate-gravity-dir needs --method lstsq")
         return 2
     try:
         rots, raw = read_samples_csv(args.from_csv)
@@ -140,14 +143,14 @@ def run(args: argparse.Namespace) -> int:
         else:
             result = identify_lstsq(rots, raw, estimate_gravity_dir=args.estimate_gravity_dir)
     except CalibrationError as exc:
-        print(f"pipebolt calibrate: {args.from_csv}: {exc}", file=sys.stderr)
+        log.error("%s: %s", args.from_csv, exc)
         return 2
     text = json.dumps(result_to_json(result), indent=2) + "\n"
     if args.json is not None:
         try:
             _write_atomically(Path(args.json), text)
         except OSError as exc:
-            print(f"pipebolt calibrate: cannot write {args.json}: {exc}", file=sys.stderr)
+            log.error("cannot write %s: %s", args.json, exc)
             return 2
     sys.stdout.write(text)
     return 0

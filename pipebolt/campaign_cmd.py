@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import sys
 import time
 from pathlib import Path
@@ -10,6 +11,8 @@ from pathlib import Path
 from controller.errors import PipeboltError
 
 from .settings import DEFAULT_CONFIG, load_config
+
+log = logging.getLogger("pipebolt.campaign")
 
 
 def register(sub) -> None:
@@ -63,15 +66,15 @@ def run(args) -> int:
     from .campaign import CampaignSpec, run_campaign
 
     if args.trials < 1:
-        print("pipebolt campaign: --trials must be >= 1", file=sys.stderr)
+        log.error("--trials must be >= 1")
         return 2
     if not 0 <= args.cross_thread_fraction <= 1:
-        print("pipebolt campaign: --cross-thread-fraction must be in [0, 1]", file=sys.stderr)
+        log.error("--cross-thread-fraction must be in [0, 1]")
         return 2
     try:
         app = load_config(args.config)
     except PipeboltError as exc:
-        print(f"pipebolt campaign: {exc}", file=sys.stderr)
+        log.error("%s", exc)
         return 2
     spec = CampaignSpec(
         trials=args.trials,

@@ -6,6 +6,8 @@ import argparse
 import importlib
 import sys
 
+from .logs import add_log_level_option, configure
+
 # module name -> it defines register(subparsers) that adds its parser and sets `func(args) -> int`
 SUBCOMMANDS = [
     "pipebolt.demo_cmd",
@@ -30,12 +32,18 @@ def build_parser() -> argparse.ArgumentParser:
                 continue
             raise
         module.register(sub)
+    # --log-level before or after the subcommand's name; the subcommand's one (default left
+    # unset, so it does not overwrite the top-level one) wins when both are given
+    add_log_level_option(parser)
+    for subparser in sub.choices.values():
+        add_log_level_option(subparser, default=argparse.SUPPRESS)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    configure(args.log_level)
     return int(args.func(args) or 0)
 
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import logging
 import os
 import signal
 import sys
@@ -23,8 +24,11 @@ from controller.errors import PipeboltError
 
 from .backend_factory import add_backend_options, backend_options
 from .link import DEFAULT_TELEMETRY_HZ, LinkServer
+from .logs import add_log_level_option, configure
 from .session import Session
 from .settings import DEFAULT_CONFIG, AppConfig, load_config
+
+log = logging.getLogger("pipebolt.controller")
 
 
 def load_app(path: Path) -> AppConfig:
@@ -53,6 +57,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         action="store_true",
         help="stop and exit (as on SIGTERM) when the parent process dies (pipebolt serve)",
     )
+    add_log_level_option(p)
     return p.parse_args(argv)
 
 
@@ -61,7 +66,7 @@ async def watch_parent(done: asyncio.Event, period_s: float = 0.5) -> None:
     parent = os.getppid()
     while not done.is_set():
         if os.getppid() != parent:
-            print("pipebolt controller: parent process gone; stopping", file=sys.stderr)
+            log.warning("parent process gone; stopping")
             done.set()
         await asyncio.sleep(period_s)
 
@@ -86,6 +91,7 @@ async def serve(
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
+    configure(args.log_level)
     try:
         app = load_app(args.config)
         session = Session(
@@ -97,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
             backend_opts=backend_options(args),
         )
     except (PipeboltError, ValueError, OSError) as exc:
-        print(f"pipebolt controller: {exc}", file=sys.stderr)
+        log.error("%s", exc)
         return 2
     session.open()
     try:
@@ -105,10 +111,7 @@ def main(argv: list[str] | None = None) -> int:
             serve(session, args.host, args.link_port, args.telemetry_hz, args.exit_with_parent)
         )
     except OSError as exc:
-        print(
-            f"pipebolt controller: cannot listen on {args.host}:{args.link_port}: {exc}",
-            file=sys.stderr,
-        )
+        log.error("cannot listen on %s:%s: %s", args.host, args.link_port, exc)
         session.close()
         return 2
     session.close()  # stop, hold, write the open run's record

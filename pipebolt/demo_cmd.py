@@ -5,13 +5,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
+import logging
 from pathlib import Path
 
 from controller.errors import ConfigError, PipeboltError
 
 from .backend_factory import add_backend_options, backend_options
 from .settings import DEFAULT_CONFIG, load_config
+
+log = logging.getLogger("pipebolt.demo")
 
 # the options that describe the simulated cell (argparse dest -> flag)
 SIM_OPTIONS = {
@@ -101,10 +103,10 @@ def run(args) -> int:
         app = load_config(args.config)
         app = app.model_copy(update={"sim": with_updates(app.sim, sim_overrides(args))})
     except PipeboltError as exc:
-        print(f"pipebolt demo: {exc}", file=sys.stderr)
+        log.error("%s", exc)
         return 2
     except ValueError as exc:
-        print(f"pipebolt demo: invalid option: {exc}", file=sys.stderr)
+        log.error("invalid option: %s", exc)
         return 2
     if not args.headless:
         from .console import run_console_demo
@@ -117,7 +119,7 @@ def run(args) -> int:
     try:
         summary = run_demo(app, args.out, progress, backend=args.backend, backend_opts=backend_opts)
     except PipeboltError as exc:  # a backend that cannot be built or brought up
-        print(f"pipebolt demo: {exc}", file=sys.stderr)
+        log.error("%s", exc)
         return 2
     finally:
         progress.close()

@@ -15,7 +15,7 @@ import asyncio
 import contextlib
 import itertools
 import json
-import sys
+import logging
 import time
 from collections.abc import Callable
 from typing import Any
@@ -34,6 +34,8 @@ from .link_protocol import (
     reply,
 )
 from .refusals import Rejected
+
+log = logging.getLogger("pipebolt.link")
 
 
 def _dumps(msg: Message) -> str:
@@ -115,7 +117,7 @@ class LinkServer:
         except Exception as exc:
             out = error_reply(msg_id, exc)
             if out["status"] == 500:
-                print(f"pipebolt link: {cmd} failed: {exc!r}", file=sys.stderr)
+                log.error("%s failed: %r", cmd, exc)
         await _send(ws, out)
 
     async def _run(self, ws: ServerConnection, cmd: Any, args: dict) -> Any:
@@ -320,7 +322,7 @@ class LinkClient:
                 try:
                     self.on_message(msg)
                 except Exception as exc:
-                    print(f"pipebolt link: on_message failed: {exc!r}", file=sys.stderr)
+                    log.error("on_message failed: %r", exc)
             return
         fut = self._pending.get(msg.get("id"))
         if fut is not None and not fut.done():

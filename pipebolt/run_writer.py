@@ -10,9 +10,9 @@ Between jobs the thread appends the running run's new telemetry rows to its part
 from __future__ import annotations
 
 import csv
+import logging
 import os
 import queue
-import sys
 import tempfile
 import threading
 from collections.abc import Callable
@@ -23,6 +23,8 @@ from .demo import RunOutcome, summarize
 from .jsonsafe import json_safe
 from .runstore import RunStore
 from .telemetry import Recorder
+
+log = logging.getLogger("pipebolt.session")
 
 CHECKPOINT_S = 1.0  # telemetry of a running run reaches the disk at least this often
 
@@ -83,10 +85,7 @@ class RunWriter:
             try:
                 self._write(job)
             except Exception as exc:  # keep the thread: the next run must still be recorded
-                print(
-                    f"pipebolt session: could not record run {job.run_id}: {exc}",
-                    file=sys.stderr,
-                )
+                log.error("could not record run %s: %s", job.run_id, exc)
 
     def _checkpoint(self) -> None:
         running = self._running()
@@ -109,7 +108,7 @@ class RunWriter:
                 os.fsync(fh.fileno())
             self._partial = (run_id, end)
         except Exception as exc:  # never take the writer thread down
-            print(f"pipebolt session: telemetry checkpoint failed: {exc}", file=sys.stderr)
+            log.error("telemetry checkpoint failed: %s", exc)
 
     def _write(self, job: FinishedRun) -> None:
         summary = summarize(job.outcome, job.wall_s, job.calibration)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import signal
 import socket
@@ -16,7 +17,10 @@ from controller.errors import ConfigError
 
 from .backend_factory import add_backend_options, backend_argv, backend_options
 from .link import request_sync, wait_ready
+from .logs import current_level
 from .settings import DEFAULT_CONFIG
+
+log = logging.getLogger("pipebolt.serve")
 
 
 def register(sub) -> None:
@@ -90,6 +94,8 @@ class ControllerProcess:
             str(config),
             *backend_argv(backend, backend_opts or {}),
             "--exit-with-parent",  # never an orphan holding the arm after we die
+            "--log-level",
+            current_level(),  # what `pipebolt --log-level` configured in this process
         ]
         # its own process group: Ctrl-C reaches the parent only, which stops the child in order
         self.proc = subprocess.Popen(cmd, start_new_session=True)
@@ -128,21 +134,21 @@ def serve(args, config: Path, on_ready=None) -> int:
     host = args.host
     problem = check_ports(host, {"--api-port": args.api_port, "--viser-port": args.viser_port})
     if problem:
-        print(f"pipebolt: {problem}", file=sys.stderr)
+        log.error("%s", problem)
         return 2
     token = args.token or os.environ.get("PIPEBOLT_TOKEN")
     if token is not None and len(token) < MIN_TOKEN_CHARS:
-        print(
-            f"pipebolt: the API token has {len(token)} characters; use at least "
-            f"{MIN_TOKEN_CHARS} (--token or $PIPEBOLT_TOKEN), or leave it unset to have one "
-            "generated",
-            file=sys.stderr,
+        log.error(
+            "the API token has %d characters; use at least %d (--token or $PIPEBOLT_TOKEN), "
+            "or leave it unset to have one generated",
+            len(token),
+            MIN_TOKEN_CHARS,
         )
         return 2
     try:
         backend_opts = backend_options(args)
     except ConfigError as exc:
-        print(f"pipebolt: {exc}", file=sys.stderr)
+        log.error("%s", exc)
         return 2
     run_server = load_run_server()
     args.data_dir.mkdir(parents=True, exist_ok=True)

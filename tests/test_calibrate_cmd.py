@@ -17,16 +17,19 @@ from controller.errors import CalibrationError
 from controller.gravity import PayloadParams
 from pipebolt import REPO_ROOT, calibrate_cmd
 from pipebolt.calibrate_cmd import read_samples_csv, write_samples_csv
+from pipebolt.logs import configure
 
 PARAMS = PayloadParams(1.2, (0.002, -0.003, 0.045), (1.5, -2.0, 3.0), (0.05, -0.03, 0.02))
 KEYS = {"mass_kg", "com_m", "force_bias_N", "torque_bias_Nm", "residual_rms", "method", "n_poses"}
 
 
 def run_calibrate(argv: list[str]) -> int:
-    """The calibrate subcommand alone, so other subcommands' state cannot break these tests."""
+    """The calibrate subcommand alone, so other subcommands' state cannot break these tests;
+    logging set up as cli.main does (its messages go to stderr)."""
     parser = argparse.ArgumentParser(prog="pipebolt")
     calibrate_cmd.register(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(["calibrate", *argv])
+    configure()
     return args.func(args)
 
 

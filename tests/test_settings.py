@@ -88,7 +88,7 @@ def test_demo_exits_2_with_the_message(tmp_path, capsys, text, line):
     code = main(["demo", "--headless", "--config", str(path), "--out", str(tmp_path / "out")])
     err = capsys.readouterr().err
     assert code == 2
-    assert err.startswith(f"pipebolt demo: {path}: invalid configuration:\n  {line}"), err
+    assert err.startswith(f"ERROR pipebolt.demo: {path}: invalid configuration:\n  {line}"), err
     assert not (tmp_path / "out").exists()
 
 
