@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
-import time
 from pathlib import Path
 
 from controller.errors import PipeboltError
@@ -43,23 +41,37 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-class Bar:
-    def __init__(self, stream=sys.stderr):
-        self.stream, self.t0 = stream, time.perf_counter()
+def trial_bar(trials: int):
+    """A rich progress bar on stderr for the trials (nothing when stderr is not a terminal)
+    and the callback run_campaign calls after each trial."""
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
-    def __call__(self, done: int, total: int, row: dict) -> None:
-        width = 30
-        filled = int(width * done / total)
-        el = time.perf_counter() - self.t0
-        eta = el / done * (total - done)
+    console = Console(stderr=True)
+    bar = Progress(
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TextColumn("eta"),
+        TimeRemainingColumn(),
+        TextColumn("last: {task.fields[last]}"),
+        console=console,
+        disable=not console.is_terminal,
+    )
+    task = bar.add_task("trials", total=trials, last="")
+
+    def on_trial(done: int, total: int, row: dict) -> None:
         mark = "ok" if row["success"] else row["result"]
-        self.stream.write(
-            f"\r[{'#' * filled}{'.' * (width - filled)}] {done}/{total}  {el:5.0f} s, "
-            f"eta {eta:4.0f} s  last: {mark:<14}"
-        )
-        if done == total:
-            self.stream.write("\n")
-        self.stream.flush()
+        bar.update(task, completed=done, last=mark)
+
+    return bar, on_trial
 
 
 def run(args) -> int:
@@ -84,7 +96,9 @@ def run(args) -> int:
         mass_error=args.mass_error,
         cross_thread_fraction=args.cross_thread_fraction,
     )
-    report = run_campaign(app, spec, args.workers, Bar())
+    bar, on_trial = trial_bar(spec.trials)
+    with bar:
+        report = run_campaign(app, spec, args.workers, on_trial)
     text = json.dumps(report, indent=2)
     print(text)
     if args.json is not None:

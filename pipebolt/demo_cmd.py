@@ -6,6 +6,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
+import time
 from pathlib import Path
 
 from controller.errors import ConfigError, PipeboltError
@@ -89,6 +91,48 @@ def sim_overrides(args) -> dict:
     return upd
 
 
+class StatusLine:
+    """The headless demo's progress on stderr: robot time, phase, wrench, turns and speed.
+    On a terminal a live rich line, redrawn each tick; otherwise one info log line per phase."""
+
+    def __init__(self) -> None:
+        from rich.console import Console
+        from rich.progress import Progress, TextColumn
+
+        console = Console(stderr=True)
+        self.tty = console.is_terminal
+        self.live = Progress(
+            TextColumn("{task.description}"), console=console, disable=not self.tty
+        )
+        self.task = self.live.add_task("")
+        self.wall0 = time.perf_counter()
+        self._last = ""
+
+    def __enter__(self) -> StatusLine:
+        self.live.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.live.stop()
+
+    def __call__(self, rig) -> None:
+        cyc = rig.cycle
+        phase = "calibrate" if cyc.mode.value == "calibrate" else cyc.sm.phase.value
+        wall = time.perf_counter() - self.wall0
+        t = rig.backend.t
+        w = cyc.wrench_tool
+        line = (
+            f"t={t:6.1f} s  {phase:<16} fz={w[2]:+6.2f} N  tz={w[5]:+6.3f} N*m  "
+            f"turns={cyc.sm.turned / math.tau:5.2f}  "
+            f"x{t / wall if wall > 0 else 0:5.1f} real time"
+        )
+        if self.tty:
+            self.live.update(self.task, description=line)
+        elif phase != self._last:
+            log.info("%s", line)
+        self._last = phase
+
+
 def run(args) -> int:
     from .settings import with_updates
 
@@ -113,16 +157,15 @@ def run(args) -> int:
 
         return run_console_demo(app, args)
     from .demo import run_demo
-    from .progress import Progress
 
-    progress = Progress()
     try:
-        summary = run_demo(app, args.out, progress, backend=args.backend, backend_opts=backend_opts)
+        with StatusLine() as status:
+            summary = run_demo(
+                app, args.out, status, backend=args.backend, backend_opts=backend_opts
+            )
     except PipeboltError as exc:  # a backend that cannot be built or brought up
         log.error("%s", exc)
         return 2
-    finally:
-        progress.close()
     print(
         json.dumps(
             {

@@ -26,10 +26,17 @@ SUMMARY_KEYS = {
 }
 
 
-def test_headless_demo_writes_summary_telemetry_and_plot(tmp_path):
+def test_headless_demo_writes_summary_telemetry_and_plot(tmp_path, capsys):
     out = tmp_path / "demo"
     code = main(["demo", "--headless", "--seed", "3", "--hole-offset", "4,-2.5", "--out", str(out)])
     assert code == 0
+    # stderr is no terminal here: the progress is one info line per phase, stdout only the JSON
+    printed = capsys.readouterr()
+    assert printed.out.startswith("{") and "INFO" not in printed.out
+    logged = [line.split()[5] for line in printed.err.splitlines() if " t=" in line]
+    assert all(line.startswith("INFO pipebolt.demo: t=") for line in printed.err.splitlines())
+    assert logged[0] == "calibrate" and {"search", "screw_in", "retract"} <= set(logged)
+    assert logged == [p for p in ["calibrate", *NOMINAL_PHASES] if p in logged]  # in order, once
     s = json.loads((out / "summary.json").read_text())
     assert set(s) >= SUMMARY_KEYS
     assert s["success"] is True and s["result"] == "ok"
