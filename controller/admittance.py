@@ -83,19 +83,6 @@ class AdmittanceGains:
             _BOUNDS[field].check(field, arr.tolist())
             object.__setattr__(self, field, arr)
 
-    def blend(self, other: AdmittanceGains, s: float) -> AdmittanceGains:
-        """(1 - s) * self + s * other, all three fields with the same s in [0, 1]."""
-        return AdmittanceGains(*_blend_arrays(self, other, s))
-
-
-def _blend_arrays(a: AdmittanceGains, b: AdmittanceGains, s: float) -> tuple[np.ndarray, ...]:
-    r = 1.0 - s
-    return (
-        r * a.mass + s * b.mass,
-        r * a.damping + s * b.damping,
-        r * a.stiffness + s * b.stiffness,
-    )
-
 
 def discrete_poles(m: float, b: float, k: float, dt: float) -> np.ndarray:
     """Eigenvalues (2,) of one axis' semi-implicit Euler update; stable iff all |z| < 1 (K > 0)."""

@@ -18,7 +18,7 @@ true hole and payload, for tests, plots and summaries; never control input) and 
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
@@ -43,7 +43,6 @@ class Measurement:
     wrench_fresh: bool = True  # a new sensor sample arrived since the last read
     ok: bool = True  # drives enabled and sensor healthy
     fault: str = ""  # reason when not ok
-    extra: dict = field(default_factory=dict)  # backend-specific diagnostics (never control input)
 
 
 @runtime_checkable
