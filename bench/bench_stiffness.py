@@ -44,7 +44,7 @@ def trial(app, k: float, seed: int) -> dict:
     sm = rig.cycle.sm
     return {
         "result": sm.result.value,
-        "peak_N": float(np.sqrt(rig.peak_force)),
+        "peak_N": rig.peak_force,
         "overshoot": float(contact.max() / fz_goal) if len(contact) else float("nan"),
         "fz_rms": quality_metrics(rig).get("search_fz_rms_error_N"),
         "k_est": sm.metrics.get("contact_stiffness_N_m", float("nan")),

@@ -34,8 +34,8 @@ class RunOutcome:
     app: AppConfig
     sm: AssemblyStateMachine
     t: float  # robot time at the end [s]
-    peak_force: float  # squared, as Rig keeps it
-    peak_torque: float
+    peak_force: float  # the largest |force| on the tool during the assembly [N]
+    peak_torque: float  # the largest |torque| [N*m]
     recorder: Recorder | None
     truth: dict | None  # the simulator's ground truth (GroundTruth.truth()); None on hardware
 
@@ -93,8 +93,8 @@ def summarize(run: RunOutcome, wall_time_s: float, calibration: dict | None) -> 
         "reason": sm.reason,
         "phases": phases,
         "search_time_s": None if math.isnan(search_time) else search_time,
-        "peak_force_N": math.sqrt(run.peak_force),
-        "peak_torque_Nm": math.sqrt(run.peak_torque),
+        "peak_force_N": run.peak_force,
+        "peak_torque_Nm": run.peak_torque,
         "turns": sm.metrics.get("turns", 0.0),
         "contact_stiffness_N_m": json_safe(sm.metrics.get("contact_stiffness_N_m")),
         "z_gain_scale": sm.z_scale,

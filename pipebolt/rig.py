@@ -8,6 +8,7 @@ deadlines the controller process's loop uses too.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -38,10 +39,22 @@ class Rig:
     oMhole_nominal: pin.SE3
     nominal_payload: PayloadParams
     recorder: Recorder | None = None
-    peak_force: float = 0.0
-    peak_torque: float = 0.0
+    # while track_peaks: the largest |force|^2 [N^2] and |torque|^2 [(N*m)^2] on the tool
+    # (squared, so the per-cycle check needs no square root)
+    peak_force_sq: float = 0.0
+    peak_torque_sq: float = 0.0
     track_peaks: bool = False
     deadlines: Deadlines | None = None  # headless pacing of a real-time backend
+
+    @property
+    def peak_force(self) -> float:
+        """The largest |force| on the tool while track_peaks [N]."""
+        return math.sqrt(self.peak_force_sq)
+
+    @property
+    def peak_torque(self) -> float:
+        """The largest |torque| on the tool while track_peaks [N*m]."""
+        return math.sqrt(self.peak_torque_sq)
 
 
 def load_kinematics(app: AppConfig) -> Kinematics:
@@ -87,10 +100,10 @@ def step(rig: Rig) -> Measurement:
         w0, w1, w2, w3, w4, w5 = cyc.wrench_tool.tolist()
         f = w0 * w0 + w1 * w1 + w2 * w2
         t = w3 * w3 + w4 * w4 + w5 * w5
-        if f > rig.peak_force:
-            rig.peak_force = f
-        if t > rig.peak_torque:
-            rig.peak_torque = t
+        if f > rig.peak_force_sq:
+            rig.peak_force_sq = f
+        if t > rig.peak_torque_sq:
+            rig.peak_torque_sq = t
     if rig.recorder is not None:
         code = CAL_CODE if cyc.mode == Mode.CALIBRATE else phase_code(cyc.sm.phase)
         rig.recorder.record(cyc, code)

@@ -119,7 +119,7 @@ def test_stiff_plate_is_estimated_on_touch_down_and_assembled(make_rig):
     sm = rig.cycle.sm
     assert sm.result == Result.OK, sm.reason
     assert sm.metrics["contact_stiffness_N_m"] == pytest.approx(3.0e5, rel=0.1)
-    assert rig.peak_force**0.5 < 20.0
+    assert rig.peak_force < 20.0
 
 
 def test_stiff_plate_bounces_without_the_stiffness_schedule(make_rig):
