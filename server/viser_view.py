@@ -2,12 +2,16 @@
 
 ``start_view(host, port, subscribe, commands) -> ViewHandle``
 
-Threading (docs: /work/shared/notes/viser.md section 5): ``subscribe(callback)`` may call the
-callback from an asyncio task or from a thread at the telemetry rate; the callback only stores
-the newest message and appends to the plot ring buffer under a lock. One "viz" thread owns the
-scene: at most ``rate_hz`` times a second it reads the newest message and pushes every change
-inside one ``server.atomic()`` block, so the client applies a tick in one frame. Buttons run in
-viser's thread pool and call ``commands`` (the same guarded functions the REST API uses).
+Threading: ``subscribe(callback)`` may call the callback from an asyncio task or from a thread
+at the telemetry rate; the callback only stores the newest message and appends to the plot ring
+buffer under a lock. One "viz" thread owns the scene: at most ``rate_hz`` times a second it
+reads the newest message and pushes every change inside one ``server.atomic()`` block, so the
+client applies a tick in one frame. Buttons run in viser's thread pool and call ``commands``
+(the same guarded functions the REST API uses). In viser 1.1 (its source,
+github.com/nerfstudio-project/viser): ``def`` callbacks from the browser run in the server's
+``ThreadPoolExecutor`` (``src/viser/_viser.py``), and handle setters may be called from any
+thread (``src/viser/infra/_async_message_buffer.py`` queues them with
+``call_soon_threadsafe``).
 
 Bandwidth: static geometry (robot meshes, plate, rings, planned spiral) is sent once, on
 connect. Per tick only poses, two arrows and the status text change. The travelled path is

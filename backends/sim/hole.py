@@ -1,8 +1,10 @@
 """Contact between the bolt and a plate with a countersunk threaded hole: compiled scalar kernels.
 
-No physics engine does threads cheaply and robustly (see ../shared/notes/assembly-anchors.md
-section 4: SDF nut-bolt models segfault under admittance control, convex hulls cannot thread),
-so this is an analytic penalty model, written here because no maintained library offers one.
+No physics engine does threads cheaply and robustly: MuJoCo's SDF nut-bolt plugin crashes with
+an admittance-controlled arm (https://github.com/google-deepmind/mujoco/issues/1633) and MuJoCo
+collides meshes as convex hulls, so a bolt cannot enter a meshed hole
+(https://github.com/google-deepmind/mujoco/issues/61). So this is an analytic penalty model,
+written here because no maintained library offers one.
 
 Everything is in the **hole frame** (origin at the hole centre on the plate surface, z out of
 the plate) and returns the wrench the environment exerts **on the bolt**, about the bolt tip.
