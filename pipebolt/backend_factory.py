@@ -14,11 +14,12 @@ from pathlib import Path
 
 import numpy as np
 
-from backends.sim.backend import SimBackend, hole_frame
+from backends.sim.backend import SimBackend
 from controller.backend import Backend, BackendState
 from controller.errors import ConfigError
 from controller.kinematics import Kinematics
 from controller.payload import nominal_payload
+from controller.task import hole_frame
 
 from . import CONFIG_DIR
 from .settings import AppConfig

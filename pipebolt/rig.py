@@ -16,13 +16,14 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from backends.sim.backend import SimBackend, hole_frame
+from backends.sim.backend import SimBackend
 from backends.sim.config import SimConfig
 from controller.backend import Backend, Measurement, SensorBias
 from controller.cycle import ControlCycle, Mode
 from controller.gravity import PayloadParams
 from controller.kinematics import Kinematics
 from controller.payload import nominal_payload
+from controller.task import hole_frame
 
 from .backend_factory import make_backend
 from .pacing import Deadlines

@@ -41,9 +41,9 @@ import viser
 import viser.transforms as vtf
 from viser.extras import ViserUrdf
 
-from backends.sim.backend import hole_frame
 from controller.config import ControllerConfig
 from controller.spiral import ConstantSpeedSpiral, planned_path
+from controller.task import hole_frame
 
 Telemetry = dict[str, Any]
 

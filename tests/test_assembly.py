@@ -6,7 +6,6 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from backends.sim.backend import hole_frame
 from controller.assembly import (
     FORCE,
     PHASES,
@@ -18,6 +17,7 @@ from controller.assembly import (
 )
 from controller.config import ControllerConfig, PhaseTimeouts
 from controller.errors import SpiralPitchError
+from controller.task import hole_frame
 from pipebolt.settings import with_updates
 
 DT = 0.001

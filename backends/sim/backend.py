@@ -25,17 +25,6 @@ from .plant import initial_state as plant_initial_state
 from .sensor import FTSensorModel
 
 
-def hole_frame(position_base, normal_base) -> pin.SE3:
-    """oMhole with z = the plate normal (out of the plate); x chosen horizontal when possible."""
-    z = np.asarray(normal_base, dtype=float)
-    z = z / np.linalg.norm(z)
-    ref = np.array([0.0, 0.0, 1.0]) if abs(z[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    x = np.cross(ref, z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return pin.SE3(np.column_stack([x, y, z]), np.asarray(position_base, dtype=float))
-
-
 @dataclass(frozen=True)
 class HoleTruth:
     oMhole: pin.SE3  # the real hole
