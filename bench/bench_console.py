@@ -18,34 +18,19 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
 import shutil
-import socket
-import subprocess
 import sys
 import tempfile
 import time
 import urllib.request
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))  # helpers.py
+
+from helpers import CHROMIUM, Served, launch_chromium
+
 TOKEN = "bench-token-0123"
-CHROME_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def http(method: str, url: str, body: dict | None = None) -> tuple[int, dict, float]:
@@ -67,21 +52,6 @@ def http(method: str, url: str, body: dict | None = None) -> tuple[int, dict, fl
 def pct(xs: list[float], q: float) -> float:
     v = sorted(xs)
     return v[min(len(v) - 1, round(q / 100 * (len(v) - 1)))]
-
-
-def wait_ready(api: str, proc, timeout: float = 90.0) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if proc.poll() is not None:
-            raise RuntimeError(f"pipebolt serve exited with {proc.returncode}")
-        try:
-            code, _, _ = http("GET", f"{api}/status")
-            if code == 200:
-                return
-        except OSError:
-            pass
-        time.sleep(0.5)
-    raise RuntimeError("pipebolt serve did not become ready")
 
 
 async def telemetry_latency(ws_url: str, seconds: float) -> list[float]:
@@ -123,30 +93,10 @@ def loop_window(api: str, seconds: float) -> tuple[float, int, int]:
 
 
 def main() -> None:
-    api_port, viser_port = free_port(), free_port()
-    api = f"http://127.0.0.1:{api_port}/api/v1"
-    data = tempfile.mkdtemp(prefix="pipebolt-bench-")
-    env = {**os.environ, "PIPEBOLT_TOKEN": TOKEN}
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "pipebolt.cli",
-            "serve",
-            "--api-port",
-            str(api_port),
-            "--viser-port",
-            str(viser_port),
-            "--data-dir",
-            data,
-        ],
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    data = Path(tempfile.mkdtemp(prefix="pipebolt-bench-"))
+    served = Served(data, TOKEN, timeout=90.0)
+    api, api_port = served.api, served.api_port
     try:
-        wait_ready(api, proc)
         rtt, applied, base = stop_latency(api, 100)
         print(
             f"GET /status round trip (baseline): p50 {pct(base, 50):.2f} ms  p99 {pct(base, 99):.2f} ms"
@@ -174,11 +124,11 @@ def main() -> None:
         print(
             f"loop while running, API only: {over} of {cycles} deadlines missed ({100 * frac:.3f} %)"
         )
-        if shutil.which("chromium") or Path("/usr/bin/chromium").exists():
+        if Path(CHROMIUM).exists():
             from playwright.sync_api import sync_playwright
 
             with sync_playwright() as p:
-                browser = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROME_ARGS)
+                browser = launch_chromium(p)
                 page = browser.new_page()
                 page.goto(f"http://127.0.0.1:{api_port}/")
                 page.wait_for_timeout(3000)
@@ -189,13 +139,9 @@ def main() -> None:
                 f"{over} of {cycles} deadlines missed ({100 * frac:.3f} %)   [target <= 1 %]"
             )
         else:
-            print("loop with a browser attached: skipped, /usr/bin/chromium not found")
+            print(f"loop with a browser attached: skipped, {CHROMIUM} not found")
     finally:
-        proc.terminate()
-        try:
-            proc.wait(20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        served.close()
         shutil.rmtree(data, ignore_errors=True)
 
 

@@ -10,15 +10,16 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import json
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))  # helpers.py
+
+from helpers import start_controller
 
 from pipebolt.link import LinkClient
 
@@ -91,22 +92,9 @@ def main() -> int:
     ap.add_argument("--stops", type=int, default=200)
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as d:
-        proc = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "pipebolt.controller_process",
-                "--link-port",
-                "0",
-                "--data-dir",
-                d,
-            ],
-            stdout=subprocess.PIPE,
-            text=True,
-        )
+        proc, url = start_controller(d)
         try:
-            port = json.loads(proc.stdout.readline())["link_port"]
-            r = asyncio.run(bench(f"ws://127.0.0.1:{port}", args.stops))
+            r = asyncio.run(bench(url, args.stops))
         finally:
             proc.terminate()
             proc.wait(20)

@@ -1,24 +1,12 @@
-"""Shared fixtures: the real configuration files and a way to run the simulator quickly."""
+"""Shared fixtures: the real configuration files and a way to run the simulator quickly.
+Shared plain helpers (not fixtures) are in helpers.py."""
 
 from __future__ import annotations
 
 import pytest
 
-from pipebolt.rig import build_rig, give_true_payload, load_kinematics
+from pipebolt.rig import build_rig, load_kinematics
 from pipebolt.settings import load_config, with_updates
-
-# the phases of a successful assembly, in order, as the issue names them (a contract)
-NOMINAL_PHASES = [
-    "approach",
-    "contact",
-    "search",
-    "hole_found",
-    "screw_in",
-    "end_of_screwing",
-    "screw_out",
-    "retract",
-    "done",
-]
 
 
 @pytest.fixture(scope="session")
@@ -44,6 +32,3 @@ def make_rig(app, kin):
         return build_rig(a, record=record, kin=kin)
 
     return make
-
-
-__all__ = ["NOMINAL_PHASES", "give_true_payload"]

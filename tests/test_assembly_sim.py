@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import pytest
-from conftest import NOMINAL_PHASES, give_true_payload
+from helpers import NOMINAL_PHASES
 
 from controller.assembly import Phase, Result
-from pipebolt.rig import assemble
+from pipebolt.rig import assemble, give_true_payload
 
 pytestmark = pytest.mark.slow
 

@@ -4,7 +4,8 @@ Token -> Start -> the phase advances past approach -> the embedded 3D view rende
 variance of the viser canvas) -> Stop -> state stopped. Needs Debian's chromium at
 /usr/bin/chromium (never `playwright install`); skipped without it unless CI is set, where a
 missing browser is a failure. PIPEBOLT_TEST_SERVE replaces the serve command (a template with
-{python}, {api_port}, {viser_port} and {data_dir}), e.g. to point the test at a stand-in server.
+{python}, {api_port}, {viser_port}, {data_dir} and {token}; helpers.Served), e.g. to point the
+test at a stand-in server.
 """
 
 from __future__ import annotations
@@ -12,37 +13,18 @@ from __future__ import annotations
 import io
 import json
 import os
-import shlex
-import socket
-import subprocess
-import sys
 import time
 import urllib.request
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import NOMINAL_PHASES
+from helpers import CHROMIUM, NOMINAL_PHASES, Served, launch_chromium
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-]
 TOKEN = "browser-test-token-0123456789"
 PAST_APPROACH = set(NOMINAL_PHASES[NOMINAL_PHASES.index("search") :])
-SERVE = (
-    "{python} -m pipebolt.cli serve --api-port {api_port} --viser-port {viser_port}"
-    " --data-dir {data_dir}"
-)
 
 
 def _in_ci() -> bool:
@@ -59,55 +41,22 @@ def chromium_path() -> str:
     return CHROMIUM
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait_http(url: str, proc: subprocess.Popen, timeout: float) -> None:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if proc.poll() is not None:
-            break
-        try:
-            with urllib.request.urlopen(url, timeout=1.0) as r:
-                if r.status == 200:
-                    return
-        except OSError:
-            time.sleep(0.2)
-    proc.kill()
-    out, err = proc.communicate(timeout=5)
-    pytest.fail(f"serve did not answer {url} (exit {proc.returncode}):\n{out}\n{err}")
-
-
 @pytest.fixture(scope="module")
 def serve(tmp_path_factory, chromium_path):
-    api_port, viser_port = _free_port(), _free_port()
-    data_dir = tmp_path_factory.mktemp("serve-data")  # not the repo's var/: gains persist there
-    template = os.environ.get("PIPEBOLT_TEST_SERVE", SERVE)
-    cmd = shlex.split(
-        template.format(
-            python=sys.executable, api_port=api_port, viser_port=viser_port, data_dir=data_dir
-        )
-    )
-    env = {**os.environ, "PIPEBOLT_TOKEN": TOKEN, "PIPEBOLT_DATA_DIR": str(data_dir)}
-    proc = subprocess.Popen(
-        cmd,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        cwd=Path(__file__).resolve().parent.parent,
-    )
-    _wait_http(f"http://127.0.0.1:{api_port}/api/v1/config", proc, timeout=60.0)
-    _wait_http(f"http://127.0.0.1:{api_port}/", proc, timeout=10.0)
-    yield api_port, viser_port
-    proc.terminate()
+    kw = {}
+    if "PIPEBOLT_TEST_SERVE" in os.environ:
+        kw["template"] = os.environ["PIPEBOLT_TEST_SERVE"]
     try:
-        proc.wait(timeout=10)
-    except subprocess.TimeoutExpired:
-        proc.kill()
+        served = Served(
+            tmp_path_factory.mktemp("serve-data"),
+            TOKEN,
+            ready_paths=("/api/v1/config", "/"),
+            **kw,
+        )
+    except (RuntimeError, TimeoutError) as exc:
+        pytest.fail(str(exc))
+    yield served.api_port, served.viser_port
+    served.close()
 
 
 @pytest.fixture(scope="module")
@@ -115,7 +64,7 @@ def browser(chromium_path):
     from playwright.sync_api import sync_playwright
 
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=chromium_path, headless=True, args=CHROMIUM_ARGS)
+        b = launch_chromium(p)
         yield b
         b.close()
 

@@ -1,7 +1,6 @@
 """The controller as a real subprocess: answers on an ephemeral link port, exits 0 on SIGTERM
 with the open run recorded, and keeps running (and recording) when its client goes away."""
 
-import json
 import os
 import signal
 import subprocess
@@ -9,6 +8,7 @@ import sys
 import time
 
 import pytest
+from helpers import start_controller
 
 from pipebolt.link import request_sync
 from pipebolt.runstore import RunStore
@@ -17,22 +17,8 @@ from pipebolt.serve_cmd import check_ports
 
 @pytest.fixture
 def controller(tmp_path):
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "pipebolt.controller_process",
-            "--link-port",
-            "0",
-            "--data-dir",
-            str(tmp_path),
-        ],
-        stdout=subprocess.PIPE,
-        text=True,
-    )
-    ready = json.loads(proc.stdout.readline())
-    assert ready["event"] == "ready"
-    yield proc, f"ws://127.0.0.1:{ready['link_port']}", tmp_path
+    proc, url = start_controller(tmp_path)
+    yield proc, url, tmp_path
     if proc.poll() is None:
         proc.kill()
         proc.wait()

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import give_true_payload
 
 from controller.assembly import Phase, Result
 from controller.config import GainsConfig
 from controller.cycle import Mode
 from controller.errors import ConfigError, UnstableGainsError
-from pipebolt.rig import run_until, step
+from pipebolt.rig import give_true_payload, run_until, step
 
 
 def test_stop_takes_effect_in_the_next_cycle_and_holds(make_rig):

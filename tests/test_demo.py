@@ -7,7 +7,7 @@ import csv
 import json
 
 import pytest
-from conftest import NOMINAL_PHASES
+from helpers import NOMINAL_PHASES
 
 from pipebolt.cli import main
 

@@ -4,65 +4,28 @@ that dies (503 with the reason, /runs still answers)."""
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import re
 import signal
-import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 import httpx
 import pytest
+from helpers import Served
 
 pytestmark = pytest.mark.slow
 
 TOKEN = "e2e-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
-REPO = Path(__file__).resolve().parent.parent
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Served:
-    """`pipebolt serve` in its own process group; `controller_pid` from its ready line."""
+class Console(Served):
+    """helpers.Served with an HTTP client on the API (no token unless a call adds AUTH)."""
 
     def __init__(self, data_dir: Path):
-        self.api_port, self.viser_port = _free_port(), _free_port()
-        self.api = f"http://127.0.0.1:{self.api_port}/api/v1"
-        self.log = data_dir / "serve.log"
-        cmd = [sys.executable, "-m", "pipebolt.cli", "serve", "--api-port", str(self.api_port)]
-        cmd += ["--viser-port", str(self.viser_port), "--data-dir", str(data_dir)]
-        cmd += ["--token", TOKEN]
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self._out = self.log.open("w")
-        self.proc = subprocess.Popen(
-            cmd, cwd=REPO, env=env, stdout=self._out, stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )  # fmt: skip
+        super().__init__(data_dir, TOKEN)
         self.http = httpx.Client(base_url=self.api, timeout=10.0)
-        self.controller_pid = self._wait_ready(60.0)
-
-    def _wait_ready(self, timeout: float) -> int:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            assert self.proc.poll() is None, self.log.read_text()
-            with_pid = re.search(r'"event": "ready".*"pid": (\d+)', self.log.read_text())
-            if with_pid:
-                try:
-                    if self.http.get("/status").status_code == 200:
-                        return int(with_pid.group(1))
-                except httpx.TransportError:
-                    pass
-            time.sleep(0.2)
-        raise AssertionError(f"pipebolt serve not ready:\n{self.log.read_text()}")
 
     def status(self) -> dict:
         r = self.http.get("/status")
@@ -80,24 +43,13 @@ class Served:
 
     def close(self) -> None:
         self.http.close()
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGINT)  # serve stops the controller, then exits
-            try:
-                self.proc.wait(20.0)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait()
-        with_pid = getattr(self, "controller_pid", None)
-        if with_pid:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(with_pid, signal.SIGKILL)
-        self._out.close()
+        super().close()
 
 
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
     """One `pipebolt serve` for the tests that leave it idle (it takes ~15 s to start)."""
-    s = Served(tmp_path_factory.mktemp("serve"))
+    s = Console(tmp_path_factory.mktemp("serve"))
     try:
         yield s
     finally:
@@ -107,14 +59,14 @@ def served(tmp_path_factory):
 @pytest.fixture
 def served_alone(tmp_path):
     """A `pipebolt serve` of the test's own (its controller gets killed)."""
-    s = Served(tmp_path)
+    s = Console(tmp_path)
     try:
         yield s
     finally:
         s.close()
 
 
-def _wait_run_recorded(served: Served, run_id: int, timeout: float = 10.0) -> dict:
+def _wait_run_recorded(served: Console, run_id: int, timeout: float = 10.0) -> dict:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         run = served.http.get(f"/runs/{run_id}").json()
@@ -124,7 +76,7 @@ def _wait_run_recorded(served: Served, run_id: int, timeout: float = 10.0) -> di
     raise AssertionError(f"run {run_id} not recorded: {run}")
 
 
-def test_full_assembly_through_the_api(served: Served) -> None:
+def test_full_assembly_through_the_api(served: Console) -> None:
     http = served.http
     assert http.post("/start").status_code == 401
     assert served.status()["state"] == "idle"
@@ -161,7 +113,7 @@ def test_full_assembly_through_the_api(served: Served) -> None:
     assert header[:3] == ["t", "phase", "fx"] and len(csv.text.splitlines()) > 100
 
 
-def test_stop_during_a_run(served: Served) -> None:
+def test_stop_during_a_run(served: Console) -> None:
     http = served.http
     assert http.post("/start", headers=AUTH).status_code == 200
     served.wait_state({"running"}, 60.0)
@@ -178,7 +130,7 @@ def test_stop_during_a_run(served: Served) -> None:
     assert served.status()["state"] == "idle"
 
 
-def test_controller_killed_gives_503_with_reason(served_alone: Served) -> None:
+def test_controller_killed_gives_503_with_reason(served_alone: Console) -> None:
     served = served_alone
     http = served.http
     assert http.post("/start", headers=AUTH).status_code == 200
@@ -202,7 +154,7 @@ def test_controller_killed_gives_503_with_reason(served_alone: Served) -> None:
     assert http.get("/config").json()["viser_port"] == served.viser_port
 
 
-def test_telemetry_stream_from_the_controller(served: Served) -> None:
+def test_telemetry_stream_from_the_controller(served: Console) -> None:
     from websockets.sync.client import connect
 
     url = f"ws://127.0.0.1:{served.api_port}/api/v1/telemetry?rate_hz=20"

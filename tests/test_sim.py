@@ -186,9 +186,7 @@ def test_flat_tip_moment_is_continuous_in_the_tilt_and_bounded_by_the_rim():
 def test_search_on_a_level_plate_does_not_chatter_in_tilt(make_rig):
     """A hole with almost no tilt is where a rim-jumping contact moment made the wrist's rotational
     compliance chatter (+-25 mN*m at ~20 Hz): with a quiet sensor Tx, Ty must stay smooth."""
-    from conftest import give_true_payload
-
-    from pipebolt.rig import run_until, step
+    from pipebolt.rig import give_true_payload, run_until, step
 
     rig = quiet(make_rig, uncertainty={"tilt_deg": 0.03, "hole_offset_m": [0.004, 0.0, 0.0]})
     give_true_payload(rig)
