@@ -1,0 +1,82 @@
+"""config/ethercat.toml loads; bad values are refused with the file, field, value and what is
+allowed; unknown keys are refused."""
+
+import tomllib
+
+import pytest
+
+from backends.ethercat.config import DEFAULT_PATH, load_ethercat_config, parse_ethercat_config
+from controller.errors import ConfigError
+
+
+def base() -> dict:
+    return tomllib.loads(DEFAULT_PATH.read_text())
+
+
+def test_default_file_describes_the_cell():
+    cfg = load_ethercat_config()
+    assert [s.name for s in cfg.slaves] == ["a1", "a2", "a3", "a4", "a5", "a6", "ft"]
+    assert all(j.vendor_id == 0x6A and j.product_code == 0x00524D47 for j in cfg.joints)
+    assert (cfg.sensor.vendor_id, cfg.sensor.product_code) == (0x732, 0x26483053)
+    assert cfg.cycle_s == 0.001 and cfg.dc is False
+
+
+def bad(data, *patterns):
+    with pytest.raises(ConfigError) as info:
+        parse_ethercat_config(data, "cell.toml")
+    msg = str(info.value)
+    assert msg.startswith("cell.toml: invalid EtherCAT configuration")
+    for p in patterns:
+        assert p in msg, msg
+
+
+def test_unknown_keys_refused():
+    d = base()
+    d["cycle_ms"] = 1
+    d["slaves"][0]["gear"] = 100
+    bad(d, "cycle_ms: unknown key (value 1)", "slaves.0.gear: unknown key (value 100)")
+
+
+def test_field_errors_name_field_value_and_allowed():
+    d = base()
+    d["slaves"][1]["sign"] = 0
+    d["slaves"][2]["gear_ratio"] = -101
+    d["cycle_s"] = 0.5
+    d["slaves"][6]["vendor_id"] = -1
+    bad(
+        d,
+        "slaves.1.sign = 0: Input should be 1 or -1",
+        "slaves.2.gear_ratio = -101: Input should be greater than 0",
+        "cycle_s = 0.5: Input should be less than or equal to 0.01",
+        "slaves.6.vendor_id = -1: Input should be greater than or equal to 0",
+    )
+
+
+def test_roles():
+    d = base()
+    d["slaves"][0]["role"] = "servo"
+    bad(d, "slaves.0.role = 'servo': allowed roles are 'joint', 'ft_sensor'")
+    d = base()
+    del d["slaves"][0]["role"]
+    bad(d, "slaves.0: the key 'role' is missing")
+
+
+def test_whole_file_checks():
+    d = base()
+    d["slaves"][1]["name"] = "a1"
+    bad(d, "slave names must be unique; repeated: a1")
+    d = base()
+    d["slaves"].append(dict(d["slaves"][6], name="ft2"))
+    bad(d, "at most one ft_sensor slave")
+    d = base()
+    d["dc_shift_s"] = 0.002
+    bad(d, "dc_shift_s = 0.002 must be below cycle_s = 0.001")
+
+
+def test_file_errors(tmp_path):
+    with pytest.raises(ConfigError, match="not found"):
+        load_ethercat_config(tmp_path / "nope.toml")
+    p = tmp_path / "x.toml"
+    p.write_text("cycle_s = [")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_ethercat_config(p)
