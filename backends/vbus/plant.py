@@ -1,0 +1,146 @@
+"""The emulated cell's physics: the simulator behind the 6 drives and the F/T sensor.
+
+`Plant` owns a backends.sim SimBackend built exactly as pipebolt/rig.py build_rig builds it
+(same config, seed, hole offset / tilt / fault options as `pipebolt demo --headless`, so the
+hole drawn for a seed is the demo's), the drives and the sensor, in ring order. `step()` is the
+bus's per-LRW callback: drive outputs -> CiA 402 -> q_cmd [rad] -> SimBackend.write -> read ->
+drive inputs (counts) and sensor inputs. One simulator step per LRW (the bus is lockstep).
+Counts <-> rad use the master's JointScale on the same config/ethercat.toml, so both sides of
+the bus agree on the hardware the file describes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from backends.ethercat.config import EtherCATConfig, JointSlave
+from backends.ethercat.pdo import JointScale
+from backends.sim.backend import SimBackend, hole_frame
+from controller.payload import nominal_payload
+from pipebolt.rig import load_kinematics
+from pipebolt.settings import AppConfig
+
+from .axia80 import AXIA80_REVISION, Axia80
+from .cia402_drive import RGM_REVISION, Cia402Drive
+
+
+def build_sim(app: AppConfig) -> SimBackend:
+    """The SimBackend of build_rig (pipebolt/rig.py), configured and active."""
+    c = app.controller
+    kin = load_kinematics(app)
+    mass, com = nominal_payload(kin.urdf_path, c.robot.sensor_frame)
+    oMhole = hole_frame(c.task.hole_position_base, c.task.hole_normal_base)
+    q_home = kin.q_home if kin.q_home is not None else np.zeros(kin.nq)
+    backend = SimBackend(app.sim, kin, q_home, oMhole, (mass, com), dt=c.dt)
+    backend.configure()
+    backend.activate()
+    return backend
+
+
+@dataclass(frozen=True)
+class SensorCalibration:
+    """What the emulated Axia80 reports in 0x2021:37 / :38 [counts per N, counts per N*m]."""
+
+    counts_per_force: int = 1_000_000
+    counts_per_torque: int = 1_000_000
+
+
+def make_drive(j: JointSlave, position: int, dt: float) -> Cia402Drive:
+    scale = JointScale.of(j)
+    return Cia402Drive(
+        j.name,
+        counts_per_rev=j.counts_per_rev,
+        gear_ratio=j.gear_ratio,
+        quick_stop_decel=round(j.quick_stop_deceleration_rad_s2 * scale.counts_per_rad),
+        dt=dt,
+        serial=position,
+        vendor=j.vendor_id,
+        product=j.product_code,
+        revision=j.revision if j.revision is not None else RGM_REVISION,
+    )
+
+
+class Plant:
+    def __init__(
+        self,
+        app: AppConfig,
+        ecat: EtherCATConfig,
+        calibration: SensorCalibration = SensorCalibration(),
+    ):
+        self.sim = build_sim(app)
+        nq = self.sim.kin.nq
+        if len(ecat.joints) != nq or ecat.sensor is None:
+            raise ValueError(
+                f"the EtherCAT config has {len(ecat.joints)} joint(s) and "
+                f"{0 if ecat.sensor is None else 1} ft_sensor; the robot needs {nq} joints and "
+                f"1 ft_sensor"
+            )
+        dt = self.sim.dt
+        if not math.isclose(ecat.cycle_s, dt):
+            raise ValueError(
+                f"cycle_s = {ecat.cycle_s} s in the EtherCAT config must equal the simulator's "
+                f"controller.dt = {dt} s (one simulator step per bus cycle)"
+            )
+        self.scales = [JointScale.of(j) for j in ecat.joints]
+        self.drives = [make_drive(j, k + 1, dt) for k, j in enumerate(ecat.joints)]
+        s = ecat.sensor
+        self.sensor = Axia80(
+            counts_per_force=calibration.counts_per_force,
+            counts_per_torque=calibration.counts_per_torque,
+            vendor=s.vendor_id,
+            product=s.product_code,
+            revision=s.revision if s.revision is not None else AXIA80_REVISION,
+        )
+        by_name = {d.name: d for d in self.drives}
+        self.devices: list[Cia402Drive | Axia80] = [
+            self.sensor if sl.role == "ft_sensor" else by_name[sl.name] for sl in ecat.slaves
+        ]
+        self.cycles = 0
+        self._q_cmd = np.empty(nq)
+        m = self.sim.read()
+        for d, sc, q in zip(self.drives, self.scales, m.q, strict=True):
+            d.power_on(sc.to_counts(q))
+        self.sensor.sample(m.wrench_raw, True)
+
+    def step(self) -> None:
+        """One bus cycle: the drives' commands move the simulated arm; new inputs."""
+        for k, (d, sc) in enumerate(zip(self.drives, self.scales, strict=True)):
+            self._q_cmd[k] = sc.to_rad(d.command())
+        self.sim.write(self._q_cmd)
+        m = self.sim.read()
+        for d, sc, q, dq in zip(self.drives, self.scales, m.q, m.dq, strict=True):
+            d.feedback(sc.to_counts(q), sc.vel_to_counts_s(dq))
+        self.sensor.sample(m.wrench_raw, m.wrench_fresh)
+        self.cycles += 1
+
+    @property
+    def t(self) -> float:
+        return self.sim.t
+
+
+def app_config(
+    config_path=None,
+    *,
+    seed: int | None = None,
+    hole_offset_mm: tuple[float, float] | None = None,
+    tilt_deg: float | None = None,
+    fault: str | None = None,
+) -> AppConfig:
+    """The AppConfig `pipebolt demo --headless --seed N --hole-offset X,Y --tilt-deg D
+    --fault K` runs with (the same overrides, through the demo's own sim_overrides)."""
+    from types import SimpleNamespace
+
+    from pipebolt.demo_cmd import sim_overrides
+    from pipebolt.settings import load_config, with_updates
+
+    args = SimpleNamespace(
+        seed=seed,
+        hole_offset=list(hole_offset_mm) if hole_offset_mm is not None else None,
+        tilt_deg=tilt_deg,
+        fault=fault,
+    )
+    app = load_config(config_path)
+    return app.model_copy(update={"sim": with_updates(app.sim, sim_overrides(args))})
