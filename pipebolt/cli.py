@@ -13,6 +13,7 @@ SUBCOMMANDS = [
     "pipebolt.campaign_cmd",
     "pipebolt.serve_cmd",
     "pipebolt.bench_cmd",
+    "pipebolt.ethercat_cmd",
 ]
 
 
