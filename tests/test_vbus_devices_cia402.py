@@ -233,6 +233,7 @@ def test_outputs_ignored_outside_op_and_bus_loss_quick_stops():
     b.d.set_al_state(SAFE_OP)
     b.cycle(0x0F, 5000)  # not applied: the drive sees quick stop and holds
     assert b.position == 1000
+    assert (b.d.rx_controlword, b.d.rx_target) == (0x0F, 5000)  # but what was sent is known
     for _ in range(5):
         b.cycle(0x0F, 5000)
     assert b.d.state == S.SWITCH_ON_DISABLED  # 0x605A = 2: ramp, then switch on disabled

@@ -24,6 +24,7 @@ from fractions import Fraction
 
 from .od import (
     OP,
+    RX_ASSIGN,
     Access,
     DataType,
     Entry,
@@ -296,6 +297,10 @@ class Cia402Drive:
         self._pending_fault = 0  # injected code, raised at the next command()
         self._fe_cycles = 0
         self.lag = 0  # injected following error: the motor stays this far behind [counts]
+        self.rx_controlword: int | None = None  # as last sent by the master, in any AL state
+        self.rx_target: int | None = None
+        self._rx_plan = None
+        self._rx_pos: tuple[int | None, int | None] = (None, None)
         self._feedback(0, 0)
 
     def power_on(self, position: int) -> None:
@@ -308,9 +313,16 @@ class Cia402Drive:
         self.od.al_state = state
 
     def apply_outputs(self, data, offset: int = 0) -> None:
-        """SM2 bytes from the master (applied in OP only: safe outputs otherwise)."""
-        if self.od.al_state == OP:
-            self.od.unpack_outputs(data, offset)
+        """SM2 bytes from the master (applied in OP only: safe outputs otherwise). What the
+        master sent is kept in `rx_controlword` / `rx_target` either way (fault bookkeeping)."""
+        values = self.od.unpack_outputs(data, offset, apply=self.od.al_state == OP)
+        plan = self.od.plan(RX_ASSIGN)
+        if plan is not self._rx_plan:
+            self._rx_plan = plan
+            self._rx_pos = (plan.position(0x6040), plan.position(0x607A))
+        i_cw, i_target = self._rx_pos
+        self.rx_controlword = values[i_cw] if i_cw is not None else None
+        self.rx_target = values[i_target] if i_target is not None else None
 
     def pack_inputs(self, buf, offset: int = 0) -> None:
         self.od.pack_inputs(buf, offset)

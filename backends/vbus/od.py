@@ -225,10 +225,18 @@ class PdoPlan:
 
     struct: struct.Struct
     entries: tuple[Entry, ...]
+    keys: tuple[tuple[int, int], ...] = ()  # (index, sub) of each entry
 
     @property
     def size(self) -> int:
         return self.struct.size
+
+    def position(self, index: int, sub: int = 0) -> int | None:
+        """Where (index, sub) sits in the unpacked values, or None if it is not mapped."""
+        try:
+            return self.keys.index((index, sub))
+        except ValueError:
+            return None
 
 
 class ObjectDictionary:
@@ -395,17 +403,18 @@ class ObjectDictionary:
             return PdoPlan(struct.Struct("<"), ())
         a = self.objects[assign]
         direction = _PDO_RANGES[assign][2]
-        fmt, entries = "<", []
+        fmt, entries, keys = "<", [], []
         for s in range(1, int(a.subs[0].value) + 1):
             m = self.obj(int(a.subs[s].value))
             words = [int(m.subs[k].value) for k in range(1, int(m.subs[0].value) + 1)]
-            for item in self._mapped_entries(m.index, words, direction):
+            for w, item in zip(words, self._mapped_entries(m.index, words, direction), strict=True):
                 if isinstance(item, int):
                     fmt += _PAD_FMT[item]
                 else:
                     fmt += item.dtype.fmt
                     entries.append(item)
-        return PdoPlan(struct.Struct(fmt), tuple(entries))
+                    keys.append((w >> 16, (w >> 8) & 0xFF))
+        return PdoPlan(struct.Struct(fmt), tuple(entries), tuple(keys))
 
     def rx_pdo_bytes(self) -> int:
         return self.plan(RX_ASSIGN).size
@@ -413,11 +422,15 @@ class ObjectDictionary:
     def tx_pdo_bytes(self) -> int:
         return self.plan(TX_ASSIGN).size
 
-    def unpack_outputs(self, buf, offset: int = 0) -> None:
-        """SM2 bytes -> the values of the mapped RxPDO entries."""
+    def unpack_outputs(self, buf, offset: int = 0, apply: bool = True) -> tuple:
+        """SM2 bytes -> the values of the mapped RxPDO entries (written to them if `apply`);
+        returns the values in plan order (see PdoPlan.position)."""
         p = self.plan(RX_ASSIGN)
-        for e, v in zip(p.entries, p.struct.unpack_from(buf, offset), strict=True):
-            e.value = v
+        values = p.struct.unpack_from(buf, offset)
+        if apply:
+            for e, v in zip(p.entries, values, strict=True):
+                e.value = v
+        return values
 
     def pack_inputs(self, buf, offset: int = 0) -> None:
         """The mapped TxPDO entries' values -> SM3 bytes."""
