@@ -14,6 +14,7 @@ SUBCOMMANDS = [
     "pipebolt.serve_cmd",
     "pipebolt.bench_cmd",
     "pipebolt.ethercat_cmd",
+    "pipebolt.vbus_cmd",
 ]
 
 
