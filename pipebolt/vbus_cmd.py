@@ -279,7 +279,8 @@ def status(pair: Pair) -> dict:
             out.update(
                 cycle=st["cycle"],
                 frames=st["net"].get("frames"),
-                lrw_frames=st["net"].get("lrw"),
+                lrw_frames=st["net"].get("cycles"),
+                dropped=st["net"].get("dropped"),
                 faults_active=st["active"],
                 drives=st["drives"],
                 events=st["events"],

@@ -335,6 +335,16 @@ class Cia402Drive:
             raise ValueError(f"fault code must be 0x0001..0xFFFF, got {code:#x}")
         self._pending_fault = code
 
+    @property
+    def fault_pending(self) -> int:
+        """An injected fault code not raised yet (no cycle ran since), else 0."""
+        return self._pending_fault
+
+    def clear_injection(self) -> None:
+        """Drop the injected lag and a fault not raised yet (a raised fault stays latched)."""
+        self.lag = 0
+        self._pending_fault = 0
+
     # ---- cycle ------------------------------------------------------------------------------
     def command(self) -> float:
         """Run the state machine on this cycle's controlword; returns the motor command [counts]."""

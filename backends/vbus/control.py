@@ -23,6 +23,7 @@ master can react (it sees the fault in frame v and answers in frame v + 1).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import socketserver
 import threading
@@ -81,13 +82,29 @@ class FaultInjector:
 
     # ---- commands ---------------------------------------------------------------------------
     def handle(self, request: dict) -> dict:
+        """Apply one command between two frames: under the responder's frame lock (when there
+        is a responder), then this injector's lock (the order the frame loop takes them)."""
         try:
-            cmd = request.get("cmd")
+            cmd = str(request.get("cmd"))
             args = list(request.get("args", []))
-            with self.lock:
-                return self._dispatch(str(cmd), args)
+            if cmd == "drop_frames":  # Responder.drop_replies takes the frame lock itself
+                return self._drop_frames(args)
+            frame_lock = getattr(self.net, "lock", None) or contextlib.nullcontext()
+            with frame_lock, self.lock:
+                return self._dispatch(cmd, args)
         except ControlError as exc:
             return {"ok": False, "error": str(exc)}
+
+    def _drop_frames(self, args: list) -> dict:
+        (n,) = self._arity("drop_frames", args)
+        n = _int(n, "N")
+        if n < 1:
+            raise ControlError(f"N must be >= 1, got {n}")
+        if self.net is None:
+            raise ControlError("drop_frames needs the responder (no network in this process)")
+        self.net.drop_replies(n)
+        with self.lock:
+            return self._record("drop_frames", args, f"dropping the next {n} replies", True)
 
     def _dispatch(self, cmd: str, args: list) -> dict:
         if cmd == "ping":
@@ -100,6 +117,9 @@ class FaultInjector:
         if handler is None:
             raise ControlError(f"unknown command {cmd!r}; commands are {', '.join(COMMANDS)}")
         applied, visible_now = handler(*self._arity(cmd, args))
+        return self._record(cmd, args, applied, visible_now)
+
+    def _record(self, cmd: str, args: list, applied: str, visible_now: bool) -> dict:
         ev = FaultEvent(len(self.events) + 1, cmd, args, self.cycle)
         if visible_now:  # bus-level faults act on the very next frame
             ev.visible_cycle = self.cycle + 1
@@ -126,13 +146,6 @@ class FaultInjector:
             allowed = [k + 1 for k, d in enumerate(self.plant.devices) if isinstance(d, kind)]
             raise ControlError(f"slave {n} is not a drive; drives are at positions {allowed}")
         return n, dev
-
-    def _do_drop_frames(self, n):
-        n = _int(n, "N")
-        if n < 1:
-            raise ControlError(f"N must be >= 1, got {n}")
-        self.net.drop_replies(n)
-        return f"dropping the next {n} replies", True
 
     def _do_wkc_short(self, slave, cycles):
         n, _ = self._slave(slave)
@@ -176,7 +189,7 @@ class FaultInjector:
 
     def _clear(self) -> str:
         for d in self.plant.drives:
-            d.lag = 0
+            d.clear_injection()
         s: Axia80 = self.plant.sensor
         s.injected_status = 0
         s.stalled = False
@@ -253,6 +266,11 @@ class FaultInjector:
 
     def active(self) -> list[str]:
         out = [f"{d.name} lags {d.lag} counts" for d in self.plant.drives if d.lag]
+        out += [
+            f"{d.name} fault 0x{d.fault_pending:04X} pending (raised at the next cycle)"
+            for d in self.plant.drives
+            if d.fault_pending
+        ]
         out += [
             f"{d.name} fault 0x{int(d.od[0x603F]):04X}"
             for d in self.plant.drives
