@@ -1,0 +1,559 @@
+"""One EtherCAT slave controller (ESC): its 8 KiB register image and process RAM, the AL state
+machine, the SII EEPROM interface, sync managers (mailbox handshake, repeat), FMMUs and
+logical addressing, the DC clock registers and the SM watchdog (vbus-emulator.md sections 3-9).
+
+The device behind the ESC (a drive, a sensor) implements `Device`:
+
+    od: ObjectDictionary                 # served by SDO; rx/tx_pdo_bytes() size SM2/SM3;
+                                         # the ESC keeps od.al_state current
+    set_al_state(state) -> None          # after every AL state change (1, 2, 4, 8; an error
+                                         # state reports its state, e.g. 4 for 0x14)
+    apply_outputs(buf, offset) -> None   # once per logical cycle, after the reply went out,
+                                         # in SAFE-OP and OP: buf = ESC memory, offset = SM2
+    pack_inputs(buf, offset) -> None     # once per logical cycle after the physics step, and
+                                         # on entering SAFE-OP: fill SM3 in place
+    emergency                            # optional attribute: set to send_emergency(code,
+                                         # reg, data) here
+    check_al_state(new_state) -> int | None   # optional: an AL status code refuses a request
+
+The SII is built from the OD's identity object 0x1018 and the name given (layout (b) of
+vbus-emulator.md section 4: CoE mailbox SM0 0x1000/128, SM1 0x1080/128, SM2 0x1100,
+SM3 0x1400). Register accesses come from bus.py as (address, memoryview) calls; `read`
+and `write` return whether the access succeeded (counts in the WKC).
+"""
+
+from __future__ import annotations
+
+import struct
+import time
+from collections.abc import Callable
+from typing import Protocol, runtime_checkable
+
+from .coe import CoeServer, emergency
+from .mailbox import TYPE_COE, Mailbox
+from .od import ObjectDictionary
+from .sii import CAT_SYNCM, SiiDescription, build_sii, categories
+
+INIT, PRE_OP, BOOT, SAFE_OP, OP = 1, 2, 3, 4, 8
+AL_ERROR = 0x10
+STATE_NAMES = {INIT: "INIT", PRE_OP: "PRE-OP", BOOT: "BOOT", SAFE_OP: "SAFE-OP", OP: "OP"}
+
+# AL status codes (ETG.1000.6 Table 11)
+AL_NO_ERROR = 0x0000
+AL_INVALID_STATE_CHANGE = 0x0011
+AL_UNKNOWN_STATE = 0x0012
+AL_BOOT_NOT_SUPPORTED = 0x0013
+AL_INVALID_MAILBOX_CONFIG = 0x0016
+AL_SM_WATCHDOG = 0x001B
+AL_INVALID_OUTPUT_CONFIG = 0x001D
+AL_INVALID_INPUT_CONFIG = 0x001E
+
+MEMORY_SIZE = 0x2000
+PROCESS_RAM = 0x1000
+
+REG_STATION = 0x0010
+REG_FEATURES = 0x0008
+REG_DL_STATUS = 0x0110
+REG_AL_CONTROL = 0x0120
+REG_AL_STATUS = 0x0130
+REG_AL_CODE = 0x0134
+REG_PDI_CONTROL = 0x0140
+REG_WD_DIVIDER = 0x0400
+REG_WD_PDI = 0x0410
+REG_WD_SM = 0x0420
+REG_WD_STATUS = 0x0440
+REG_WD_COUNTER = 0x0442
+REG_EEP_CONTROL = 0x0502
+REG_EEP_ADDRESS = 0x0504
+REG_EEP_DATA = 0x0508
+REG_FMMU = 0x0600
+REG_SM = 0x0800
+REG_DC_PORT0 = 0x0900
+REG_DC_SYSTEM_TIME = 0x0910
+REG_DC_RECEIVE_TIME = 0x0918
+REG_DC_OFFSET = 0x0920
+REG_DC_DELAY = 0x0928
+
+FEATURES_DC = 0x01CC  # vbus-emulator.md section 9: bit 2 = DC available
+FEATURES_NO_DC = 0x01C8
+DL_STATUS_MIDDLE = 0x5A31  # ports 0/1 link + communication, 2/3 closed, PDI operational
+DL_STATUS_LAST = 0x5611  # port 0 only: the end of the ring
+EEP_8BYTE = 0x0040
+HOP_DELAY_NS = 250  # port-to-port delay per slave for the DC latch times
+
+_SM = struct.Struct("<HHBBBB")  # start, length, control, status, activate, PDI control
+_FMMU = struct.Struct("<IHBBHBBB")
+_U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
+_U64 = struct.Struct("<Q")
+_RO_RANGES = (
+    (0x0000, 0x0010),  # type, revision, build, FMMU/SM counts, RAM size, ports, features
+    (0x0110, 0x0112),  # DL status
+    (0x0130, 0x0136),  # AL status, code
+    (0x0440, 0x0444),  # watchdog status, counters
+    (0x0900, 0x0920),  # DC receive times, system time (writes feed the drift loop: ignored)
+    *((REG_SM + 8 * k + 5, REG_SM + 8 * k + 6) for k in range(8)),  # SM status
+    *((REG_SM + 8 * k + 7, REG_SM + 8 * k + 8) for k in range(8)),  # SM PDI control
+)
+
+
+@runtime_checkable
+class Device(Protocol):
+    od: ObjectDictionary
+
+    def set_al_state(self, state: int) -> None: ...
+
+    def apply_outputs(self, buf: bytearray, offset: int) -> None: ...
+
+    def pack_inputs(self, buf: bytearray, offset: int) -> None: ...
+
+
+def _overlaps(a: int, b: int, lo: int, hi: int) -> bool:
+    return a < hi and b > lo
+
+
+class Esc:
+    """The slave controller of one device. `clock` returns ns (DC time, watchdog)."""
+
+    def __init__(
+        self,
+        device: Device,
+        *,
+        name: str,
+        dc: bool = True,
+        eeprom_8byte: bool = True,
+        outputs_in_safeop: bool = True,
+        sii: SiiDescription | None = None,
+        clock: Callable[[], int] = time.monotonic_ns,
+    ):
+        self.device = device
+        self.od = device.od
+        if sii is None:
+            ident = [int(self.od[0x1018, s]) for s in (1, 2, 3, 4)]
+            sii = SiiDescription(*ident[:3], name=name, serial=ident[3])
+        self.sii_description = sii
+        self.sii = bytearray(build_sii(sii))
+        self._sii_sms = self._sii_sync_managers()
+        self.name = name
+        self.dc = dc
+        self.eeprom_8byte = eeprom_8byte
+        self.outputs_in_safeop = outputs_in_safeop
+        self._clock = clock
+        self.mem = bytearray(MEMORY_SIZE)
+        self.mv = memoryview(self.mem)
+        self.station = 0
+        self.state = INIT
+        self.error = False
+        self.lost = False  # fault: answers nothing, still passes the frame on
+        self.downstream = 0  # slaves after this one (the bus sets it)
+        self.inputs_on = False  # read FMMUs serve SM3 (SAFE-OP, OP)
+        self.outputs_on = False  # write FMMUs fill SM2 (OP, and SAFE-OP unless stopped)
+        self.skip_cycles = 0
+        self._fmmus: list[tuple[int, int, int, int, int]] = []
+        self._fmmus_dirty = False
+        self._sm2 = (0, 0)
+        self._sm3 = (0, 0)
+        self._wd_armed = False
+        self._wd_ns = 0
+        self.wd_deadline = 0
+        mbx = sii.mailbox
+        self.coe = CoeServer(self.od, mbx.rx_size, mbx.tx_size) if mbx else None
+        self.mailbox = Mailbox(
+            {TYPE_COE: self.coe.handle} if self.coe else {}, mbx.tx_size if mbx else 0
+        )
+        self._mbx_w: tuple[int, int, int] | None = None  # (sm, start, end): master writes
+        self._mbx_r: tuple[int, int, int] | None = None  # master reads
+        self._r_full = False
+        self._r_msg: bytes | None = None
+        if hasattr(device, "emergency"):
+            device.emergency = self.send_emergency
+        self._init_registers()
+
+    # ---- set-up ---------------------------------------------------------------------------
+    def _sii_sync_managers(self) -> list[tuple[int, int]]:
+        """(start, length) per SM from the SII SyncM category."""
+        data = categories(bytes(self.sii)).get(CAT_SYNCM, b"")
+        return [struct.unpack_from("<HH", data, k) for k in range(0, len(data) - 7, 8)]
+
+    def _init_registers(self) -> None:
+        m = self.mem
+        m[0x0000] = 0x11  # ESC type (as an ET1100-class ESC)
+        m[0x0001] = 0x02
+        m[0x0004] = 8  # FMMUs
+        m[0x0005] = 8  # sync managers
+        m[0x0006] = (MEMORY_SIZE - PROCESS_RAM) // 1024
+        m[0x0007] = 0x0F  # port descriptor
+        _U16.pack_into(m, REG_FEATURES, FEATURES_DC if self.dc else FEATURES_NO_DC)
+        _U16.pack_into(m, REG_DL_STATUS, DL_STATUS_LAST)
+        m[REG_PDI_CONTROL : REG_PDI_CONTROL + 2] = self.sii[0:2]
+        _U16.pack_into(m, REG_WD_DIVIDER, 0x09C2)  # 100 us watchdog ticks (ET1100 reset)
+        _U16.pack_into(m, REG_WD_PDI, 0x03E8)
+        _U16.pack_into(m, REG_WD_SM, 0x03E8)  # 1000 ticks = 100 ms
+        _U16.pack_into(m, REG_WD_STATUS, 1)
+        _U16.pack_into(m, REG_EEP_CONTROL, EEP_8BYTE if self.eeprom_8byte else 0)
+        self._set_al_status()
+
+    def set_ring_position(self, downstream: int) -> None:
+        """Called by the bus: `downstream` slaves follow this one in the ring."""
+        self.downstream = downstream
+        _U16.pack_into(self.mem, REG_DL_STATUS, DL_STATUS_MIDDLE if downstream else DL_STATUS_LAST)
+
+    # ---- register/memory access (bus.py) ---------------------------------------------------
+    def read(self, ado: int, out: memoryview) -> bool:
+        """Copy [ado, ado + len(out)) into out; False if the access is refused (no WKC)."""
+        end = ado + len(out)
+        if ado < REG_DC_RECEIVE_TIME and end > REG_DC_SYSTEM_TIME:
+            _U64.pack_into(self.mem, REG_DC_SYSTEM_TIME, self.system_time())
+        r = self._mbx_r
+        covers_last = False
+        if r is not None and ado < r[2] and end > r[1]:
+            if not self._r_full:
+                return False  # reading an empty read mailbox: refused
+            covers_last = end >= r[2]
+        if end <= MEMORY_SIZE:
+            out[:] = self.mv[ado:end]
+        elif ado < MEMORY_SIZE:
+            out[: MEMORY_SIZE - ado] = self.mv[ado:]
+        if covers_last:
+            self._r_full = False
+            self._r_msg = None
+            self._set_sm_status()
+            self._load_read_mailbox()
+        return True
+
+    def write(self, ado: int, data: memoryview) -> bool:
+        """Apply a master write; False if refused (a write to a full or the read mailbox)."""
+        end = ado + len(data)
+        if end > PROCESS_RAM:
+            w = self._mbx_w
+            if w is not None and ado < w[2] and end > w[1]:
+                self._write_ram(ado, data)
+                if end >= w[2]:  # the last byte makes the mailbox full: serve it at once
+                    self.mailbox.receive(bytes(self.mem[w[1] : w[2]]))
+                    self._load_read_mailbox()
+                return True
+            r = self._mbx_r
+            if r is not None and ado < r[2] and end > r[1]:
+                return False
+        if ado < PROCESS_RAM:
+            self._write_registers(ado, data[: PROCESS_RAM - ado])
+        if end > PROCESS_RAM:
+            self._write_ram(ado, data)
+        return True
+
+    def _write_ram(self, ado: int, data: memoryview) -> None:
+        lo = max(ado, PROCESS_RAM)
+        hi = min(ado + len(data), MEMORY_SIZE)
+        if hi > lo:
+            self.mv[lo:hi] = data[lo - ado : hi - ado]
+
+    def _write_registers(self, ado: int, data: memoryview) -> None:
+        m = self.mem
+        end = ado + len(data)
+        saved = [(a, b, bytes(m[a:b])) for a, b in _RO_RANGES if a < end and b > ado]
+        old_sm = (
+            bytes(m[REG_SM : REG_SM + 64]) if _overlaps(ado, end, REG_SM, REG_SM + 64) else None
+        )
+        self.mv[ado:end] = data
+        for a, b, v in saved:
+            m[a:b] = v
+        if _overlaps(ado, end, REG_STATION, REG_STATION + 2):
+            self.station = _U16.unpack_from(m, REG_STATION)[0]
+        if old_sm is not None:
+            self._sm_written(old_sm)
+        if _overlaps(ado, end, REG_FMMU, REG_FMMU + 0x100):
+            self._fmmus_dirty = True
+        if _overlaps(ado, end, REG_WD_DIVIDER, REG_WD_DIVIDER + 2) or _overlaps(
+            ado, end, REG_WD_SM, REG_WD_SM + 2
+        ):
+            self._wd_ns = self.watchdog_ns()
+        if _overlaps(ado, end, REG_AL_CONTROL, REG_AL_CONTROL + 2):
+            self._al_control(m[REG_AL_CONTROL])
+        if _overlaps(ado, end, REG_EEP_CONTROL, REG_EEP_CONTROL + 2):
+            self._eeprom_command()
+        if _overlaps(ado, end, REG_DC_PORT0, REG_DC_PORT0 + 4):
+            self._dc_latch()
+
+    # ---- sync managers and the mailbox ------------------------------------------------------
+    def sm(self, k: int) -> tuple[int, int, int, int, int, int]:
+        """SM k's registers: start, length, control, status, activate, PDI control."""
+        return _SM.unpack_from(self.mem, REG_SM + 8 * k)
+
+    def _mailbox_sms(self) -> tuple[tuple[int, int, int] | None, tuple[int, int, int] | None]:
+        w = r = None
+        for k in range(8):
+            start, length, ctrl, _st, act, _pdi = self.sm(k)
+            if act & 1 and length and ctrl & 0x03 == 0x02:
+                if ctrl >> 2 & 0x03 == 1 and w is None:
+                    w = (k, start, start + length)
+                elif ctrl >> 2 & 0x03 == 0 and r is None:
+                    r = (k, start, start + length)
+        return w, r
+
+    def _sm_written(self, old: bytes) -> None:
+        w, r = self._mailbox_sms()
+        if (w, r) != (self._mbx_w, self._mbx_r):
+            self._mbx_w, self._mbx_r = w, r
+            self._reset_mailbox()
+            self._load_read_mailbox()
+        elif r is not None:
+            act = REG_SM + 8 * r[0] + 6
+            if (old[act - REG_SM] ^ self.mem[act]) & 0x02:  # repeat request toggled
+                self._repeat(act)
+
+    def _repeat(self, act: int) -> None:
+        msg = self.mailbox.repeat(self._r_msg if self._r_full else None)
+        self._r_full = False
+        if msg is not None:
+            self._present(msg)
+        self.mem[act + 1] = self.mem[act + 1] & ~0x02 | self.mem[act] & 0x02  # repeat ack
+
+    def _reset_mailbox(self) -> None:
+        self.mailbox.reset()
+        if self.coe is not None:
+            self.coe.reset()
+        self._r_full = False
+        self._r_msg = None
+        for k in range(8):
+            self.mem[REG_SM + 8 * k + 7] &= ~0x02
+        self._set_sm_status()
+
+    def _load_read_mailbox(self) -> None:
+        if self._r_full or self._mbx_r is None:
+            return
+        msg = self.mailbox.next_message()
+        if msg is not None:
+            self._present(msg)
+
+    def _present(self, msg: bytes) -> None:
+        _, start, end = self._mbx_r  # type: ignore[misc]
+        self.mv[start:end] = msg.ljust(end - start, b"\0")
+        self._r_full = True
+        self._r_msg = msg
+        self._set_sm_status()
+
+    def _set_sm_status(self) -> None:
+        for k in range(8):
+            self.mem[REG_SM + 8 * k + 5] = 0
+        if self._mbx_r is not None and self._r_full:
+            self.mem[REG_SM + 8 * self._mbx_r[0] + 5] = 0x08
+
+    def send_emergency(self, code: int, register: int, data: bytes = b"") -> None:
+        """Queue a CoE emergency {code, error register, 5 B} (delivered ahead of later replies)."""
+        self.mailbox.post(TYPE_COE, emergency(code, register, data))
+        self._load_read_mailbox()
+
+    # ---- AL state machine -----------------------------------------------------------------
+    def _set_al_status(self, code: int | None = None) -> None:
+        self.mem[REG_AL_STATUS] = self.state | (AL_ERROR if self.error else 0)
+        self.mem[REG_AL_STATUS + 1] = 0
+        if code is not None:
+            _U16.pack_into(self.mem, REG_AL_CODE, code)
+
+    def _al_control(self, value: int) -> None:
+        req, ack = value & 0x0F, value & AL_ERROR
+        if self.error and not ack:
+            return  # an error must be acknowledged first
+        if ack and self.error:
+            self.error = False
+            self._set_al_status(AL_NO_ERROR)
+        cur = self.state
+        if req == cur:
+            return
+        if req == INIT:
+            self._enter(INIT)
+            return
+        code = self._transition_error(cur, req)
+        if code == AL_NO_ERROR:
+            check = getattr(self.device, "check_al_state", None)
+            code = (check(req) or AL_NO_ERROR) if check is not None else AL_NO_ERROR
+        if code != AL_NO_ERROR:
+            fallback = INIT if req == PRE_OP and cur == INIT else cur
+            self._fail(fallback, code)
+            return
+        self._enter(req)
+
+    def _transition_error(self, cur: int, req: int) -> int:
+        if req == BOOT:
+            return AL_BOOT_NOT_SUPPORTED
+        if req not in (PRE_OP, SAFE_OP, OP):
+            return AL_UNKNOWN_STATE
+        if req == PRE_OP:
+            return self._check_mailbox_sms() if cur == INIT else AL_NO_ERROR
+        if req == SAFE_OP:
+            if cur == PRE_OP:
+                return self._check_process_sms()
+            return AL_NO_ERROR if cur == OP else AL_INVALID_STATE_CHANGE
+        return AL_NO_ERROR if cur == SAFE_OP else AL_INVALID_STATE_CHANGE
+
+    def _check_mailbox_sms(self) -> int:
+        mbx = self.sii_description.mailbox
+        if mbx is None:
+            return AL_NO_ERROR
+        for k, (start, size) in enumerate(
+            ((mbx.rx_offset, mbx.rx_size), (mbx.tx_offset, mbx.tx_size))
+        ):
+            s_start, s_len, _c, _s, act, _p = self.sm(k)
+            if (s_start, s_len) != (start, size) or not act & 1:
+                return AL_INVALID_MAILBOX_CONFIG
+        return AL_NO_ERROR
+
+    def _check_process_sms(self) -> int:
+        for k, want, code in (
+            (2, self.od.rx_pdo_bytes(), AL_INVALID_OUTPUT_CONFIG),
+            (3, self.od.tx_pdo_bytes(), AL_INVALID_INPUT_CONFIG),
+        ):
+            start, length, _c, _s, act, _p = self.sm(k)
+            enabled = bool(act & 1) and length > 0
+            sii_start = self._sii_sms[k][0] if k < len(self._sii_sms) else start
+            if want == 0 and enabled:
+                return code
+            if want and (not enabled or length != want or start != sii_start):
+                return code
+        return AL_NO_ERROR
+
+    def _enter(self, new: int) -> None:
+        old = self.state
+        self.state = new
+        if new == INIT:
+            self._reset_mailbox()
+        if new == SAFE_OP and old == PRE_OP:
+            start, length = self.sm(2)[:2]
+            self._sm2 = (start, length)
+            start, length = self.sm(3)[:2]
+            self._sm3 = (start, length)
+            if length:
+                self.device.pack_inputs(self.mem, start)
+        self.inputs_on = new in (SAFE_OP, OP)
+        self.outputs_on = new == OP or (new == SAFE_OP and self.outputs_in_safeop)
+        if new == OP:
+            self._arm_watchdog()
+        else:
+            self._wd_armed = False
+        self._set_al_status()
+        self.od.al_state = new
+        self.device.set_al_state(new)
+
+    def _fail(self, state: int, code: int) -> None:
+        """Go to `state` with the error flag and `code` (outputs stopped)."""
+        if state != self.state:
+            self._enter(state)
+        self.error = True
+        self.outputs_on = False
+        self._wd_armed = False
+        self._set_al_status(code)
+
+    def force_al_error(self, code: int = AL_SM_WATCHDOG, state: int = SAFE_OP) -> None:
+        """Fault injection: drop to `state` (or stay lower) + ERROR with `code`."""
+        self._fail(min(self.state, state), code)
+
+    @property
+    def al_status(self) -> int:
+        return self.mem[REG_AL_STATUS]
+
+    @property
+    def al_code(self) -> int:
+        return _U16.unpack_from(self.mem, REG_AL_CODE)[0]
+
+    # ---- SM watchdog -----------------------------------------------------------------------
+    def watchdog_ns(self) -> int:
+        """0x0420 x (0x0400 + 2) x 40 ns; 0 = off."""
+        div = _U16.unpack_from(self.mem, REG_WD_DIVIDER)[0]
+        return _U16.unpack_from(self.mem, REG_WD_SM)[0] * (div + 2) * 40
+
+    def _arm_watchdog(self) -> None:
+        self._wd_ns = self.watchdog_ns()
+        self._wd_armed = bool(self._wd_ns) and bool(self.sm(2)[2] & 0x40) and self._sm2[1] > 0
+        self.wd_deadline = self._clock() + self._wd_ns
+        _U16.pack_into(self.mem, REG_WD_STATUS, 1)
+
+    def poll(self, now: int) -> None:
+        """Timers, checked lazily when a frame arrives: the SM watchdog."""
+        if self._wd_armed and now > self.wd_deadline:
+            self.mem[REG_WD_STATUS] &= ~0x01
+            self.mem[REG_WD_COUNTER] = (self.mem[REG_WD_COUNTER] + 1) & 0xFF
+            self._fail(SAFE_OP, AL_SM_WATCHDOG)
+
+    # ---- logical addressing ---------------------------------------------------------------
+    def _build_fmmus(self) -> None:
+        out = []
+        for k in range(8):
+            log, length, _sb, _eb, phys, _pb, ftype, act = _FMMU.unpack_from(
+                self.mem, REG_FMMU + 16 * k
+            )
+            if act & 1 and length and ftype & 0x03:
+                out.append((log, log + length, phys, ftype & 0x01, ftype & 0x02))
+        self._fmmus = out
+        self._fmmus_dirty = False
+
+    def logical(self, cmd: int, addr: int, end: int, buf: memoryview, doff: int, now: int) -> int:
+        """A logical datagram [addr, end) whose data is buf[doff:]: the WKC increment."""
+        if self._fmmus_dirty:
+            self._build_fmmus()
+        rd = wr = False
+        mv = self.mv
+        for ls, le, phys, is_read, is_write in self._fmmus:
+            if ls >= end or le <= addr:
+                continue
+            lo = ls if ls > addr else addr
+            hi = le if le < end else end
+            p = phys + lo - ls
+            d = doff + lo - addr
+            if is_read and cmd != 11 and self.inputs_on:  # not LWR
+                buf[d : d + hi - lo] = mv[p : p + hi - lo]
+                rd = True
+            if is_write and cmd != 10 and self.outputs_on:  # not LRD
+                mv[p : p + hi - lo] = buf[d : d + hi - lo]
+                wr = True
+        if wr:
+            self.wd_deadline = now + self._wd_ns
+            return (3 if rd else 2) if cmd == 12 else (2 if rd else 1)
+        return 1 if rd else 0
+
+    def exchange_outputs(self) -> None:
+        """After the reply: hand SM2 to the device (SAFE-OP/OP)."""
+        if self.inputs_on and self._sm2[1]:
+            self.device.apply_outputs(self.mem, self._sm2[0])
+
+    def refresh_inputs(self) -> None:
+        """After the physics step: the device fills SM3."""
+        if self.inputs_on and self._sm3[1]:
+            self.device.pack_inputs(self.mem, self._sm3[0])
+
+    def skip_logical(self, cycles: int) -> None:
+        """Fault injection: ignore logical datagrams for `cycles` cycles (WKC short)."""
+        self.skip_cycles = max(0, int(cycles))
+
+    # ---- EEPROM ---------------------------------------------------------------------------
+    def _eeprom_command(self) -> None:
+        m = self.mem
+        ctrl = _U16.unpack_from(m, REG_EEP_CONTROL)[0]
+        cmd = ctrl >> 8 & 0x07
+        address = 2 * _U16.unpack_from(m, REG_EEP_ADDRESS)[0]
+        if cmd == 1:  # read 4 or 8 bytes
+            n = 8 if self.eeprom_8byte else 4
+            data = bytes(self.sii[address : address + n]).ljust(n, b"\xff")
+            m[REG_EEP_DATA : REG_EEP_DATA + n] = data
+        elif cmd == 2 and ctrl & 0x01 and address + 2 <= len(self.sii):  # write one word
+            self.sii[address : address + 2] = m[REG_EEP_DATA : REG_EEP_DATA + 2]
+        _U16.pack_into(m, REG_EEP_CONTROL, EEP_8BYTE if self.eeprom_8byte else 0)
+
+    # ---- distributed clocks -----------------------------------------------------------------
+    def local_time(self) -> int:
+        return self._clock()
+
+    def system_time(self) -> int:
+        offset = _U64.unpack_from(self.mem, REG_DC_OFFSET)[0]
+        delay = _U32.unpack_from(self.mem, REG_DC_DELAY)[0]
+        return (self.local_time() + offset + delay) & 0xFFFFFFFFFFFFFFFF
+
+    def _dc_latch(self) -> None:
+        """A write to 0x0900 latches the receive times of this frame on each port."""
+        t = self.local_time()
+        m = self.mem
+        _U32.pack_into(m, REG_DC_PORT0, t & 0xFFFFFFFF)
+        back = t + 2 * HOP_DELAY_NS * self.downstream if self.downstream else 0
+        _U32.pack_into(m, REG_DC_PORT0 + 4, back & 0xFFFFFFFF)
+        _U32.pack_into(m, REG_DC_PORT0 + 8, 0)
+        _U32.pack_into(m, REG_DC_PORT0 + 12, 0)
+        _U64.pack_into(m, REG_DC_RECEIVE_TIME, t + 40)
