@@ -46,7 +46,7 @@ class Responder:
         self.malformed = 0
         self._times = array("q", bytes(8 * STATS_WINDOW))  # processing times [ns], a ring
         self._n_times = 0
-        self.lock = threading.Lock()  # fault hooks from other threads vs. the frame loop
+        self.lock = threading.RLock()  # fault hooks from other threads vs. the frame loop
 
     def close(self) -> None:
         self.sock.close()
