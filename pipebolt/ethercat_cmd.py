@@ -45,8 +45,8 @@ def run_scan(args: argparse.Namespace) -> int:
     cols = ("position", "name", "vendor_id", "product_code", "revision", "state")
     rows = [[str(s[c]) for c in cols] for s in slaves]
     widths = [max(len(c), *(len(r[i]) for r in rows)) for i, c in enumerate(cols)]
-    print("  ".join(c.ljust(w) for c, w in zip(cols, widths, strict=True)))
+    print("  ".join(c.ljust(w) for c, w in zip(cols, widths, strict=True)).rstrip())
     for r in rows:
-        print("  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)))
+        print("  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip())
     print(f"{len(slaves)} slaves on {args.ifname}")
     return 0

@@ -52,6 +52,7 @@ from .pdo import AXIA_IN, AXIA_OUT, CSP, DRIVE_IN, DRIVE_OUT, ArmScale, JointSca
 log = logging.getLogger(__name__)
 
 HOLD_AFTER_ENABLE_S = 0.02  # enabled drives hold the actual position this long before moving
+RECOVERY_S = 1.0  # activate() after a fault waits at most this long for the cause to go [s]
 
 
 class EtherCATBackend:
@@ -281,7 +282,7 @@ class EtherCATBackend:
             ferr = abs(self._ferr[k]) / self.scale.per_rad[k]
             if ferr > self.cfg.following_error_rad:
                 return (
-                    f"joint {names[k].name} following error {ferr:.4f} rad > "
+                    f"joint {names[k].name} following error {ferr:.5f} rad > "
                     f"{self.cfg.following_error_rad:g} rad (0x60F4 = {self._ferr[k]} counts)"
                 )
         if self._sensor_pos is not None:
@@ -395,33 +396,48 @@ class EtherCATBackend:
 
     # ---- recovery and enable ---------------------------------------------------------------
     def _recover(self) -> None:
-        """After a fault: slaves back to OP, then a window of good cycles (working counter,
-        sensor status and sample counter) before the drives are re-enabled."""
+        """After a fault: slaves back to OP, then `window` clean cycles in a row (working
+        counter, sensor status, a moving sample counter) before the drives are re-enabled.
+        A slave that drops out of OP again meanwhile is acknowledged again (at most 3 times);
+        gives up after RECOVERY_S naming what is still wrong."""
         self._receive()  # the frame in flight
         bringup.recover_op(self._m, self.cfg, self._timeout_us)
-        self._stale.reset()
         window = max(self.cfg.sensor_stale_cycles, self.cfg.wkc_error_cycles) + 5
-        counters = set()
-        for _ in range(window):
-            wkc = self._exchange_holding(CW_DISABLE_VOLTAGE if self._any_fault() else CW_QUICK_STOP)
+        clean, acks, counters, problem = 0, 0, set(), ""
+        for _ in range(round(RECOVERY_S / self.dt)):
+            cw = CW_DISABLE_VOLTAGE if self._any_fault() else CW_QUICK_STOP
+            wkc = self._exchange_holding(cw)
             self._send()
             self._pace()
-            if wkc < self.expected_wkc:
-                raise BackendError(
-                    f"still faulty: working counter {wkc} < {self.expected_wkc}"
-                    + "".join(f"; {r}" for r in bringup.state_report(self._m))
+            problem = self._window_problem(wkc)
+            if problem:
+                clean = 0
+                counters.clear()
+                if wkc >= 0 and wkc < self.expected_wkc and acks < 3:
+                    acks += 1
+                    self._receive()
+                    bringup.recover_op(self._m, self.cfg, self._timeout_us)
+                continue
+            clean += 1
+            counters.add(self._counter)
+            if clean >= window:
+                if self._sensor_pos is None or len(counters) >= 2:
+                    return
+                problem = (
+                    f"force sensor sample counter frozen at {self._counter} for {clean} cycles"
                 )
-            if self._sensor_pos is not None:
-                if status_is_error(self._status):
-                    raise BackendError(
-                        f"still faulty: force sensor status {describe_status(self._status)}"
-                    )
-                counters.add(self._counter)
-        if self._sensor_pos is not None and len(counters) < 2:
-            raise BackendError(
-                f"still faulty: force sensor sample counter frozen at {self._counter} "
-                f"for {window} cycles"
+        raise BackendError(f"still faulty after {RECOVERY_S:g} s: {problem}")
+
+    def _window_problem(self, wkc: int) -> str:
+        if wkc < 0:
+            return "no process-data frame comes back"
+        if wkc < self.expected_wkc:
+            return f"working counter {wkc} < {self.expected_wkc}" + "".join(
+                f"; {r}" for r in bringup.state_report(self._m)
             )
+        if self._sensor_pos is not None and status_is_error(self._status):
+            return f"force sensor status {describe_status(self._status)}"
+        return ""
 
     def _any_fault(self) -> bool:
         return any(is_fault(sw) for sw in self._sw)

@@ -96,7 +96,7 @@ class EtherCATConfig(_Strict):
         description="cycles in a row with the working counter low or no frame -> fault",
     )
     sensor_stale_cycles: int = Field(
-        20, ge=2, le=10000, description="F/T sample counter unchanged this many cycles -> fault"
+        10, ge=2, le=10000, description="F/T sample counter unchanged this many cycles -> fault"
     )
     following_error_rad: Positive = Field(
         0.05, description="|0x60F4 following error actual| above this -> fault [rad, joint side]"
