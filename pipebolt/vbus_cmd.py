@@ -13,6 +13,7 @@ import contextlib
 import json
 import os
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -253,8 +254,8 @@ def down(pair: Pair, log=sys.stdout) -> bool:
             _ip("link", "del", pair.master)  # takes the peer with it
         elif _iface_exists(pair.slave):
             _ip("link", "del", pair.slave)
-    for f in (pair.pid_file, pair.control, pair.meta):
-        f.unlink(missing_ok=True)
+    if pair.dir.exists():
+        shutil.rmtree(pair.dir, ignore_errors=True)
     if log is not None:
         print(f"vbus {pair.name!r} " + ("stopped and removed" if found else "was not up"), file=log)
     return found
