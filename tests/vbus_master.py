@@ -34,7 +34,7 @@ class TinyDevice:
     def __init__(self, serial: int = 1):
         objs = communication_objects(
             device_type=0x00020192,
-            name="Tiny",
+            name="Tiny test slave",
             hw_version="1",
             sw_version="1",
             vendor=0x6A,
