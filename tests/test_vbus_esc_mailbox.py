@@ -8,7 +8,6 @@ import struct
 import pytest
 from vbus_master import BLOB, STATION0, Master, ring
 
-
 S1 = STATION0
 MBX = 128
 SM0, SM1 = 0x1000, 0x1080
