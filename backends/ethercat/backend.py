@@ -208,6 +208,18 @@ class EtherCATBackend:
             raise BackendError(f"bias_sensor() needs state active, not {self.state.value}")
         self._bias.request()
 
+    def slave_states(self) -> list[bringup.SlaveInfo]:
+        """Every slave's identity, AL state and AL status code (register reads, no SDO); call
+        it from the thread that runs the cycle, between a read() and a write() or outside."""
+        if self._m is None:
+            raise BackendError("slave_states() needs a configured backend")
+        return bringup.slave_infos(self._m)
+
+    @property
+    def dc_time_ns(self) -> int:
+        """The distributed clock (ns) from the last frame; 0 without DC."""
+        return self._m.dc_time if self._m is not None and self.cfg.dc else 0
+
     @property
     def bias_busy(self) -> bool:
         return self._bias.busy
@@ -404,7 +416,8 @@ class EtherCATBackend:
         bringup.recover_op(self._m, self.cfg, self._timeout_us)
         window = max(self.cfg.sensor_stale_cycles, self.cfg.wkc_error_cycles) + 5
         clean, acks, counters, problem = 0, 0, set(), ""
-        for _ in range(round(RECOVERY_S / self.dt)):
+        limit = max(round(RECOVERY_S / self.dt), 2 * window)
+        for _ in range(limit):
             cw = CW_DISABLE_VOLTAGE if self._any_fault() else CW_QUICK_STOP
             wkc = self._exchange_holding(cw)
             self._send()
@@ -426,7 +439,7 @@ class EtherCATBackend:
                 problem = (
                     f"force sensor sample counter frozen at {self._counter} for {clean} cycles"
                 )
-        raise BackendError(f"still faulty after {RECOVERY_S:g} s: {problem}")
+        raise BackendError(f"still faulty after {limit * self.dt:g} s: {problem}")
 
     def _window_problem(self, wkc: int) -> str:
         if wkc < 0:
@@ -447,15 +460,23 @@ class EtherCATBackend:
         enablers = [Enabler(self._step_cycles, cfg.fault_reset_tries) for _ in cfg.joints]
         hold = max(1, round(HOLD_AFTER_ENABLE_S / self.dt))
         budget = self._step_cycles * (6 + 2 * cfg.fault_reset_tries)
-        bad = 0
+        bad = acks = 0
         for _ in range(budget):
             wkc = self._receive()
             if wkc < self.expected_wkc:
                 bad += 1
-                if bad >= cfg.wkc_error_cycles:
+                report = bringup.state_report(self._m) if wkc >= 0 else []
+                if report and acks < 3:  # e.g. an SM watchdog while the host stalled
+                    acks += 1
+                    log.warning("enable: slave left OP, acknowledging: %s", "; ".join(report))
+                    bringup.recover_op(self._m, cfg, self._timeout_us)
+                    enablers = [
+                        Enabler(self._step_cycles, cfg.fault_reset_tries) for _ in cfg.joints
+                    ]
+                elif bad >= cfg.wkc_error_cycles:
                     raise BackendError(
                         f"enable failed: working counter {wkc} < {self.expected_wkc}"
-                        + "".join(f"; {r}" for r in bringup.state_report(self._m))
+                        + "".join(f"; {r}" for r in report)
                     )
                 self._send()
                 self._pace()
