@@ -318,6 +318,12 @@ def register(sub) -> None:
     u.add_argument("--tilt-deg", type=float, default=None, help="hole axis tilt [deg]")
     u.add_argument("--fault", choices=["cross_thread", "jam", "no_hole"], default=None)
     u.add_argument("--ethercat-config", type=Path, default=None, help="ethercat.toml")
+    u.add_argument(
+        "--sm-watchdog-ms",
+        type=float,
+        default=None,
+        help="the slaves' power-on SM watchdog [ms], 0 = off (default 100, as a real ESC)",
+    )
     u.set_defaults(func=_run_up)
     d = named(vsub.add_parser("down", help="stop the emulator and remove the pair"))
     d.set_defaults(func=_run_down)
@@ -340,6 +346,8 @@ def _emulator_args(args) -> list[str]:
         out += ["--tilt-deg", str(args.tilt_deg)]
     if args.fault is not None:
         out += ["--fault", args.fault]
+    if args.sm_watchdog_ms is not None:
+        out += ["--sm-watchdog-ms", str(args.sm_watchdog_ms)]
     if args.ethercat_config is not None:
         out += ["--ethercat-config", str(args.ethercat_config.resolve())]
     return out

@@ -48,6 +48,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=1_000_000,
         help="Axia80 0x2021:38 [counts/(N*m)]",
     )
+    p.add_argument(
+        "--sm-watchdog-ms",
+        type=float,
+        default=100.0,
+        help="the slaves' power-on SM watchdog [ms], 0 = off (a real ESC: 100 ms)",
+    )
     return p
 
 
@@ -71,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         ecat = load_ethercat_config(args.ethercat_config)
         cal = SensorCalibration(args.counts_per_force, args.counts_per_torque)
-        emu = build_emulator(args.ifname, app, ecat, cal, args.control)
+        emu = build_emulator(args.ifname, app, ecat, cal, args.control, args.sm_watchdog_ms)
     except (PipeboltError, ValueError) as exc:
         print(f"vbus: {exc}", file=sys.stderr)
         return 2

@@ -12,6 +12,7 @@ import ctypes
 import gc
 import os
 import signal
+import struct
 import sys
 import threading
 from pathlib import Path
@@ -49,6 +50,22 @@ def realtime_setup() -> list[str]:
     return done
 
 
+WD_DIVIDER = 0x0400  # watchdog tick = (divider + 2) * 40 ns
+WD_SM = 0x0420  # SM watchdog time [ticks]
+
+
+def set_sm_watchdog(esc, ms: float) -> None:
+    """The slaves' power-on SM watchdog [ms] (0 = off), as the ESI/EEPROM would preset it; a
+    master may still change it (pysoem set_watchdog). Written like a master's register write."""
+    div = bytearray(2)
+    esc.read(WD_DIVIDER, memoryview(div))
+    tick_ns = (struct.unpack("<H", div)[0] + 2) * 40
+    ticks = round(ms * 1e6 / tick_ns) if ms > 0 else 0
+    if not 0 <= ticks <= 0xFFFF:
+        raise ValueError(f"SM watchdog {ms} ms is outside 0..{0xFFFF * tick_ns / 1e6:.0f} ms")
+    esc.write(WD_SM, memoryview(struct.pack("<H", ticks)))
+
+
 class Emulator:
     def __init__(
         self,
@@ -56,6 +73,7 @@ class Emulator:
         plant: Plant,
         ecat: EtherCATConfig,
         control_path: str | Path | None = None,
+        sm_watchdog_ms: float = 100.0,
     ):
         from .bus import Bus
         from .esc import Esc
@@ -70,6 +88,8 @@ class Emulator:
             )
             for dev in plant.devices
         ]
+        for esc in self.escs:
+            set_sm_watchdog(esc, sm_watchdog_ms)
         self.bus = Bus(self.escs, on_cycle=self._on_cycle)
         self.net = Responder(ifname, self.bus)
         fe = [
@@ -114,6 +134,7 @@ def build_emulator(
     ecat: EtherCATConfig,
     calibration: SensorCalibration | None = None,
     control_path: str | Path | None = None,
+    sm_watchdog_ms: float = 100.0,
 ) -> Emulator:
     plant = Plant(app, ecat, calibration or SensorCalibration())
-    return Emulator(ifname, plant, ecat, control_path)
+    return Emulator(ifname, plant, ecat, control_path, sm_watchdog_ms)
