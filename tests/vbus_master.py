@@ -148,19 +148,25 @@ class Master:
             self.fpwr(s, 0x0800, SM_MAILBOX)
             self.request(s, 0x02)
 
-    def map_process_data(self, rx: int = RX_BYTES, tx: int = TX_BYTES) -> None:
-        """SM2/SM3 and FMMUs as config_map: outputs packed from 0, then the inputs."""
+    def map_process_data(self, rx: int | list[int] = RX_BYTES, tx: int | list[int] = TX_BYTES):
+        """SM2/SM3 and FMMUs as config_map: outputs packed from 0, then the inputs (sizes
+        per slave, or one size for all)."""
         n = len(self.bus.slaves)
-        for k, s in enumerate(self.stations()):
-            self.fpwr(s, 0x0810, struct.pack("<HHBBBB", 0x1100, rx, 0x64, 0, 1, 0))
-            self.fpwr(s, 0x0818, struct.pack("<HHBBBB", 0x1400, tx, 0x20, 0, 1, 0))
-            fmmu_out = struct.pack("<IHBBHBBB3x", rx * k, rx, 0, 7, 0x1100, 0, 2, 1)
-            fmmu_in = struct.pack("<IHBBHBBB3x", rx * n + tx * k, tx, 0, 7, 0x1400, 0, 1, 1)
+        rxs = rx if isinstance(rx, list) else [rx] * n
+        txs = tx if isinstance(tx, list) else [tx] * n
+        log_out, log_in = 0, sum(rxs)
+        for s, r, t in zip(self.stations(), rxs, txs, strict=True):
+            self.fpwr(s, 0x0810, struct.pack("<HHBBBB", 0x1100, r, 0x64, 0, 1, 0))
+            self.fpwr(s, 0x0818, struct.pack("<HHBBBB", 0x1400, t, 0x20, 0, 1, 0))
+            fmmu_out = struct.pack("<IHBBHBBB3x", log_out, r, 0, 7, 0x1100, 0, 2, 1)
+            fmmu_in = struct.pack("<IHBBHBBB3x", log_in, t, 0, 7, 0x1400, 0, 1, 1)
             self.fpwr(s, 0x0600, fmmu_out + fmmu_in)
+            log_out += r
+            log_in += t
 
-    def to_op(self) -> None:
+    def to_op(self, rx: int | list[int] = RX_BYTES, tx: int | list[int] = TX_BYTES) -> None:
         self.to_preop()
-        self.map_process_data()
+        self.map_process_data(rx, tx)
         for s in self.stations():
             self.request(s, 0x04)
         for s in self.stations():

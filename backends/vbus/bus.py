@@ -52,7 +52,8 @@ class Bus:
         dgs = parse(frame, nbytes)
         now = self._clock()
         for s in self.slaves:
-            s.poll(now)
+            if s.wd_armed and now > s.wd_deadline:
+                s.poll(now)
         mv = memoryview(frame)
         for dg in dgs:
             cmd = dg.cmd
@@ -75,12 +76,15 @@ class Bus:
             return
         self._cycle_pending = False
         self.cycles += 1
-        for s in self.slaves:
-            s.exchange_outputs()
+        slaves = self.slaves
+        for s in slaves:  # Esc.exchange_outputs, inlined (per cycle x 7)
+            if s.inputs_on and s.sm2_length:
+                s.device.apply_outputs(s.mem, s.sm2_start)
         if self.on_cycle is not None:
             self.on_cycle()
-        for s in self.slaves:
-            s.refresh_inputs()
+        for s in slaves:  # Esc.refresh_inputs, inlined
+            if s.inputs_on and s.sm3_length:
+                s.device.pack_inputs(s.mem, s.sm3_start)
             if s.skip_cycles:
                 s.skip_cycles -= 1
 

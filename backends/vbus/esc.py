@@ -151,9 +151,9 @@ class Esc:
         self.skip_cycles = 0
         self._fmmus: list[tuple[int, int, int, int, int]] = []
         self._fmmus_dirty = False
-        self._sm2 = (0, 0)
-        self._sm3 = (0, 0)
-        self._wd_armed = False
+        self.sm2_start = self.sm2_length = 0  # the process data SMs as of entering SAFE-OP
+        self.sm3_start = self.sm3_length = 0
+        self.wd_armed = False
         self._wd_ns = 0
         self.wd_deadline = 0
         mbx = sii.mailbox
@@ -250,6 +250,8 @@ class Esc:
     def _write_registers(self, ado: int, data: memoryview) -> None:
         m = self.mem
         end = ado + len(data)
+        if ado >= REG_DC_PORT0 + 4 and end <= REG_DC_OFFSET:
+            return  # receive times and system time only (DC's FRMW every cycle): read-only
         saved = [(a, b, bytes(m[a:b])) for a, b in _RO_RANGES if a < end and b > ado]
         old_sm = (
             bytes(m[REG_SM : REG_SM + 64]) if _overlaps(ado, end, REG_SM, REG_SM + 64) else None
@@ -418,18 +420,16 @@ class Esc:
         if new == INIT:
             self._reset_mailbox()
         if new == SAFE_OP and old == PRE_OP:
-            start, length = self.sm(2)[:2]
-            self._sm2 = (start, length)
-            start, length = self.sm(3)[:2]
-            self._sm3 = (start, length)
-            if length:
-                self.device.pack_inputs(self.mem, start)
+            self.sm2_start, self.sm2_length = self.sm(2)[:2]
+            self.sm3_start, self.sm3_length = self.sm(3)[:2]
+            if self.sm3_length:
+                self.device.pack_inputs(self.mem, self.sm3_start)
         self.inputs_on = new in (SAFE_OP, OP)
         self.outputs_on = new == OP or (new == SAFE_OP and self.outputs_in_safeop)
         if new == OP:
             self._arm_watchdog()
         else:
-            self._wd_armed = False
+            self.wd_armed = False
         self._set_al_status()
         self.od.al_state = new
         self.device.set_al_state(new)
@@ -440,7 +440,7 @@ class Esc:
             self._enter(state)
         self.error = True
         self.outputs_on = False
-        self._wd_armed = False
+        self.wd_armed = False
         self._set_al_status(code)
 
     def force_al_error(self, code: int = AL_SM_WATCHDOG, state: int = SAFE_OP) -> None:
@@ -463,13 +463,13 @@ class Esc:
 
     def _arm_watchdog(self) -> None:
         self._wd_ns = self.watchdog_ns()
-        self._wd_armed = bool(self._wd_ns) and bool(self.sm(2)[2] & 0x40) and self._sm2[1] > 0
+        self.wd_armed = bool(self._wd_ns) and bool(self.sm(2)[2] & 0x40) and self.sm2_length > 0
         self.wd_deadline = self._clock() + self._wd_ns
         _U16.pack_into(self.mem, REG_WD_STATUS, 1)
 
     def poll(self, now: int) -> None:
         """Timers, checked lazily when a frame arrives: the SM watchdog."""
-        if self._wd_armed and now > self.wd_deadline:
+        if self.wd_armed and now > self.wd_deadline:
             self.mem[REG_WD_STATUS] &= ~0x01
             self.mem[REG_WD_COUNTER] = (self.mem[REG_WD_COUNTER] + 1) & 0xFF
             self._fail(SAFE_OP, AL_SM_WATCHDOG)
@@ -512,13 +512,13 @@ class Esc:
 
     def exchange_outputs(self) -> None:
         """After the reply: hand SM2 to the device (SAFE-OP/OP)."""
-        if self.inputs_on and self._sm2[1]:
-            self.device.apply_outputs(self.mem, self._sm2[0])
+        if self.inputs_on and self.sm2_length:
+            self.device.apply_outputs(self.mem, self.sm2_start)
 
     def refresh_inputs(self) -> None:
         """After the physics step: the device fills SM3."""
-        if self.inputs_on and self._sm3[1]:
-            self.device.pack_inputs(self.mem, self._sm3[0])
+        if self.inputs_on and self.sm3_length:
+            self.device.pack_inputs(self.mem, self.sm3_start)
 
     def skip_logical(self, cycles: int) -> None:
         """Fault injection: ignore logical datagrams for `cycles` cycles (WKC short)."""

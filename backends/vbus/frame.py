@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import enum
 import struct
-from dataclasses import dataclass
+from typing import NamedTuple
 
 ETHERTYPE = 0x88A4
 ETH_HEADER = 14
@@ -69,9 +69,9 @@ class FrameError(ValueError):
     """A frame that is not a well-formed EtherCAT frame (it is dropped, not answered)."""
 
 
-@dataclass(frozen=True, slots=True)
-class Datagram:
-    """One datagram of a frame; offsets are into the whole Ethernet frame."""
+class Datagram(NamedTuple):
+    """One datagram of a frame; offsets are into the whole Ethernet frame. (A NamedTuple:
+    built for every datagram of every frame, so it must be cheap.)"""
 
     offset: int  # of the datagram header
     cmd: int
