@@ -294,7 +294,7 @@ class EtherCATBackend:
             ferr = abs(self._ferr[k]) / self.scale.per_rad[k]
             if ferr > self.cfg.following_error_rad:
                 return (
-                    f"joint {names[k].name} following error {ferr:.5f} rad > "
+                    f"joint {names[k].name} following error {ferr:.7f} rad > "
                     f"{self.cfg.following_error_rad:g} rad (0x60F4 = {self._ferr[k]} counts)"
                 )
         if self._sensor_pos is not None:

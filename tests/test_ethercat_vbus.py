@@ -1,0 +1,308 @@
+"""The EtherCAT backend over real SOEM frames: pysoem on one end of a veth pair, the virtual bus
+(`pipebolt vbus`, backends/vbus) on the other. Root (CAP_NET_RAW + CAP_NET_ADMIN) only.
+
+Scan, bring-up to OP, CiA 402 enable, every fault kind of issue 8 item 3 injected through the
+emulator's control socket (quick stop in the cycle the fault shows, the cause named, recovery
+after `clear`), the Axia80 bias, and the full calibrated assembly through pipebolt.rig.Rig.
+
+The test thread runs SCHED_FIFO (as the controller's loop thread does) so that the host's load
+cannot starve it past the slaves' 100 ms SM watchdog; it sleeps a little every few hundred
+cycles so that the kernel's real-time throttling never stalls it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from backends.ethercat import EtherCATBackend, build_backend
+from backends.ethercat.config import load_ethercat_config
+from controller.backend import BackendState
+from controller.errors import BackendError
+
+ROOT = Path(__file__).resolve().parents[1]
+PIPEBOLT = [sys.executable, "-m", "pipebolt.cli"]
+CFG = load_ethercat_config()
+
+
+def _can_run() -> str:
+    if not sys.platform.startswith("linux"):
+        return "veth pairs need Linux"
+    if os.geteuid() != 0:
+        return "needs root (CAP_NET_ADMIN for the veth pair, CAP_NET_RAW for the raw sockets)"
+    try:
+        import backends.vbus.server  # noqa: F401
+    except ImportError as exc:
+        return f"the virtual bus is not available: {exc}"
+    return ""
+
+
+pytestmark = pytest.mark.skipif(bool(_can_run()), reason=_can_run() or "runs")
+
+
+def cli(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [*PIPEBOLT, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
+    )
+
+
+class Bus:
+    """One emulator on a fresh veth pair with a name unique to this test process."""
+
+    def __init__(self, tag: str):
+        self.name = f"mst{tag}{os.getpid() % 100000}"
+        r = cli("vbus", "up", "--name", self.name)
+        assert r.returncode == 0, r.stdout + r.stderr
+        self.ifname = r.stdout.strip().splitlines()[-1].removeprefix("interface: ")
+        self.control = Path("/run/pipebolt-vbus", self.name, "control.sock")
+
+    def fault(self, kind: str, *args) -> dict:
+        from backends.vbus.control import request
+
+        answer = request(self.control, kind, *args)
+        assert answer.get("ok", True), answer
+        return answer
+
+    def down(self) -> None:
+        cli("vbus", "down", "--name", self.name)
+
+
+@contextlib.contextmanager
+def realtime():
+    """SCHED_FIFO 1 for the calling thread (the controller's loop asks for 50)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except PermissionError:
+        pytest.skip("SCHED_FIFO not permitted")
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+@pytest.fixture(scope="module")
+def bus():
+    b = Bus("f")
+    yield b
+    b.down()
+
+
+@pytest.fixture(scope="module")
+def app_kin():
+    from pipebolt.rig import load_kinematics
+    from pipebolt.settings import load_config
+
+    app = load_config()
+    return app, load_kinematics(app)
+
+
+@pytest.fixture(scope="module")
+def backend(bus, app_kin):
+    app, kin = app_kin
+    b = build_backend(app, kin, bus.ifname)
+    with realtime():
+        b.configure()
+        t0 = time.perf_counter()
+        b.activate()
+        enable_s = time.perf_counter() - t0
+    b.test_enable_s = enable_s
+    yield b
+    b.close()
+
+
+def hold(b: EtherCATBackend, q: np.ndarray, cycles: int, until_fault: bool = False):
+    """Cycles with a fixed command; returns (cycles run, last measurement)."""
+    m = None
+    for i in range(cycles):
+        m = b.read()
+        b.write(q)
+        if until_fault and not m.ok:
+            return i + 1, m
+        if i % 200 == 199:
+            time.sleep(0.005)
+    return cycles, m
+
+
+def test_scan_finds_the_seven_slaves(bus):
+    r = cli("ethercat", "scan", "--ifname", bus.ifname, "--json", timeout=60)
+    assert r.returncode == 0, r.stderr
+    slaves = json.loads(r.stdout)["slaves"]
+    assert [s["position"] for s in slaves] == list(range(1, 8))
+    for s, c in zip(slaves, CFG.slaves, strict=True):
+        assert int(s["vendor_id"], 16) == c.vendor_id
+        assert int(s["product_code"], 16) == c.product_code
+        assert int(s["revision"], 16) == c.revision
+    assert [s["name"] for s in slaves] == ["RGM Joint Module"] * 6 + ["Axia80-M20"]
+    text = cli("ethercat", "scan", "--ifname", bus.ifname, timeout=60).stdout
+    assert "0x26483053" in text and "7 slaves on" in text
+
+
+def test_configure_reaches_op_and_activate_enables_every_drive(backend):
+    b = backend
+    assert b.state == BackendState.ACTIVE
+    assert b.expected_wkc == 21
+    assert b.calibration is not None and b.calibration.counts_per_force > 0  # read by SDO
+    print(
+        f"\nbring-up: open -> OP {b.timings['open_to_op_s'] * 1e3:.0f} ms, enable "
+        f"{b.test_enable_s * 1e3:.0f} ms, open -> all enabled "
+        f"{(b.timings['open_to_op_s'] + b.test_enable_s) * 1e3:.0f} ms"
+    )
+    assert b.timings["open_to_op_s"] + b.test_enable_s < 5.0
+    with realtime():
+        states = b.slave_states()
+        _n, m = hold(b, b.q.copy(), 50)
+    assert [s.state for s in states] == ["OP"] * 7
+    assert m.ok and m.fault == "" and b.wkc_errors == 0
+    assert all(sw & 0x6F == 0x27 for sw in b._sw)  # operation enabled
+
+
+def test_bounded_target_steps(backend):
+    """A 0.5 rad jump in the command moves the joint at most velocity_limit * dt per cycle."""
+    b = backend
+    with realtime():
+        q0 = b.read().q.copy()
+        b.write(q0)
+        target = q0.copy()
+        target[0] += 0.05
+        qs = []
+        for _ in range(100):
+            m = b.read()
+            qs.append(m.q[0])
+            b.write(target)
+        hold(b, target, 200)
+        back = hold(b, q0, 300)[1]
+    step = np.diff(qs).max()
+    assert 0 < step <= b._dq_max[0] * 1.05
+    assert back.ok and abs(back.q[0] - q0[0]) < 2e-3
+
+
+FAULTS = [
+    # kind, args, the cause the Measurement names, cycles the detection may take
+    ("drive_fault", [3, "0x2310"], "drive a3 fault: 0x603F = 0x2310 continuous over-current", 1),
+    ("sensor_status", ["0x80000004"], "force sensor status 0x80000004 (any error, broken gage)", 1),
+    ("sensor_stall", [], "force sensor data stale: sample counter", CFG.sensor_stale_cycles),
+    ("following_error", [2, 900000], "joint a2 following error", 1),
+    ("wkc_short", [4, 10], "working counter 18 < 21 for 3 cycles", CFG.wkc_error_cycles),
+    (
+        "leave_op",
+        [5],
+        "position 5 ('RGM Joint Module'): SAFE-OP+ERROR, AL status 0x001B (Sync manager watchdog)",
+        1,
+    ),
+    ("drop_frames", [5], "no process-data frame came back for 3 cycles", CFG.wkc_error_cycles),
+]
+
+
+@pytest.mark.parametrize(("kind", "args", "cause", "detect"), FAULTS, ids=[f[0] for f in FAULTS])
+def test_fault_ends_in_quick_stop_and_recovers(backend, bus, kind, args, cause, detect):
+    b = backend
+    with realtime():
+        q0 = b.read().q.copy()
+        b.write(q0)
+        event = bus.fault(kind, *args)["event"]
+        n, m = hold(b, q0, 400, until_fault=True)
+        assert not m.ok, f"{kind}: no fault after {n} cycles"
+        assert cause in m.fault
+        assert b.state == BackendState.FAULT
+        hold(b, q0, 5)  # the quick stop keeps going out
+        ev = next(e for e in bus.fault("stats")["events"] if e["id"] == event)
+        print(
+            f"\n{kind}: visible in cycle {ev['visible_cycle']}, {ev['reaction']} in cycle "
+            f"{ev['reaction_cycle']} ({ev['cycles_to_reaction']} cycles); cause: {m.fault}"
+        )
+        assert ev["reaction"] == "quick_stop"
+        assert 1 <= ev["cycles_to_reaction"] <= detect
+        bus.fault("clear")
+        t0 = time.perf_counter()
+        b.activate()
+        recovery_s = time.perf_counter() - t0
+        n, m = hold(b, b.q.copy(), 30)
+    print(f"{kind}: recovered in {recovery_s * 1e3:.0f} ms")
+    assert b.state == BackendState.ACTIVE and m.ok and m.fault == ""
+
+
+def test_activate_says_what_is_still_wrong(backend, bus):
+    b = backend
+    with realtime():
+        q0 = b.read().q.copy()
+        b.write(q0)
+        bus.fault("sensor_status", "0x20000000")
+        _n, m = hold(b, q0, 50, until_fault=True)
+        assert "calibration checksum error" in m.fault
+        with pytest.raises(BackendError, match=r"still faulty after .* s: force sensor status"):
+            b.activate()
+        bus.fault("clear")
+        b.activate()
+        _n, m = hold(b, b.q.copy(), 20)
+    assert m.ok
+
+
+def test_bias_sensor_tares_the_wrench(backend):
+    b = backend
+    with realtime():
+        q0 = b.read().q.copy()
+        b.write(q0)
+        before = b.read()
+        b.write(q0)
+        b.bias_sensor()
+        for _ in range(200):
+            m = b.read()
+            b.write(q0)
+            if not b.bias_busy:
+                break
+        _n, m = hold(b, q0, 20)
+    assert not b.bias_busy and m.ok
+    assert np.linalg.norm(before.wrench_raw[:3]) > 1.0  # the tool's weight before
+    assert np.linalg.norm(m.wrench_raw[:3]) < 0.3  # ~0 after (noise only)
+
+
+def test_full_calibrated_assembly_over_the_bus(app_kin):
+    """Rig built by hand as pipebolt.rig.build_rig builds it, with the EtherCAT backend."""
+    from backends.sim.backend import hole_frame
+    from controller.cycle import ControlCycle
+    from controller.gravity import PayloadParams
+    from controller.payload import nominal_payload
+    from pipebolt import rig as rig_mod
+    from pipebolt.telemetry import Recorder
+
+    app, kin = app_kin
+    c = app.controller
+    fresh = Bus("a")  # the simulated cell as a fresh demo run starts it: arm at home
+    try:
+        backend = build_backend(app, kin, fresh.ifname)
+        with realtime():
+            backend.configure()
+            backend.activate()
+            mass, com = nominal_payload(kin.urdf_path, c.robot.sensor_frame)
+            nominal = PayloadParams(mass, com, np.zeros(3), np.zeros(3))
+            oMhole = hole_frame(c.task.hole_position_base, c.task.hole_normal_base)
+            poses = kin.calibration_poses if len(kin.calibration_poses) >= 3 else None
+            cycle = ControlCycle(c, kin, nominal, oMhole, poses)
+            recorder = Recorder(kin.nq, c.telemetry_decimation)
+            rig = rig_mod.Rig(app, kin, backend, cycle, oMhole, nominal, recorder)
+            pause = lambda _rig: time.sleep(0.02)  # noqa: E731 - every 0.5 s of robot time
+            t0 = time.perf_counter()
+            rig_mod.calibrate(rig, pause)
+            assert cycle.fault == "", cycle.fault
+            rig_mod.assemble(rig, pause)
+            wall = time.perf_counter() - t0
+        sm = cycle.sm
+        print(
+            f"\nassembly over the bus: {sm.result.value}, turns {sm.metrics.get('turns'):.3f}, "
+            f"search {sm.metrics.get('search_time_s'):.3f} s, peak force "
+            f"{rig.peak_force**0.5:.2f} N, robot time {backend.t:.1f} s in {wall:.1f} s wall, "
+            f"WKC errors {backend.wkc_errors}, frames lost {backend.frames_lost}"
+        )
+        assert sm.success, sm.reason
+        assert backend.wkc_errors == 0
+        backend.close()
+    finally:
+        fresh.down()
