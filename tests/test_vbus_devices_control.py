@@ -157,6 +157,9 @@ def test_control_socket_round_trip(tmp_path):
         assert request(path, "sensor_stall")["ok"]
         st = request(path, "stats")
         assert st["events"][0]["kind"] == "sensor_stall" and st["cycle"] == 0
+        lp.enable()  # 6 frames: the trace has the controlwords the "master" sent
+        frames = request(path, "trace")["frames"]
+        assert [f[1][0] for f in frames] == [0x0000, 0x0006, 0x0007, 0x000F, 0x000F, 0x000F]
         assert "bad request" in _raw(path, b"[1]\n")["error"]
     finally:
         server.stop()

@@ -10,6 +10,7 @@ Commands (one JSON object per line on a unix socket, answered with one JSON line
     {"cmd": "sensor_stall", "args": []}              the sample counter (and data) freeze
     {"cmd": "following_error", "args": [SLAVE, COUNTS]}   the motor lags the target
     {"cmd": "clear"} | {"cmd": "stats"} | {"cmd": "ping"}
+    {"cmd": "trace"}     the drives' controlwords and targets of the last 64 frames
 
 SLAVE is the SOEM ring position 1..7; numbers may be strings ("0x2310"). Answers:
 {"ok": true, "applied": "<what was done>", "event": id} or {"ok": false, "error": "..."}.
@@ -23,6 +24,7 @@ master can react (it sees the fault in frame v and answers in frame v + 1).
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import json
 import socketserver
@@ -79,6 +81,7 @@ class FaultInjector:
         self.events: list[FaultEvent] = []
         self._prev_targets: list[int | None] = []
         self._moving = False
+        self.trace: collections.deque = collections.deque(maxlen=TRACE_FRAMES)
 
     # ---- commands ---------------------------------------------------------------------------
     def handle(self, request: dict) -> dict:
@@ -113,6 +116,8 @@ class FaultInjector:
             return {"ok": True, **self.stats()}
         if cmd == "clear":
             return {"ok": True, "applied": self._clear()}
+        if cmd == "trace":
+            return {"ok": True, "frames": list(self.trace)}
         handler = getattr(self, f"_do_{cmd}", None)
         if handler is None:
             raise ControlError(f"unknown command {cmd!r}; commands are {', '.join(COMMANDS)}")
@@ -205,6 +210,7 @@ class FaultInjector:
         j = self.cycle
         drives = self.plant.drives
         targets = [d.rx_target for d in drives]
+        self.trace.append((j, [d.rx_controlword for d in drives], targets))
         held = bool(self._prev_targets) and targets == self._prev_targets
         for ev in self.events:
             if ev.visible_cycle is None:
@@ -293,7 +299,8 @@ SIGNATURES: dict[str, tuple[list[str], int]] = {
     "sensor_stall": ([], 0),
     "following_error": (["SLAVE", "COUNTS"], 0),
 }
-COMMANDS = [*SIGNATURES, "clear", "stats", "ping"]
+COMMANDS = [*SIGNATURES, "clear", "stats", "trace", "ping"]
+TRACE_FRAMES = 64  # `trace`: the master's controlwords and targets of the last frames
 
 
 # ---- the unix socket ----------------------------------------------------------------------
