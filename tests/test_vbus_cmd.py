@@ -56,6 +56,16 @@ def test_names_are_checked():
     assert (p.master, p.slave) == ("devices_ok-m", "devices_ok-s")
 
 
+def test_up_without_root_says_what_it_needs(monkeypatch):
+    from pipebolt import vbus_cmd
+
+    monkeypatch.setattr(vbus_cmd.os, "geteuid", lambda: 1000)
+    with pytest.raises(VbusError, match=r"needs root \(CAP_NET_ADMIN"):
+        vbus_cmd.up(Pair(unique_name()), [])
+    with pytest.raises(VbusError, match="needs root"):
+        vbus_cmd.down(Pair(unique_name()))
+
+
 @needs_root
 def test_up_status_fault_down(bus_name):
     r = vbus("up", "--name", bus_name, "--seed", "2", check=True)

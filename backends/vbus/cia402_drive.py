@@ -304,8 +304,11 @@ class Cia402Drive:
         self._feedback(0, 0)
 
     def power_on(self, position: int) -> None:
-        """The encoder's first reading [counts]: the drive holds there until enabled."""
+        """The encoder's first reading [counts]: the drive holds there until enabled. Its
+        self-test done (transitions 0 and 1), it waits in switch on disabled."""
         self.demand = float(position)
+        self.state = S.SWITCH_ON_DISABLED
+        self.last_transition = 1
         self._feedback(position, 0)
 
     # ---- bus side ---------------------------------------------------------------------------
