@@ -10,7 +10,8 @@ import struct
 
 import pytest
 
-from backends.vbus.cia402_drive import Cia402Drive, State, next_state
+from backends.vbus.cia402_drive import Cia402Drive
+from backends.vbus.cia402_state import State, next_state
 from backends.vbus.od import OP, SAFE_OP
 
 OUT = struct.Struct("<HiihbB")  # RxPDO 0x1600
