@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import deque
 from collections.abc import Callable
 
 import numpy as np
@@ -118,6 +119,7 @@ class EtherCATBackend:
         self.cycles = 0
         self.wkc_errors = 0  # cycles with the working counter below expected (frame came back)
         self.frames_lost = 0  # cycles with no frame back
+        self.bad_frames: deque[tuple[int, int]] = deque(maxlen=64)  # (cycle, wkc), diagnostics
         self.q = np.zeros(n)
         self.dq = np.zeros(n)
         self.wrench_raw = np.zeros(6)
@@ -239,6 +241,7 @@ class EtherCATBackend:
         else:
             self._fresh = False
             self._bad_cycles += 1
+            self.bad_frames.append((self.cycles, wkc))
             if self.state == BackendState.ACTIVE:
                 cause = self._check_wkc(wkc)
                 if cause:

@@ -1,0 +1,279 @@
+"""The EtherCAT backend over the virtual bus at 1 kHz, paced as the controller's loop thread
+paces itself (SCHED_FIFO 50, absolute deadlines: pipebolt/pacing.py).
+
+Phases, all in one run:
+1. baseline: the same paced loop without the bus (just the pacing) for a few seconds;
+2. bring-up: open -> OP, and activate (CiA 402 enable of the 6 drives);
+3. run: `--seconds` of calibration + assembly through pipebolt.rig (then holding), each cycle
+   write (send) -> read (receive) -> control, so send -> receive is the frame round trip;
+4. faults: each fault kind injected through the emulator's control socket while joint 1 moves,
+   cycles from the fault showing in the inputs to the quick stop/hold in the outputs (the
+   emulator's own bookkeeping), then `clear` and the recovery time of activate().
+
+Run (root): python bench/bench_ethercat.py [--seconds 60] [--name mstbench]
+Prints medians and ratios; asserts nothing. The console is not attached here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import math
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from backends.ethercat import build_backend  # noqa: E402
+from backends.sim.backend import hole_frame  # noqa: E402
+from controller.cycle import ControlCycle  # noqa: E402
+from controller.gravity import PayloadParams  # noqa: E402
+from controller.payload import nominal_payload  # noqa: E402
+from pipebolt import rig as rig_mod  # noqa: E402
+from pipebolt.pacing import raise_priority, sleep_until  # noqa: E402
+from pipebolt.rig import load_kinematics  # noqa: E402
+from pipebolt.settings import load_config  # noqa: E402
+
+FAULTS = [
+    ("drive_fault", [3, "0x2310"]),
+    ("sensor_status", ["0x80000004"]),
+    ("sensor_stall", []),
+    ("following_error", [2, 900000]),
+    ("wkc_short", [4, 10]),
+    ("leave_op", [5]),
+    ("drop_frames", [5]),
+]
+
+
+def pct(v, q: float) -> float:
+    return float(np.percentile(np.asarray(v), q)) if len(v) else math.nan
+
+
+def paced(period: float, seconds: float, body) -> dict:
+    """Run body() on absolute deadlines; lateness of each wake-up and deadline misses
+    (a cycle that ends after its deadline, counted as the controller counts overruns)."""
+    n = round(seconds / period)
+    late, busy = np.zeros(n), np.zeros(n)
+    misses = 0
+    release = time.perf_counter() + period
+    for i in range(n):
+        sleep_until(release)
+        t0 = time.perf_counter()
+        late[i] = t0 - release
+        body()
+        end = time.perf_counter()
+        busy[i] = end - t0
+        deadline = release + period
+        misses += end > deadline
+        release = deadline if end < deadline + period else end
+    return {"n": n, "late": late, "busy": busy, "misses": misses}
+
+
+def vbus(*args: str) -> str:
+    cmd = [sys.executable, "-m", "pipebolt.cli", "vbus", *args]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=120)
+    if r.returncode:
+        raise SystemExit(f"pipebolt vbus {' '.join(args)} failed:\n{r.stdout}{r.stderr}")
+    return r.stdout
+
+
+def pin_away_from(pid: int) -> str:
+    """Keep the loop thread off the emulator's CPUs: two SCHED_FIFO threads on one CPU hit the
+    kernel's real-time throttling (950 ms per s) and stall for 50 ms."""
+    try:
+        theirs = os.sched_getaffinity(pid)
+        free = os.sched_getaffinity(0) - theirs
+        if free:
+            os.sched_setaffinity(0, free)
+            return f"pinned to CPU {sorted(free)} (emulator on {sorted(theirs)})"
+    except OSError:
+        pass
+    return "not pinned"
+
+
+def build_rig(app, kin, backend):
+    c = app.controller
+    mass, com = nominal_payload(kin.urdf_path, c.robot.sensor_frame)
+    nominal = PayloadParams(mass, com, np.zeros(3), np.zeros(3))
+    oMhole = hole_frame(c.task.hole_position_base, c.task.hole_normal_base)
+    poses = kin.calibration_poses if len(kin.calibration_poses) >= 3 else None
+    cycle = ControlCycle(c, kin, nominal, oMhole, poses)
+    return rig_mod.Rig(app, kin, backend, cycle, oMhole, nominal, None)
+
+
+class Runner:
+    """The cycle order of the run: send the last command, receive, control."""
+
+    def __init__(self, rig):
+        self.rig = rig
+        self.b = rig.backend
+        self.q_cmd = self.b.q.copy()
+        self.rtt: list[float] = []
+        self.mode = "calibrate"
+        self.faults: list[tuple[int, str]] = []  # (cycle, cause) of each trip during the run
+
+    def step(self) -> None:
+        b, rig = self.b, self.rig
+        t0 = time.perf_counter()
+        b.write(self.q_cmd)
+        m = b.read()
+        self.rtt.append(time.perf_counter() - t0)
+        if not m.ok and (not self.faults or self.faults[-1][1] != m.fault):
+            self.faults.append((b.cycles, m.fault))
+        self.q_cmd = rig.cycle.update(m)
+        cyc = rig.cycle
+        if self.mode == "calibrate" and cyc.mode.value != "calibrate":
+            cyc.start_assembly()
+            self.mode = "assemble"
+        elif self.mode == "assemble" and cyc.sm.finished:
+            self.mode = "hold"
+
+
+def fault_phase(b, control: Path, period: float) -> list[dict]:
+    from backends.vbus.control import request
+
+    out = []
+    for kind, args in FAULTS:
+        q0 = b.read().q.copy()
+        b.write(q0)
+        k = [0]
+
+        def moving(q0=q0, k=k):
+            q = q0.copy()
+            q[0] += 0.01 * math.sin(2 * math.pi * k[0] * period)  # 1 Hz, 10 mrad: targets move
+            k[0] += 1
+            m = b.read()
+            b.write(q)
+            return m
+
+        paced(period, 0.2, moving)
+        event = request(control, kind, *args)["event"]
+        detected = None
+        for i in range(1000):
+            m = moving()
+            if not m.ok:
+                detected = i + 1
+                break
+            time.sleep(0.0005)
+        for _ in range(5):
+            b.read()
+            b.write(q0)
+        ev = next(e for e in request(control, "stats")["events"] if e["id"] == event)
+        request(control, "clear")
+        t0 = time.perf_counter()
+        b.activate()
+        recovery = time.perf_counter() - t0
+        out.append(
+            {
+                "kind": kind,
+                "cause": m.fault,
+                "detected_after": detected,
+                "reaction": ev["reaction"],
+                "cycles": ev["cycles_to_reaction"],
+                "recovery_s": recovery,
+            }
+        )
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0, help="length of the 1 kHz run [s]")
+    ap.add_argument("--name", default=f"mstb{os.getpid() % 10000}", help="vbus name")
+    args = ap.parse_args()
+    if os.geteuid() != 0:
+        raise SystemExit("bench_ethercat needs root (veth pair, raw sockets, SCHED_FIFO)")
+
+    app = load_config()
+    kin = load_kinematics(app)
+    period = app.controller.dt
+    priority = raise_priority(True)
+
+    base = paced(period, min(10.0, args.seconds), lambda: None)
+
+    ifname = vbus("up", "--name", args.name).strip().splitlines()[-1].split(": ", 1)[1]
+    state = Path("/run/pipebolt-vbus", args.name)
+    control = state / "control.sock"
+    pinned = pin_away_from(int((state / "pid").read_text()))
+    b = build_backend(app, kin, ifname)
+    try:
+        t0 = time.perf_counter()
+        b.configure()
+        t_op = time.perf_counter() - t0
+        b.activate()
+        t_enabled = time.perf_counter() - t0
+        rig = build_rig(app, kin, b)
+        runner = Runner(rig)
+        rig.cycle.start_calibration()
+        gc.collect()
+        gc.freeze()
+        run = paced(period, args.seconds, runner.step)
+        sm = rig.cycle.sm
+        result = sm.result.value if runner.mode != "calibrate" else "(still calibrating)"
+        faults = fault_phase(b, control, period)
+    finally:
+        b.close()
+        vbus("down", "--name", args.name)
+
+    print(f"loop thread: {priority}, {pinned}, period {period * 1e3:g} ms")
+    us = 1e6
+    rtt = np.asarray(runner.rtt) * us
+    print("\n== baseline: the paced loop alone (no bus)")
+    print(
+        f"  wake-up late p50 {pct(base['late'], 50) * us:.0f} us, p99 "
+        f"{pct(base['late'], 99) * us:.0f} us; deadline misses {base['misses']} / {base['n']} "
+        f"= {100 * base['misses'] / base['n']:.2f} %"
+    )
+    print("== bring-up")
+    print(
+        f"  open -> OP {t_op * 1e3:.0f} ms, open -> all drives enabled {t_enabled * 1e3:.0f} ms "
+        f"(target < 5000 ms)"
+    )
+    print(f"== run: {args.seconds:g} s at 1 kHz over the bus, controller calibrating + assembling")
+    print(
+        f"  assembly: {result}, turns {sm.metrics.get('turns', 0.0):.3f}, phase at the end "
+        f"{runner.mode}"
+    )
+    for cycle, cause in runner.faults:
+        print(f"  FAULT at bus cycle {cycle}: {cause}")
+    print(
+        f"  WKC errors {b.wkc_errors}, frames lost {b.frames_lost} in {run['n']} cycles (target 0)"
+    )
+    if b.bad_frames:
+        print(f"  bad frames (bus cycle, wkc), first 12: {list(b.bad_frames)[:12]}")
+    print(
+        f"  deadline misses {run['misses']} / {run['n']} = {100 * run['misses'] / run['n']:.2f} % "
+        f"(target <= 0.5 %), baseline {100 * base['misses'] / base['n']:.2f} %"
+    )
+    print(
+        f"  frame round trip send -> receive (incl. pack/decode): p50 {pct(rtt, 50):.0f} us, "
+        f"p99 {pct(rtt, 99):.0f} us, max {rtt.max():.0f} us"
+    )
+    busy_b, busy_r = pct(base["busy"], 50) * us, pct(run["busy"], 50) * us
+    print(
+        f"  cycle work p50 {busy_r:.0f} us, p99 {pct(run['busy'], 99) * us:.0f} us; wake-up late "
+        f"p50 {pct(run['late'], 50) * us:.0f} us, p99 {pct(run['late'], 99) * us:.0f} us "
+        f"(x{pct(run['late'], 99) / max(pct(base['late'], 99), 1e-9):.1f} the baseline p99)"
+    )
+    del busy_b
+    print("== faults: cycles from showing in the inputs to the reaction in the outputs (emulator)")
+    for f in faults:
+        print(
+            f"  {f['kind']:16s} {f['reaction'] or '-':10s} {f['cycles']} cycles "
+            f"(tripped {f['detected_after']} cycles after the inject command); recovery "
+            f"{f['recovery_s'] * 1e3:.0f} ms; cause: {f['cause']}"
+        )
+    cycles = [f["cycles"] for f in faults if f["cycles"] is not None]
+    if cycles:
+        print(f"  median {statistics.median(cycles):g} cycles, max {max(cycles)} (target <= 2)")
+
+
+if __name__ == "__main__":
+    main()
