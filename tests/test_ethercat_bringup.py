@@ -67,11 +67,13 @@ def test_missing_interface_lists_the_ones_there():
         bringup.check_interface("")
 
 
-@pytest.mark.skipif(not ROOT or shutil.which("setpriv") is None, reason="needs root and setpriv")
+@pytest.mark.skipif(ROOT and shutil.which("setpriv") is None, reason="root without setpriv")
 def test_missing_privileges_say_how_to_grant_them():
-    """A real raw socket without CAP_NET_RAW (dropped with setpriv), not a fake."""
+    """A real raw socket without CAP_NET_RAW (as root: dropped with setpriv), not a fake."""
     code = "from backends.ethercat import bringup; bringup.open_master('lo')"
-    cmd = ["setpriv", "--bounding-set=-net_raw", "--inh-caps=-net_raw", sys.executable, "-c", code]
+    cmd = [sys.executable, "-c", code]
+    if ROOT:
+        cmd = ["setpriv", "--bounding-set=-net_raw", "--inh-caps=-net_raw", *cmd]
     r = subprocess.run(cmd, capture_output=True, text=True, cwd=os.getcwd(), timeout=60)
     assert r.returncode != 0
     assert "needs root or the CAP_NET_RAW capability" in r.stderr
@@ -130,3 +132,10 @@ def test_read_and_write_refused_before_configure():
         b.read()
     with pytest.raises(BackendError, match="activate\\(\\) needs state inactive or fault"):
         b.activate()
+
+
+def test_scan_command_reports_errors_with_exit_code_2(capsys):
+    from pipebolt.cli import main
+
+    assert main(["ethercat", "scan", "--ifname", "nope0"]) == 2
+    assert "pipebolt ethercat scan: network interface 'nope0' not found" in capsys.readouterr().err

@@ -229,6 +229,19 @@ def test_fault_ends_in_quick_stop_and_recovers(backend, bus, kind, args, cause, 
     assert b.state == BackendState.ACTIVE and m.ok and m.fault == ""
 
 
+def test_deactivate_then_activate(backend):
+    b = backend
+    with realtime():
+        b.deactivate()
+        assert b.state == BackendState.INACTIVE
+        assert all(sw & 0x6F == 0x23 for sw in b._sw)  # switched on: operation disabled
+        with pytest.raises(BackendError, match="read\\(\\) needs state active"):
+            b.read()
+        b.activate()
+        _n, m = hold(b, b.q.copy(), 20)
+    assert b.state == BackendState.ACTIVE and m.ok
+
+
 def test_activate_says_what_is_still_wrong(backend, bus):
     b = backend
     with realtime():
