@@ -93,7 +93,11 @@ def _serve(ifname: str, conn, stop) -> None:
                     bus.slaves[args[0]].skip_logical(args[1])
                     conn.send(True)
                 elif what == "drop":
-                    r.drop_replies(args[0])
+                    r.drop_replies(*args)
+                    conn.send(True)
+                elif what == "dc":
+                    for esc in bus.slaves[:6]:
+                        esc.set_dc(args[0])
                     conn.send(True)
                 elif what == "lost":
                     bus.slaves[args[0]].lost = args[1]
@@ -152,14 +156,16 @@ def emulator(veth):
 
 @pytest.fixture(scope="module", autouse=True)
 def _patient_timeouts():
-    """Frame retry timeout 10 ms instead of 2 ms: on a loaded 2-core CI box a process can be
-    off the CPU for milliseconds, and a mailbox write SOEM gives up on after 3 x ret fails
-    the SDO. Correctness is tested here; bench/bench_vbus.py measures the timing."""
+    """Frame retry timeout 10 ms instead of 2 ms and mailbox-empty wait 200 ms instead of
+    20 ms: on a loaded 2-core CI box a process can be off the CPU for tens of milliseconds.
+    SOEM then gives up a mailbox write and, in a segmented upload, goes on with the next
+    toggle bit, which a slave rightly aborts (0x05030000). Correctness is tested here;
+    bench/bench_vbus.py measures the timing."""
     t = pysoem.settings.timeouts
-    old = t.ret
-    t.ret = 10_000
+    old = t.ret, t.tx_mailbox
+    t.ret, t.tx_mailbox = 10_000, 200_000
     yield
-    t.ret = old
+    t.ret, t.tx_mailbox = old
 
 
 @pytest.fixture
@@ -219,10 +225,11 @@ def _to_op(m, *, dc: bool = False, drive_rx: list[int] = RX_MAPPING) -> int:
 
 
 def _cycles(m, n: int) -> list[int]:
+    """n process-data exchanges; the receive waits up to 10 ms (see _patient_timeouts)."""
     out = []
     for _ in range(n):
         m.send_processdata()
-        out.append(m.receive_processdata(2000))
+        out.append(m.receive_processdata(10_000))
     return out
 
 
@@ -317,6 +324,37 @@ def test_dc_on(master):
     time.sleep(0.01)
     _cycles(master, 1)
     assert 5e6 < master.dc_time - t0 < 1e9  # the reference clock follows wall time [ns]
+
+
+def test_dc_off(master, emulator):
+    emulator.call("dc", False)
+    try:
+        size = _to_op(master)
+        assert not master.config_dc()
+        assert size == 244
+        assert _cycles(master, 100).count(21) == 100
+        assert master.dc_time == 0  # a bare LRW: no FRMW carries the reference time
+    finally:
+        emulator.call("dc", True)
+
+
+@pytest.mark.parametrize("transfer", ["expedited", "segmented"])
+def test_a_lost_reply_anywhere_in_an_sdo_is_recovered(master, emulator, transfer):
+    """Drop the k-th reply of an SDO upload for every k: SOEM resends (a repeated mailbox
+    write is not served twice) or asks for a repeat (the last message comes again)."""
+    assert master.config_init() == 7
+    s = master.slaves[1]
+    read = (
+        (lambda: s.sdo_read(0x1018, 2))
+        if transfer == "expedited"
+        else lambda: s.sdo_read(0x2100, 0, 512)
+    )
+    want = read()
+    for k in range(14 if transfer == "segmented" else 6):
+        emulator.call("drop", 1, k)
+        assert read() == want, f"reply {k} lost"
+    emulator.call("drop", 0)
+    assert s.sdo_read(0x1008, 0) == DRIVE_NAME.encode()
 
 
 def test_sm_watchdog_then_recovery_by_ack(master):

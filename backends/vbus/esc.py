@@ -183,7 +183,7 @@ class Esc:
         m[0x0005] = 8  # sync managers
         m[0x0006] = (MEMORY_SIZE - PROCESS_RAM) // 1024
         m[0x0007] = 0x0F  # port descriptor
-        _U16.pack_into(m, REG_FEATURES, FEATURES_DC if self.dc else FEATURES_NO_DC)
+        self.set_dc(self.dc)
         _U16.pack_into(m, REG_DL_STATUS, DL_STATUS_LAST)
         m[REG_PDI_CONTROL : REG_PDI_CONTROL + 2] = self.sii[0:2]
         _U16.pack_into(m, REG_WD_DIVIDER, 0x09C2)  # 100 us watchdog ticks (ET1100 reset)
@@ -192,6 +192,11 @@ class Esc:
         _U16.pack_into(m, REG_WD_STATUS, 1)
         _U16.pack_into(m, REG_EEP_CONTROL, EEP_8BYTE if self.eeprom_8byte else 0)
         self._set_al_status()
+
+    def set_dc(self, enabled: bool) -> None:
+        """DC capable or not (ESC features 0x0008 bit 2): SOEM's config_dc reads it."""
+        self.dc = enabled
+        _U16.pack_into(self.mem, REG_FEATURES, FEATURES_DC if enabled else FEATURES_NO_DC)
 
     def set_ring_position(self, downstream: int) -> None:
         """Called by the bus: `downstream` slaves follow this one in the ring."""

@@ -41,6 +41,7 @@ class Responder:
         self._buf = bytearray(MAX_FRAME)
         self._mv = memoryview(self._buf)
         self._drop = 0
+        self._drop_after = 0
         self.frames = 0
         self.dropped = 0
         self.malformed = 0
@@ -51,10 +52,12 @@ class Responder:
     def close(self) -> None:
         self.sock.close()
 
-    def drop_replies(self, n: int) -> None:
-        """Fault injection: do not send the next `n` replies (the frames are still processed)."""
+    def drop_replies(self, n: int, after: int = 0) -> None:
+        """Fault injection: do not send `n` replies, starting after `after` more frames (the
+        frames are still processed, as when a reply is lost on the way back)."""
         with self.lock:
             self._drop = max(0, int(n))
+            self._drop_after = max(0, int(after))
 
     def serve_once(self, timeout: float | None = None) -> bool:
         """Answer one frame; False if none came within `timeout` [s]."""
@@ -90,7 +93,10 @@ class Responder:
             except FrameError:
                 self.malformed += 1
                 return
-            if self._drop:
+            if self._drop_after:
+                self._drop_after -= 1
+                self.sock.send(self._mv[:n])
+            elif self._drop:
                 self._drop -= 1
                 self.dropped += 1
             else:
