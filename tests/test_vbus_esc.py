@@ -197,6 +197,9 @@ def test_forced_al_error_and_its_acknowledge():
     assert m.al(S2) == (0x04, 0x0000)
     m.request(S2, 0x08)
     assert m.al(S2) == (0x08, 0x0000)
+    bus.slaves[1].force_al_error(0x001A)
+    m.request(S2, 0x01)  # INIT is always served and clears the error (SOES ESC_state)
+    assert m.al(S2) == (0x01, 0x0000)
 
 
 def test_brd_of_al_status_ors_the_states():

@@ -375,6 +375,20 @@ def test_sm_watchdog_then_recovery_by_ack(master):
     assert _cycles(master, 20) == [21] * 20
 
 
+def test_reconfig_of_a_slave_in_error_brings_it_back(master, emulator):
+    """The check thread's path for a slave that is not SAFE-OP+ERROR-ackable: reconfig()
+    (INIT, SMs, PRE-OP, the PO2SO hook again, SAFE-OP, FMMUs), then OP."""
+    _to_op(master)
+    emulator.call("al_error", 2, 0x0050)  # an EEPROM error, say
+    _cycles(master, 1)
+    s = master.slaves[2]
+    assert s.reconfig(500_000) == pysoem.SAFEOP_STATE
+    s.state = pysoem.OP_STATE
+    s.write_state()
+    assert s.state_check(pysoem.OP_STATE, 50_000) == pysoem.OP_STATE
+    assert _cycles(master, 10) == [21] * 10
+
+
 def test_fault_hooks_short_wkc_dropped_frames_lost_slave_al_error(master, emulator):
     _to_op(master)
     emulator.call("skip", 3, 5)

@@ -358,9 +358,9 @@ class Esc:
             _U16.pack_into(self.mem, REG_AL_CODE, code)
 
     def _al_control(self, value: int) -> None:
-        req, ack = value & 0x0F, value & AL_ERROR
+        req, ack = value & 0x0F, value & AL_ERROR or value == INIT
         if self.error and not ack:
-            return  # an error must be acknowledged first
+            return  # an error must be acknowledged first (an INIT request counts, as in SOES)
         if ack and self.error:
             self.error = False
             self._set_al_status(AL_NO_ERROR)
