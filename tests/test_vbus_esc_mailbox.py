@@ -8,6 +8,8 @@ import struct
 import pytest
 from vbus_master import BLOB, STATION0, Master, ring
 
+from backends.vbus.od import Access, DataType, var
+
 S1 = STATION0
 MBX = 128
 SM0, SM1 = 0x1000, 0x1080
@@ -302,3 +304,44 @@ def test_the_device_gets_the_emergency_hook(preop):
     assert dev.emergency == esc.send_emergency
     with pytest.raises(ValueError, match="at most 5"):
         esc.send_emergency(0x1000, 0, bytes(6))
+
+
+# ---- SDO information ---------------------------------------------------------------------------
+def _info(c: Client, opcode: int, data: bytes) -> list[bytes]:
+    """Send one SDO information request; all response fragments (as ecx_readODlist reads)."""
+    assert c.send(struct.pack("<HBBH", 0x8000, opcode, 0, 0) + data) == 1
+    out = []
+    while (got := c.receive()) is not None:
+        out.append(got[1])
+        if not got[1][2] & 0x80:
+            break
+    return out
+
+
+def test_sdo_info_object_list_comes_in_fragments(preop):
+    c, _, dev = preop
+    for k in range(120):  # enough objects for three fragments of a 128-byte mailbox
+        dev.od.add(var(0x3000 + k, f"extra {k}", DataType.U8, Access.RW))
+    frags = _info(c, 0x01, struct.pack("<H", 0x01))
+    assert [f[2] for f in frags] == [0x82, 0x82, 0x02]
+    assert [struct.unpack_from("<H", f, 4)[0] for f in frags] == [2, 1, 0]
+    data = b"".join(f[6:] for f in frags)
+    assert struct.unpack_from("<H", data)[0] == 0x01
+    indexes = list(struct.unpack_from(f"<{(len(data) - 2) // 2}H", data, 2))
+    assert indexes == sorted(dev.od.objects)
+
+
+def test_sdo_info_descriptions(preop):
+    c, _, _ = preop
+    (d,) = _info(c, 0x03, struct.pack("<H", 0x1018))
+    assert d[2] == 0x04
+    assert struct.unpack_from("<HHBB", d, 6) == (0x1018, 0x0023, 4, 9)
+    assert d[12:] == b"identity"
+    (e,) = _info(c, 0x05, struct.pack("<HBB", 0x7000, 1, 7))
+    assert e[2] == 0x06
+    assert struct.unpack_from("<HBBHHH", e, 6) == (0x7000, 1, 7, 0x0006, 16, 0x003F | 0x0040)
+    assert e[16:] == b"o1"
+    (err,) = _info(c, 0x05, struct.pack("<HBB", 0x7000, 9, 7))
+    assert err[2] == 0x07 and struct.unpack_from("<I", err, 6)[0] == 0x06090011
+    (err,) = _info(c, 0x03, struct.pack("<H", 0x5555))
+    assert struct.unpack_from("<I", err, 6)[0] == 0x06020000

@@ -301,6 +301,21 @@ def test_sdo_aborts_reach_pysoem_with_their_codes(master):
     assert s.sdo_read(0x2021, 0x37) == struct.pack("<i", 1_000_000)  # the mailbox still works
 
 
+def test_sdo_information_lists_the_dictionary(master):
+    """pysoem's slave.od (SDO information: object list, descriptions, entries)."""
+    assert master.config_init() == 7
+    od = {o.index: o for o in master.slaves[6].od}
+    assert {0x1000, 0x1018, 0x1C12, 0x1C13, 0x2021, 0x6000, 0x7010} <= set(od)
+    ident = od[0x1018]
+    assert (ident.name, ident.object_code, len(ident.entries)) == (b"identity", 9, 5)
+    assert ident.entries[1].name == b"vendor id"
+    cpf = od[0x2021].entries[0x37]
+    assert (cpf.name, cpf.data_type, cpf.bit_length) == (b"counts per force", 4, 32)
+    assert cpf.obj_access & 0x3F == 0x07  # readable in every state, never writable
+    assert od[0x6000].entries[1].obj_access & 0x80  # TxPDO mappable
+    assert od[0x1000].obj_access & 0x3F == 0x07 and od[0x1000].data_type == 7  # a U32 VAR
+
+
 def test_pdo_assignment_outside_preop_is_refused(master):
     _to_op(master)
     with pytest.raises(pysoem.SdoError) as e:

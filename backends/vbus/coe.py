@@ -1,5 +1,6 @@
 """The CoE SDO server of one slave: upload/download expedited, normal and segmented, complete
-access, aborts, emergencies (vbus-emulator.md section 6; ETG.1000.6 section 5.6.2).
+access, aborts, emergencies (vbus-emulator.md section 6; ETG.1000.6 section 5.6.2); SDO
+information requests go to sdo_info.py.
 
 Offsets below are into the CoE payload (the mailbox message without its 6-byte header):
 0 CoE header u16 (bits 12-15 service: 1 emergency, 2 SDO request, 3 SDO response, 8 info),
@@ -13,6 +14,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
+from . import sdo_info
 from .od import ObjectDictionary, SdoAbort
 
 SERVICE_EMERGENCY = 1
@@ -76,8 +78,7 @@ class CoeServer:
         if service == SERVICE_SDO_REQUEST and len(payload) >= SDO.size:
             return self._sdo(payload)
         if service == SERVICE_SDO_INFO:
-            # SDO information error (opcode 7): the dictionary listing is not served
-            return [struct.pack("<HBBHI", SERVICE_SDO_INFO << 12, 0x07, 0, 0, 0x06010000)]
+            return sdo_info.handle(self.od, payload, self.size_out)
         return []
 
     def _sdo(self, p: bytes) -> list[bytes]:
