@@ -8,9 +8,11 @@ Phases, all in one run:
    write (send) -> read (receive) -> control, so send -> receive is the frame round trip;
 4. faults: each fault kind injected through the emulator's control socket while joint 1 moves,
    cycles from the fault showing in the inputs to the quick stop/hold in the outputs (the
-   emulator's own bookkeeping), then `clear` and the recovery time of activate().
+   emulator's own bookkeeping), then `clear` and the recovery time of activate();
+5. seeds: the calibrated assembly on `--seeds` (default 0-4), over the bus (lockstep, as fast
+   as the bus answers) and on the simulator backend, summary figures side by side.
 
-Run (root): python bench/bench_ethercat.py [--seconds 60] [--name mstbench]
+Run (root): python bench/bench_ethercat.py [--seconds 60] [--seeds 0,1,2,3,4] [--name NAME]
 Prints medians and ratios; asserts nothing. The console is not attached here.
 """
 
@@ -183,10 +185,54 @@ def fault_phase(b, control: Path, period: float) -> list[dict]:
     return out
 
 
+def assembly_figures(rig, t0: float) -> dict:
+    sm = rig.cycle.sm
+    return {
+        "result": sm.result.value,
+        "peak_force_N": math.sqrt(rig.peak_force),
+        "turns": sm.metrics.get("turns", 0.0),
+        "search_s": sm.metrics.get("search_time_s", math.nan),
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+def seeds_phase(seeds: list[int], name: str) -> list[tuple[int, dict, dict]]:
+    """The same calibrated assembly per seed on the simulator and over the bus."""
+    from backends.vbus.plant import app_config
+
+    pause = lambda _rig: time.sleep(0.02)  # noqa: E731 - the bus answers; let the kernel breathe
+    out = []
+    for seed in seeds:
+        app = app_config(seed=seed)
+        kin = load_kinematics(app)
+        t0 = time.perf_counter()
+        sim = rig_mod.build_rig(app, record=False, kin=kin)
+        rig_mod.calibrate(sim)
+        rig_mod.assemble(sim)
+        sim_fig = assembly_figures(sim, t0)
+        ifname = vbus("up", "--name", name, "--seed", str(seed)).strip().splitlines()[-1]
+        b = build_backend(app, kin, ifname.split(": ", 1)[1])
+        try:
+            t0 = time.perf_counter()
+            b.configure()
+            b.activate()
+            bus = build_rig(app, kin, b)
+            rig_mod.calibrate(bus, pause)
+            rig_mod.assemble(bus, pause)
+            bus_fig = assembly_figures(bus, t0)
+            bus_fig["wkc_errors"] = b.wkc_errors + b.frames_lost
+        finally:
+            b.close()
+            vbus("down", "--name", name)
+        out.append((seed, sim_fig, bus_fig))
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="length of the 1 kHz run [s]")
     ap.add_argument("--name", default=f"mstb{os.getpid() % 10000}", help="vbus name")
+    ap.add_argument("--seeds", default="0,1,2,3,4", help="seeds of phase 5 ('' skips it)")
     args = ap.parse_args()
     if os.geteuid() != 0:
         raise SystemExit("bench_ethercat needs root (veth pair, raw sockets, SCHED_FIFO)")
@@ -221,6 +267,8 @@ def main() -> None:
     finally:
         b.close()
         vbus("down", "--name", args.name)
+    seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
+    per_seed = seeds_phase(seeds, args.name) if seeds else []
 
     print(f"loop thread: {priority}, {pinned}, period {period * 1e3:g} ms")
     us = 1e6
@@ -273,6 +321,22 @@ def main() -> None:
     cycles = [f["cycles"] for f in faults if f["cycles"] is not None]
     if cycles:
         print(f"  median {statistics.median(cycles):g} cycles, max {max(cycles)} (target <= 2)")
+
+    if per_seed:
+        print("== seeds: simulator backend | EtherCAT over the bus (lockstep)")
+        keys = ("peak_force_N", "turns", "search_s")
+        for seed, a, b in per_seed:
+            pair = "  ".join(f"{k} {a[k]:.3f} | {b[k]:.3f}" for k in keys)
+            print(
+                f"  seed {seed}: {a['result']} | {b['result']}  {pair}  (bus WKC errors "
+                f"{b['wkc_errors']}, wall {a['wall_s']:.0f} s | {b['wall_s']:.0f} s)"
+            )
+        for k in keys:
+            d = [abs(b[k] - a[k]) for _, a, b in per_seed if math.isfinite(a[k] + b[k])]
+            if d:
+                print(f"  max |bus - sim| {k}: {max(d):.4f}")
+        same = sum(a["result"] == b["result"] for _, a, b in per_seed)
+        print(f"  same result on {same} / {len(per_seed)} seeds")
 
 
 if __name__ == "__main__":

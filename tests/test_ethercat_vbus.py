@@ -161,7 +161,7 @@ def test_configure_reaches_op_and_activate_enables_every_drive(backend):
         _n, m = hold(b, b.q.copy(), 50)
     assert [s.state for s in states] == ["OP"] * 7
     assert m.ok and m.fault == "" and b.wkc_errors == 0
-    assert all(sw & 0x6F == 0x27 for sw in b._sw)  # operation enabled
+    assert all(sw & 0x6F == 0x27 for sw in b.img.sw)  # operation enabled
 
 
 def test_bounded_target_steps(backend):
@@ -234,7 +234,7 @@ def test_deactivate_then_activate(backend):
     with realtime():
         b.deactivate()
         assert b.state == BackendState.INACTIVE
-        assert all(sw & 0x6F == 0x23 for sw in b._sw)  # switched on: operation disabled
+        assert all(sw & 0x6F == 0x23 for sw in b.img.sw)  # switched on: operation disabled
         with pytest.raises(BackendError, match="read\\(\\) needs state active"):
             b.read()
         b.activate()

@@ -16,6 +16,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[3]
 sys.path.insert(0, str(ROOT))
 
+from backends.ethercat import activation  # noqa: E402
 from backends.ethercat.backend import EtherCATBackend  # noqa: E402
 from backends.ethercat.config import load_ethercat_config  # noqa: E402
 from backends.vbus.control import request  # noqa: E402
@@ -32,30 +33,33 @@ class Recording(EtherCATBackend):
         super().__init__(*a, **k)
         self.events: list[dict] = []
         self.phase = "configure"
+        img = self.img
+        send, receive = img.send, img.receive
 
-    def _send(self) -> None:
-        self.events.append(
-            {
-                "phase": self.phase,
-                "dir": "tx",
-                **{str(p): self._out[p - 1].hex() for p in POSITIONS},
-            }
-        )
-        super()._send()
+        def recorded_send() -> None:
+            ev = {"phase": self.phase, "dir": "tx"}
+            ev.update({str(p): img.out[p - 1].hex() for p in POSITIONS})
+            self.events.append(ev)
+            send()
 
-    def _receive(self) -> int:
-        wkc = super()._receive()
-        ev = {"phase": self.phase, "dir": "rx", "wkc": wkc}
-        ev.update({str(p): self._slaves[p - 1].input.hex() for p in POSITIONS})
-        self.events.append(ev)
-        return wkc
+        def recorded_receive() -> int:
+            wkc = receive()
+            ev = {"phase": self.phase, "dir": "rx", "wkc": wkc}
+            ev.update({str(p): img.slaves[p - 1].input.hex() for p in POSITIONS})
+            self.events.append(ev)
+            return wkc
 
-    def _enable(self) -> None:
-        saved, self.phase = self.phase, self.phase + "/enable"
-        try:
-            super()._enable()
-        finally:
-            self.phase = saved
+        img.send, img.receive = recorded_send, recorded_receive
+        enable = activation.enable
+
+        def recorded_enable(*args) -> None:
+            saved, self.phase = self.phase, self.phase + "/enable"
+            try:
+                enable(*args)
+            finally:
+                self.phase = saved
+
+        activation.enable = recorded_enable
 
 
 def cycles(b, q, n, until_fault=False):
