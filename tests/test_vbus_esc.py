@@ -82,6 +82,24 @@ def test_station_addresses_by_auto_increment_then_configured_access():
     assert m.fprd(0x2000, 0x0010, 2) == (b"\0\0", 0)  # nobody answers
 
 
+def test_read_write_commands_return_the_old_value_and_store_the_new():
+    bus, _ = ring(3)
+    m = Master(bus)
+    m.assign_stations()
+    alias = 0x0012  # a plain read/write register
+    m.fpwr(S1, alias, b"\x05\x00")
+    assert m.do(Cmd.FPRW, S1, alias, b"\x07\x00")[:2] == (b"\x05\x00", 3)
+    assert m.do(Cmd.APRW, -1, alias, b"\x09\x00")[:2] == (b"\x00\x00", 3)
+    # BRW: each slave ORs its register into the data and stores the data as it arrived there
+    data, wkc, _ = m.do(Cmd.BRW, 0, alias, b"\x10\x00")
+    assert (data, wkc) == (b"\x1f\x00", 9)
+    assert [m.fprd(s, alias, 2)[0][0] for s in m.stations()] == [0x10, 0x17, 0x1F]
+    m.fpwr(S1, alias, b"\x2a\x00")
+    data, wkc, _ = m.do(Cmd.ARMW, 0, alias, 2)  # slave 1 reads, the others take its value
+    assert (data, wkc) == (b"\x2a\x00", 3)
+    assert [m.fprd(s, alias, 2)[0] for s in m.stations()] == [b"\x2a\x00"] * 3
+
+
 def test_read_only_registers_keep_their_values():
     bus, _ = ring(1)
     m = Master(bus)

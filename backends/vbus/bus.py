@@ -150,17 +150,16 @@ def _access(s: Esc, cmd: int, ado: int, data: memoryview) -> int:
 
 
 def _broadcast(s: Esc, cmd: int, ado: int, data: memoryview) -> int:
-    """BRD ORs the slave's registers into the data; BWR writes; BRW does both."""
-    read_ok = write_ok = False
-    if cmd in (Cmd.BWR, Cmd.BRW):
-        incoming = bytes(data) if cmd == Cmd.BRW else data
-    if cmd in (Cmd.BRD, Cmd.BRW):
-        n = len(data)
-        mine = bytearray(n)
-        read_ok = s.read(ado, memoryview(mine))
-        if read_ok:
-            merged = int.from_bytes(data, "little") | int.from_bytes(mine, "little")
-            data[:] = merged.to_bytes(n, "little")
-    if cmd in (Cmd.BWR, Cmd.BRW):
-        write_ok = s.write(ado, memoryview(incoming) if cmd == Cmd.BRW else incoming)
+    """BRD ORs the slave's registers into the data; BWR writes; BRW does both (it stores the
+    data as it arrived, before the OR)."""
+    if cmd == Cmd.BWR:
+        return 1 if s.write(ado, data) else 0
+    incoming = bytes(data) if cmd == Cmd.BRW else b""
+    n = len(data)
+    mine = bytearray(n)
+    read_ok = s.read(ado, memoryview(mine))
+    if read_ok:
+        merged = int.from_bytes(data, "little") | int.from_bytes(mine, "little")
+        data[:] = merged.to_bytes(n, "little")
+    write_ok = cmd == Cmd.BRW and s.write(ado, memoryview(incoming))
     return wkc_increment(cmd, read_ok, write_ok)

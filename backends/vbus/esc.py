@@ -129,8 +129,8 @@ class Esc:
         self.device = device
         self.od = device.od
         if sii is None:
-            ident = [int(self.od[0x1018, s]) for s in (1, 2, 3, 4)]
-            sii = SiiDescription(*ident[:3], name=name, serial=ident[3])
+            vendor, product, revision, serial = (int(self.od[0x1018, s]) for s in (1, 2, 3, 4))
+            sii = SiiDescription(vendor, product, revision, name=name, serial=serial)
         self.sii_description = sii
         self.sii = bytearray(build_sii(sii))
         self._sii_sms = self._sii_sync_managers()
