@@ -80,6 +80,8 @@ def test_station_addresses_by_auto_increment_then_configured_access():
         assert adp == (3 - k) & 0xFFFF
     assert m.fprd(STATION0 + 2, 0x0010, 2) == (struct.pack("<H", STATION0 + 2), 1)
     assert m.fprd(0x2000, 0x0010, 2) == (b"\0\0", 0)  # nobody answers
+    m.do(Cmd.APWR, -2, 0x0010, struct.pack("<H", STATION0))
+    assert m.fprd(STATION0, 0x0000, 1) == (b"\x11", 2)  # a duplicate address: both answer
 
 
 def test_read_write_commands_return_the_old_value_and_store_the_new():

@@ -110,10 +110,10 @@ class Bus:
                 ok = s.read(dg.ado, data) if s.station == dg.adp else s.write(dg.ado, data)
                 wkc += 1 if ok else 0
             return wkc
-        for s in self.slaves:
+        for s in self.slaves:  # every slave with that address answers (normally one)
             if s.station == dg.adp and not s.lost:
-                return _access(s, dg.cmd, dg.ado, data)
-        return 0
+                wkc += _access(s, dg.cmd, dg.ado, data)
+        return wkc
 
     def _positional(self, mv: memoryview, dg: Datagram) -> int:
         """Auto-increment and broadcast commands: ADP counts up at every slave."""
