@@ -159,6 +159,22 @@ def test_repeat_request_presents_the_last_message_again(preop):
     assert got is not None and got[1] == first
 
 
+def test_repeat_after_a_lost_read_with_another_message_queued_behind(preop):
+    """The lost read emptied SM1 and the next message (an emergency) moved in: the repeat
+    presents the lost reply again and the emergency after it."""
+    c, esc, _ = preop
+    c.send(struct.pack("<HBHBI", 0x2000, 0x40, 0x1018, 1, 0))
+    esc.send_emergency(0x2310, 0x03)
+    lost = c.receive()
+    assert lost is not None and lost[1][2] == 0x43 and c.full()  # the emergency is in SM1
+    status = struct.unpack("<H", c.m.fprd(S1, 0x080D, 2)[0])[0]
+    c.m.fpwr(S1, 0x080D, struct.pack("<H", status ^ 0x0200))
+    assert c.receive() == lost
+    emcy = c.receive()
+    assert emcy is not None and emcy[1][:4] == struct.pack("<HH", 0x1000, 0x2310)
+    assert c.receive() is None
+
+
 def test_a_resent_mailbox_write_with_the_same_counter_is_not_served_twice(preop):
     c, _, _ = preop
     req = struct.pack("<HBHBI", 0x2000, 0x40, 0x1018, 1, 0)

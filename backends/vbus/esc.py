@@ -220,6 +220,8 @@ class Esc:
         elif ado < MEMORY_SIZE:
             out[: MEMORY_SIZE - ado] = self.mv[ado:]
         if covers_last:
+            if self._r_msg is not None:
+                self.mailbox.consumed(self._r_msg)
             self._r_full = False
             self._r_msg = None
             self._set_sm_status()

@@ -43,7 +43,7 @@ class Mailbox:
         self.handlers = handlers
         self.size_out = size_out
         self.queue: deque[bytes] = deque()
-        self.last: bytes | None = None  # the last message handed to SM1
+        self.last: bytes | None = None  # the last message the master read out of SM1
         self._last_counter = 0
         self._counter = 0
 
@@ -94,15 +94,17 @@ class Mailbox:
             self.post(type_byte & 0x0F, reply)
 
     def next_message(self) -> bytes | None:
-        """The next message for SM1 (remembered for a repeat), or None."""
-        if not self.queue:
-            return None
-        self.last = self.queue.popleft()
-        return self.last
+        """The next message for SM1, or None."""
+        return self.queue.popleft() if self.queue else None
+
+    def consumed(self, msg: bytes) -> None:
+        """The master has read `msg` out of SM1 (remembered for a repeat request)."""
+        self.last = msg
 
     def repeat(self, pending: bytes | None) -> bytes | None:
-        """The message to re-present after a repeat request; `pending` (the unread message
-        in SM1, if any) goes back to the front of the queue."""
-        if pending is not None and pending is not self.last:
+        """The message to present again after a repeat request: the last one the master read
+        (its reply was lost). `pending`, an unread message already in SM1, goes back to the
+        front of the queue."""
+        if pending is not None:
             self.queue.appendleft(pending)
         return self.last
