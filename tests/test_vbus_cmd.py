@@ -162,9 +162,13 @@ def test_bus_faults_seen_by_pysoem(op_bus):
     assert exchange(m, 4) == [18, 18, 21, 21]
     assert request(pair.control, "drop_frames", 1)["ok"]
     assert exchange(m, 2) == [-1, 21]
+    assert request(pair.control, "wkc_short", 3, 1000)["ok"]
+    assert exchange(m, 1) == [18]
+    assert request(pair.control, "clear")["ok"]
+    assert exchange(m, 2) == [21, 21]
     events = stats(pair)["events"]
-    assert [e["kind"] for e in events[-2:]] == ["wkc_short", "drop_frames"]
-    assert all(e["visible_cycle"] is not None for e in events[-2:])
+    assert [e["kind"] for e in events[-3:]] == ["wkc_short", "drop_frames", "wkc_short"]
+    assert all(e["visible_cycle"] is not None for e in events[-3:])
 
     assert request(pair.control, "leave_op", 2)["ok"]
     exchange(m, 2)

@@ -92,6 +92,8 @@ class FaultInjector:
             args = list(request.get("args", []))
             if cmd == "drop_frames":  # Responder.drop_replies takes the frame lock itself
                 return self._drop_frames(args)
+            if cmd == "clear" and self.net is not None:
+                self.net.drop_replies(0)
             frame_lock = getattr(self.net, "lock", None) or contextlib.nullcontext()
             with frame_lock, self.lock:
                 return self._dispatch(cmd, args)
@@ -195,12 +197,14 @@ class FaultInjector:
     def _clear(self) -> str:
         for d in self.plant.drives:
             d.clear_injection()
+        for esc in self.escs:
+            esc.skip_logical(0)
         s: Axia80 = self.plant.sensor
         s.injected_status = 0
         s.stalled = False
         return (
-            "cleared lags, sensor status bits and stall (latched drive faults need a fault "
-            "reset, AL errors an ack, from the master)"
+            "cleared dropped replies, skipped logical access, lags, sensor status bits and "
+            "stall (latched drive faults need a fault reset, AL errors an ack, from the master)"
         )
 
     # ---- per cycle (lock held) --------------------------------------------------------------
