@@ -121,7 +121,7 @@ class Esc:
         *,
         name: str,
         dc: bool = True,
-        eeprom_8byte: bool = True,
+        eeprom_8byte: bool = False,
         outputs_in_safeop: bool = True,
         sii: SiiDescription | None = None,
         clock: Callable[[], int] = time.monotonic_ns,
