@@ -9,6 +9,7 @@ interfaces needs root (CAP_NET_ADMIN) and the emulator's raw socket CAP_NET_RAW.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import os
@@ -330,7 +331,21 @@ def register(sub) -> None:
     s = named(vsub.add_parser("status", help="pair, emulator, frames served, faults active"))
     s.add_argument("--json", action="store_true", help="machine-readable output")
     s.set_defaults(func=_run_status)
-    f = named(vsub.add_parser("fault", help="inject a fault into the running emulator"))
+    from backends.vbus.control import SIGNATURES
+
+    kinds = "\n".join(
+        f"  {k} {' '.join(n if i < len(n_) - opt else f'[{n}]' for i, n in enumerate(n_))}"
+        for k, (n_, opt) in SIGNATURES.items()
+    )
+    f = named(
+        vsub.add_parser(
+            "fault",
+            help="inject a fault into the running emulator",
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+            epilog=f"kinds (SLAVE = ring position 1..7, numbers decimal or 0x hex):\n{kinds}\n"
+            "  clear",
+        )
+    )
     f.add_argument("kind", choices=FAULT_KINDS, metavar="KIND", help=", ".join(FAULT_KINDS))
     f.add_argument("args", nargs="*", help="SLAVE (ring position 1..7), CODE, BITS, N, ...")
     f.set_defaults(func=_run_fault)
