@@ -111,31 +111,43 @@ def build_rig(app, kin, backend):
 
 
 class Runner:
-    """The cycle order of the run: send the last command, receive, control."""
+    """The controller's cycle order (pipebolt.rig.step): receive the frame sent last cycle,
+    control, send; calibration first, then the assembly, then holding."""
 
     def __init__(self, rig):
         self.rig = rig
         self.b = rig.backend
-        self.q_cmd = self.b.q.copy()
-        self.rtt: list[float] = []
         self.mode = "calibrate"
         self.faults: list[tuple[int, str]] = []  # (cycle, cause) of each trip during the run
 
     def step(self) -> None:
-        b, rig = self.b, self.rig
-        t0 = time.perf_counter()
-        b.write(self.q_cmd)
+        b, cyc = self.b, self.rig.cycle
         m = b.read()
-        self.rtt.append(time.perf_counter() - t0)
         if not m.ok and (not self.faults or self.faults[-1][1] != m.fault):
             self.faults.append((b.cycles, m.fault))
-        self.q_cmd = rig.cycle.update(m)
-        cyc = rig.cycle
+        b.write(cyc.update(m))
         if self.mode == "calibrate" and cyc.mode.value != "calibrate":
             cyc.start_assembly()
             self.mode = "assemble"
         elif self.mode == "assemble" and cyc.sm.finished:
             self.mode = "hold"
+
+
+def round_trips(b, period: float, seconds: float) -> np.ndarray:
+    """Send -> receive of one frame (incl. packing and decoding), holding still, paced."""
+    q = b.q.copy()
+    rtt = []
+
+    def body():
+        t0 = time.perf_counter()
+        b.write(q)
+        b.read()
+        rtt.append(time.perf_counter() - t0)
+
+    b.read()  # the frame in flight
+    paced(period, seconds, body)
+    b.write(q)
+    return np.asarray(rtt)
 
 
 def fault_phase(b, control: Path, period: float) -> list[dict]:
@@ -261,6 +273,8 @@ def main() -> None:
         gc.collect()
         gc.freeze()
         run = paced(period, args.seconds, runner.step)
+        bus_errors = (b.wkc_errors, b.frames_lost, list(b.bad_frames)[:12])
+        rtt = round_trips(b, period, min(10.0, args.seconds)) * 1e6
         sm = rig.cycle.sm
         result = sm.result.value if runner.mode != "calibrate" else "(still calibrating)"
         faults = fault_phase(b, control, period)
@@ -272,7 +286,6 @@ def main() -> None:
 
     print(f"loop thread: {priority}, {pinned}, period {period * 1e3:g} ms")
     us = 1e6
-    rtt = np.asarray(runner.rtt) * us
     print("\n== baseline: the paced loop alone (no bus)")
     print(
         f"  wake-up late p50 {pct(base['late'], 50) * us:.0f} us, p99 "
@@ -292,25 +305,24 @@ def main() -> None:
     for cycle, cause in runner.faults:
         print(f"  FAULT at bus cycle {cycle}: {cause}")
     print(
-        f"  WKC errors {b.wkc_errors}, frames lost {b.frames_lost} in {run['n']} cycles (target 0)"
+        f"  WKC errors {bus_errors[0]}, frames lost {bus_errors[1]} in {run['n']} cycles (target 0)"
     )
-    if b.bad_frames:
-        print(f"  bad frames (bus cycle, wkc), first 12: {list(b.bad_frames)[:12]}")
+    if bus_errors[2]:
+        print(f"  bad frames (bus cycle, wkc), first 12: {bus_errors[2]}")
     print(
         f"  deadline misses {run['misses']} / {run['n']} = {100 * run['misses'] / run['n']:.2f} % "
         f"(target <= 0.5 %), baseline {100 * base['misses'] / base['n']:.2f} %"
     )
     print(
-        f"  frame round trip send -> receive (incl. pack/decode): p50 {pct(rtt, 50):.0f} us, "
-        f"p99 {pct(rtt, 99):.0f} us, max {rtt.max():.0f} us"
+        f"  frame round trip send -> receive (incl. pack/decode, {len(rtt)} frames after the "
+        f"run): p50 {pct(rtt, 50):.0f} us, p99 {pct(rtt, 99):.0f} us, max {rtt.max():.0f} us"
     )
-    busy_b, busy_r = pct(base["busy"], 50) * us, pct(run["busy"], 50) * us
+    busy_r = pct(run["busy"], 50) * us
     print(
         f"  cycle work p50 {busy_r:.0f} us, p99 {pct(run['busy'], 99) * us:.0f} us; wake-up late "
         f"p50 {pct(run['late'], 50) * us:.0f} us, p99 {pct(run['late'], 99) * us:.0f} us "
         f"(x{pct(run['late'], 99) / max(pct(base['late'], 99), 1e-9):.1f} the baseline p99)"
     )
-    del busy_b
     print("== faults: cycles from showing in the inputs to the reaction in the outputs (emulator)")
     for f in faults:
         print(
