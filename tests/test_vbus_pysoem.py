@@ -404,6 +404,19 @@ def test_reconfig_of_a_slave_in_error_brings_it_back(master, emulator):
     assert _cycles(master, 10) == [21] * 10
 
 
+def test_malformed_frames_are_dropped_and_counted(veth, emulator):
+    before = emulator.call("stats")["malformed"]
+    with socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.htons(0x88A4)) as s:
+        s.bind((veth[0], 0x88A4))
+        head = b"\xff" * 6 + b"\x01" * 6 + b"\x88\xa4"
+        s.send(head + b"\xff\x1f" + bytes(20))  # length runs past the frame
+        s.send(head + b"\x0c\x20" + bytes(12))  # EtherCAT type 2
+    deadline = time.monotonic() + 2
+    while emulator.call("stats")["malformed"] < before + 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert emulator.call("stats")["malformed"] == before + 2
+
+
 def test_fault_hooks_short_wkc_dropped_frames_lost_slave_al_error(master, emulator):
     _to_op(master)
     emulator.call("skip", 3, 5)
