@@ -280,8 +280,8 @@ def status(pair: Pair) -> dict:
             st = request(pair.control, "stats", timeout_s=2.0)
             out.update(
                 cycle=st["cycle"],
-                frames=st["net"].get("frames"),
-                lrw_frames=st["net"].get("cycles"),
+                frames=st["frames"],
+                lrw_frames=st["lrw"],
                 dropped=st["net"].get("dropped"),
                 faults_active=st["active"],
                 drives=st["drives"],

@@ -263,6 +263,8 @@ class FaultInjector:
         p = self.plant
         net = self.net.stats() if self.net is not None else {}
         return {
+            "frames": net.get("frames"),
+            "lrw": net.get("cycles"),  # frames with process data (one physics step each)
             "cycle": p.cycles,
             "sim_time_s": round(p.t, 6),
             "net": net,
