@@ -90,26 +90,11 @@ class FaultInjector:
         try:
             cmd = str(request.get("cmd"))
             args = list(request.get("args", []))
-            if cmd == "drop_frames":  # Responder.drop_replies takes the frame lock itself
-                return self._drop_frames(args)
-            if cmd == "clear" and self.net is not None:
-                self.net.drop_replies(0)
             frame_lock = getattr(self.net, "lock", None) or contextlib.nullcontext()
             with frame_lock, self.lock:
                 return self._dispatch(cmd, args)
         except ControlError as exc:
             return {"ok": False, "error": str(exc)}
-
-    def _drop_frames(self, args: list) -> dict:
-        (n,) = self._arity("drop_frames", args)
-        n = _int(n, "N")
-        if n < 1:
-            raise ControlError(f"N must be >= 1, got {n}")
-        if self.net is None:
-            raise ControlError("drop_frames needs the responder (no network in this process)")
-        self.net.drop_replies(n)
-        with self.lock:
-            return self._record("drop_frames", args, f"dropping the next {n} replies", True)
 
     def _dispatch(self, cmd: str, args: list) -> dict:
         if cmd == "ping":
@@ -153,6 +138,15 @@ class FaultInjector:
             allowed = [k + 1 for k, d in enumerate(self.plant.devices) if isinstance(d, kind)]
             raise ControlError(f"slave {n} is not a drive; drives are at positions {allowed}")
         return n, dev
+
+    def _do_drop_frames(self, n):
+        n = _int(n, "N")
+        if n < 1:
+            raise ControlError(f"N must be >= 1, got {n}")
+        if self.net is None:
+            raise ControlError("drop_frames needs the responder (no network in this process)")
+        self.net.drop_replies(n)  # Responder.lock is re-entrant
+        return f"dropping the next {n} replies", True
 
     def _do_wkc_short(self, slave, cycles):
         n, _ = self._slave(slave)
@@ -199,6 +193,8 @@ class FaultInjector:
             d.clear_injection()
         for esc in self.escs:
             esc.skip_logical(0)
+        if self.net is not None:
+            self.net.drop_replies(0)
         s: Axia80 = self.plant.sensor
         s.injected_status = 0
         s.stalled = False
