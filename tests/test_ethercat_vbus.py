@@ -301,7 +301,7 @@ def test_full_calibrated_assembly_over_the_bus(app_kin):
             cycle = ControlCycle(c, kin, nominal, oMhole, poses)
             recorder = Recorder(kin.nq, c.telemetry_decimation)
             rig = rig_mod.Rig(app, kin, backend, cycle, oMhole, nominal, recorder)
-            pause = lambda _rig: time.sleep(0.02)  # noqa: E731 - every 0.5 s of robot time
+            pause = lambda _rig: time.sleep(0.03)  # noqa: E731 - every 0.5 s of robot time
             t0 = time.perf_counter()
             rig_mod.calibrate(rig, pause)
             assert cycle.fault == "", cycle.fault
