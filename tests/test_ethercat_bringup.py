@@ -8,6 +8,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pysoem
 import pytest
 
 from backends.ethercat import EtherCATBackend, bringup
@@ -139,3 +140,12 @@ def test_scan_command_reports_errors_with_exit_code_2(capsys):
 
     assert main(["ethercat", "scan", "--ifname", "nope0"]) == 2
     assert "pipebolt ethercat scan: network interface 'nope0' not found" in capsys.readouterr().err
+
+
+def test_coe_emergency_becomes_a_readable_warning():
+    seen = []
+    on = bringup._emergency_logger(3, "a3", seen.append)
+    on(pysoem.Emergency(3, 0x2310, 0x03, 0, 0, 0))
+    assert seen == [
+        "position 3 (a3): CoE emergency 0x2310 continuous over-current, error register 0x03"
+    ]

@@ -79,6 +79,7 @@ class EtherCATBackend:
         self.wkc_errors = 0  # cycles with the working counter below expected (frame came back)
         self.frames_lost = 0  # cycles with no frame back
         self.bad_frames: deque[tuple[int, int]] = deque(maxlen=64)  # (cycle, wkc), diagnostics
+        self.emergencies: deque[str] = deque(maxlen=64)  # CoE emergencies seen in SDO traffic
 
     # ---- what tests, the bench and /status read --------------------------------------------
     @property
@@ -132,7 +133,7 @@ class EtherCATBackend:
             bringup.discover(m, self.ifname)
             bringup.check_identities(bringup.slave_infos(m), self.cfg)
             self.timings["scan_s"] = time.perf_counter() - t0
-            bringup.map_process_data(m, self.cfg)
+            bringup.map_process_data(m, self.cfg, self.emergencies.append)
             calibration = bringup.read_sensor_calibration(m, self.cfg)
             self.warnings = bringup.check_drive_scaling(m, self.cfg)
             self.img.attach(m, calibration)

@@ -22,6 +22,7 @@ from controller.errors import BackendError
 
 from .axia80 import CPF_INDEX, CPF_SUB, CPT_INDEX, CPT_SUB, Calibration
 from .config import EtherCATConfig, JointSlave, SensorSlave
+from .error_codes import describe_error_code
 from .pdo import (
     AXIA_IN,
     AXIA_OUT,
@@ -227,11 +228,29 @@ def _hook(c: JointSlave | SensorSlave, cfg: EtherCATConfig, position: int):
     return po2so
 
 
-def map_process_data(m, cfg: EtherCATConfig) -> int:
-    """PO2SO hooks, optional DC, config_map (-> SAFE-OP). Returns the IO map size."""
+def _emergency_logger(position: int, name: str, sink: Callable[[str], None] | None):
+    def on_emergency(e) -> None:
+        text = (
+            f"position {position} ({name}): CoE emergency {describe_error_code(e.error_code)}, "
+            f"error register 0x{e.error_reg:02X}"
+        )
+        log.warning(text)
+        if sink is not None:
+            sink(text)
+
+    return on_emergency
+
+
+def map_process_data(
+    m, cfg: EtherCATConfig, on_emergency: Callable[[str], None] | None = None
+) -> int:
+    """PO2SO hooks, optional DC, config_map (-> SAFE-OP). Returns the IO map size.
+    CoE emergencies (which pysoem would raise from the next SDO call) go to `on_emergency`
+    as readable text instead."""
     for i, (slave, c) in enumerate(zip(m.slaves, cfg.slaves, strict=True)):
         slave.setup_func = _hook(c, cfg, i + 1)
         slave.is_lost = False
+        slave.add_emergency_callback(_emergency_logger(i + 1, c.name, on_emergency))
     if cfg.dc and not m.config_dc():
         log.warning("dc = true but no slave on the bus is DC capable; running without SYNC0")
     try:
