@@ -319,3 +319,20 @@ def test_full_calibrated_assembly_over_the_bus(app_kin):
         backend.close()
     finally:
         fresh.down()
+
+
+def test_no_slave_answering_on_a_silent_link(app_kin):
+    """A real veth pair with nobody on the far end: SOEM's discovery times out (-1)."""
+    a, z = f"mstq{os.getpid() % 100000}a", f"mstq{os.getpid() % 100000}z"
+    subprocess.run(["ip", "link", "add", a, "type", "veth", "peer", "name", z], check=True)
+    try:
+        for n in (a, z):
+            subprocess.run(["ip", "link", "set", n, "up"], check=True)
+        r = cli("ethercat", "scan", "--ifname", a, timeout=60)
+        assert r.returncode == 2
+        assert f"no EtherCAT slave answered on {a!r}: no frame came back" in r.stderr
+        app, kin = app_kin
+        with pytest.raises(BackendError, match="config_init returned -1"):
+            build_backend(app, kin, a).configure()
+    finally:
+        subprocess.run(["ip", "link", "del", a], check=False)
