@@ -336,3 +336,24 @@ def test_no_slave_answering_on_a_silent_link(app_kin):
             build_backend(app, kin, a).configure()
     finally:
         subprocess.run(["ip", "link", "del", a], check=False)
+
+
+def test_distributed_clocks_on(app_kin):
+    """dc = true: config_dc + SYNC0 on the drives, the DC time follows, process data as usual."""
+    _app, kin = app_kin
+    cfg = CFG.model_copy(update={"dc": True})
+    dc_bus = Bus("d")
+    try:
+        b = EtherCATBackend(cfg, dc_bus.ifname, kin.velocity_limit)
+        with realtime():
+            b.configure()
+            b.activate()
+            t0 = b.dc_time_ns
+            _n, m = hold(b, b.q.copy(), 500)
+            t1 = b.dc_time_ns
+        b.close()
+    finally:
+        dc_bus.down()
+    assert m.ok and b.wkc_errors == 0
+    assert t0 > 8e17  # ns since 2000-01-01: the slaves' system time, set by config_dc
+    assert t1 > t0  # and it runs
