@@ -56,6 +56,17 @@ def test_names_are_checked():
     assert (p.master, p.slave) == ("devices_ok-m", "devices_ok-s")
 
 
+def test_emulator_refuses_a_missing_interface():
+    r = subprocess.run(
+        [sys.executable, "-m", "backends.vbus", "--ifname", "devicesnope0"],
+        cwd=REPO_ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2 and "interface 'devicesnope0' does not exist" in r.stderr
+
+
 def test_up_without_root_says_what_it_needs(monkeypatch):
     from pipebolt import vbus_cmd
 
