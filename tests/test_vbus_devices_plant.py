@@ -115,3 +115,28 @@ def test_same_hole_as_the_demo(ecat, opts):
 
 def test_fault_option_reaches_the_simulator(ecat):
     assert Plant(app_config(fault="jam"), ecat).sim.cfg.faults.jam
+
+
+def test_quick_stop_ramps_the_simulated_joint_to_rest(ecat):
+    """Moving at 0.3 rad/s, quick stop: the joint stops after about v^2 / (2 a) with the
+    configured 0x6085 deceleration, and the drive ends in switch on disabled (0x605A = 2)."""
+    p = op_plant(ecat)
+    enable_all(p)
+    k, v = 0, 0.3
+    sc, d = p.scales[k], p.drives[k]
+    q = p.sim.read().q[k]
+    for _ in range(300):  # 0.3 s at constant speed
+        q += v * p.sim.dt
+        d.od[0x607A] = sc.to_counts(q)
+        p.step()
+    q_stop = p.sim.read().q[k]
+    for dd in p.drives:
+        dd.od[0x6040] = 0x0002
+    for _ in range(200):
+        p.step()
+    a = ecat.joints[k].quick_stop_deceleration_rad_s2
+    travelled = p.sim.read().q[k] - q_stop
+    assert d.state == State.SWITCH_ON_DISABLED
+    assert abs(p.sim.read().dq[k]) < 1e-3
+    lag = v * p.sim.cfg.servo.time_constant_s  # the servo trails its command by about v tau
+    assert abs(travelled - v * v / (2 * a)) < lag + 2e-4  # measured: 2.51e-3 vs 2.25e-3 rad
