@@ -15,6 +15,8 @@ SUBCOMMANDS = [
     "pipebolt.campaign_cmd",
     "pipebolt.serve_cmd",
     "pipebolt.bench_cmd",
+    "pipebolt.ethercat_cmd",
+    "pipebolt.vbus_cmd",
 ]
 
 

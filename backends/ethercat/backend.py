@@ -1,0 +1,328 @@
+"""`EtherCATBackend`: the arm's CiA 402 drives and the Axia80 behind controller.backend.Backend.
+
+One process-data frame per control cycle, always exchanged in the calling thread (the control
+loop's real-time thread): `write()` packs and sends, the next `read()` receives it (the slaves
+answer within the cycle), checks the working counter and decodes. Between a public call's return
+and the next one exactly one frame is in flight.
+
+Faults detected in `read()` (working counter low for N cycles or no frame, a slave out of OP,
+a drive fault with its 0x603F code, a drive leaving operation enabled, a sensor status error,
+stale sensor data, a following error beyond its bound: faults.py) put the backend in FAULT:
+that cycle's Measurement is not ok and names the cause, and that same cycle's `write()` already
+sends the fault reaction (controlword 0x0002 quick stop to every drive, or a hold). A short
+frame within the tolerance holds the targets for that cycle. `activate()` recovers once the
+cause is gone, or raises saying what is still wrong (activation.py). No SDO while in OP.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from collections.abc import Callable
+
+import numpy as np
+import pysoem
+
+from controller.backend import BackendState, Measurement
+from controller.errors import BackendError, ConfigError
+
+from . import activation, bringup
+from .axia80 import BiasCommand, BiasPhase, Calibration
+from .cia402 import (
+    CW_DISABLE_VOLTAGE,
+    CW_ENABLE_OPERATION,
+    CW_QUICK_STOP,
+    CW_SWITCH_ON,
+    State,
+    decode_state,
+)
+from .config import EtherCATConfig, load_ethercat_config
+from .faults import drive_cause, sensor_cause, wkc_cause
+from .image import ProcessImage
+
+log = logging.getLogger(__name__)
+
+
+class EtherCATBackend:
+    name = "ethercat"
+    realtime = True
+
+    def __init__(
+        self,
+        cfg: EtherCATConfig,
+        ifname: str,
+        velocity_limit: np.ndarray,
+        *,
+        master_factory: Callable[[], pysoem.Master] = pysoem.Master,
+    ):
+        """velocity_limit: per joint [rad/s], bounds the target step per cycle."""
+        n = len(cfg.joints)
+        if len(velocity_limit) != n:
+            raise ConfigError(
+                f"the EtherCAT config has {n} joints, the robot model {len(velocity_limit)}"
+            )
+        self.cfg, self.ifname, self.dt = cfg, ifname, cfg.cycle_s
+        self.state = BackendState.UNCONFIGURED
+        self.t = 0.0
+        self.fault = ""
+        self.warnings: list[str] = []
+        self.timings: dict[str, float] = {}  # bring-up durations [s]
+        self.img = ProcessImage(cfg, round(cfg.frame_timeout_s * 1e6))
+        self._master_factory = master_factory
+        self._dq_max = np.asarray(velocity_limit, dtype=float) * self.dt
+        self._target_rad = np.zeros(n)
+        self._hold_at = [0] * n  # targets a 'hold' fault reaction keeps [counts]
+        self._bias = BiasCommand()
+        self._bad_cycles = 0  # in a row with the working counter low or no frame
+        self._next_t = 0.0
+        self.wkc_errors = 0  # cycles with the working counter below expected (frame came back)
+        self.frames_lost = 0  # cycles with no frame back
+        self.bad_frames: deque[tuple[int, int]] = deque(maxlen=64)  # (cycle, wkc), diagnostics
+        self.emergencies: deque[str] = deque(maxlen=64)  # CoE emergencies seen in SDO traffic
+
+    # ---- what tests, the bench and /status read --------------------------------------------
+    @property
+    def q(self) -> np.ndarray:
+        return self.img.q
+
+    @property
+    def calibration(self) -> Calibration | None:
+        return self.img.calibration
+
+    @property
+    def expected_wkc(self) -> int:
+        return self.img.expected_wkc
+
+    @property
+    def cycles(self) -> int:
+        return self.img.cycles
+
+    @property
+    def last_wkc(self) -> int:
+        return self.img.last_wkc
+
+    @property
+    def bias_busy(self) -> bool:
+        return self._bias.busy
+
+    @property
+    def dc_time_ns(self) -> int:
+        """The distributed clock (ns) from the last frame; 0 without DC."""
+        return self.img.m.dc_time if self.img.m is not None and self.cfg.dc else 0
+
+    def slave_states(self) -> list[bringup.SlaveInfo]:
+        """Every slave's identity, AL state and AL status code (register reads, no SDO); call
+        it from the thread that runs the cycle, between a read() and a write() or outside."""
+        if self.img.m is None:
+            raise BackendError("slave_states() needs a configured backend")
+        return bringup.slave_infos(self.img.m)
+
+    # ---- lifecycle -------------------------------------------------------------------------
+    def configure(self) -> None:
+        """open, scan, identity check, PO2SO PDO mapping, optional DC, SAFE-OP, SDO reads,
+        OP (bringup.py); the drives stay disabled with their targets at the actual position."""
+        if self.state not in (BackendState.UNCONFIGURED, BackendState.INACTIVE):
+            raise BackendError(
+                f"configure() needs state unconfigured or inactive, not {self.state.value}"
+            )
+        self._close_master()
+        t0 = time.perf_counter()
+        m = bringup.open_master(self.ifname, self._master_factory)
+        try:
+            bringup.discover(m, self.ifname)
+            bringup.check_identities(bringup.slave_infos(m), self.cfg)
+            self.timings["scan_s"] = time.perf_counter() - t0
+            bringup.map_process_data(m, self.cfg, self.emergencies.append)
+            calibration = bringup.read_sensor_calibration(m, self.cfg)
+            self.warnings = bringup.check_drive_scaling(m, self.cfg)
+            self.img.attach(m, calibration)
+            self.img.exchange_holding(CW_DISABLE_VOLTAGE)  # targets = actual before OP
+            bringup.request_op(m, self.img.timeout_us)
+        except BaseException:
+            self.img.detach()
+            m.close()
+            raise
+        self.img.in_flight = False  # request_op exchanged its own frames
+        self.img.exchange_holding(CW_DISABLE_VOLTAGE)
+        self.timings["open_to_op_s"] = time.perf_counter() - t0
+        self.t = 0.0
+        self.state = BackendState.INACTIVE
+
+    def activate(self) -> None:
+        """CiA 402 enable of every drive (fault reset, shutdown, switch on, enable operation)
+        with the target held at the actual position; after a fault, first the recovery."""
+        if self.state not in (BackendState.INACTIVE, BackendState.FAULT):
+            raise BackendError(f"activate() needs state inactive or fault, not {self.state.value}")
+        t0 = time.perf_counter()
+        activation.recover(self.img, self.cfg, self._pace)
+        activation.enable(self.img, self.cfg, self._pace)
+        self.fault = ""
+        self._bad_cycles = 0
+        self.img.stale.reset()
+        self._target_rad[:] = self.img.q
+        self._bias = BiasCommand()
+        self.timings["enable_s"] = time.perf_counter() - t0
+        self.state = BackendState.ACTIVE
+
+    def deactivate(self) -> None:
+        """Disable operation (the drives hold, with their brakes per 0x605C): switched on."""
+        if self.state != BackendState.ACTIVE:
+            return
+        for _ in range(max(1, round(self.cfg.enable_step_timeout_s / self.dt))):
+            self.img.exchange_holding(CW_SWITCH_ON)
+            if all(decode_state(sw) == State.SWITCHED_ON for sw in self.img.sw):
+                break
+            self._pace()
+        self.state = BackendState.INACTIVE
+
+    def close(self) -> None:
+        if self.img.m is not None:
+            try:
+                for _ in range(3):
+                    self.img.exchange_holding(CW_DISABLE_VOLTAGE)
+                self.img.receive()
+                self.img.m.state = pysoem.INIT_STATE
+                self.img.m.write_state()
+            except Exception as exc:  # closing must not fail on a dead bus
+                log.warning("EtherCAT close: %s", exc)
+        self._close_master()
+        self.state = BackendState.CLOSED
+
+    def bias_sensor(self) -> None:
+        """Tare the Axia80 (its own bias command): Control 1 bit 0 for 2 cycles, then cleared,
+        done when the busy bit is clear. Runs in the next write()s; see `bias_busy`."""
+        if self.img.sensor_pos is None:
+            raise BackendError("bias_sensor(): no ft_sensor slave in the EtherCAT config")
+        if self.state != BackendState.ACTIVE:
+            raise BackendError(f"bias_sensor() needs state active, not {self.state.value}")
+        self._bias.request()
+
+    # ---- cycle -----------------------------------------------------------------------------
+    def read(self) -> Measurement:
+        if self.state not in (BackendState.ACTIVE, BackendState.FAULT):
+            raise BackendError(f"read() needs state active, not {self.state.value}")
+        img = self.img
+        wkc = img.receive()
+        if wkc >= img.expected_wkc:
+            self._bad_cycles = 0
+            img.decode()
+            if self.state == BackendState.ACTIVE:
+                self._check(self._input_cause())
+        else:
+            img.fresh = False
+            self._bad_cycles += 1
+            self.bad_frames.append((img.cycles, wkc))
+            if self.state == BackendState.ACTIVE:
+                self._check(self._wkc_cause(wkc))
+        ok = self.state == BackendState.ACTIVE
+        return Measurement(
+            t=self.t,
+            q=img.q.copy(),
+            dq=img.dq.copy(),
+            wrench_raw=img.wrench_raw,
+            wrench_fresh=img.fresh and ok,
+            ok=ok,
+            fault=self.fault,
+        )
+
+    def write(self, q_cmd: np.ndarray) -> None:
+        if self.state not in (BackendState.ACTIVE, BackendState.FAULT):
+            raise BackendError(f"write() needs state active, not {self.state.value}")
+        img = self.img
+        error = ""
+        if self.state == BackendState.ACTIVE and self._bad_cycles == 0:
+            error = self._step_targets(q_cmd)
+        if self.state == BackendState.ACTIVE:  # (a short frame: the targets hold this cycle)
+            img.pack_drives(CW_ENABLE_OPERATION)
+            img.pack_sensor(self._bias.control1(img.status))
+            if self._bias.phase == BiasPhase.FAILED:
+                self._bias.phase = BiasPhase.IDLE
+                log.warning("Axia80 bias: the busy bit did not clear (status 0x%08X)", img.status)
+        elif self.cfg.fault_reaction == "hold":
+            img.pack_drives(CW_ENABLE_OPERATION, self._hold_at)
+            img.pack_sensor(0)
+        else:
+            img.hold_actual()
+            img.pack_drives(CW_QUICK_STOP)
+            img.pack_sensor(0)
+        img.send()
+        self.t += self.dt
+        if error:
+            raise BackendError(error)
+
+    # ---- faults ----------------------------------------------------------------------------
+    def _input_cause(self) -> str:
+        img, bound = self.img, self.cfg.following_error_rad
+        for k, j in enumerate(self.cfg.joints):
+            per_rad = img.scale.per_rad[k]
+            cause = drive_cause(j.name, img.sw[k], img.err[k], img.ferr[k], per_rad, bound)
+            if cause:
+                return cause
+        if img.sensor_pos is not None:
+            return sensor_cause(img.status, img.stale, img.counter)
+        return ""
+
+    def _wkc_cause(self, wkc: int) -> str:
+        if wkc >= 0:
+            self.wkc_errors += 1
+            report = bringup.state_report(self.img.m)  # a slave out of OP is named at once
+        else:
+            self.frames_lost += 1
+            report = []
+        limit = self.cfg.wkc_error_cycles
+        return wkc_cause(wkc, self.img.expected_wkc, self._bad_cycles, limit, report)
+
+    def _check(self, cause: str) -> None:
+        if cause:
+            self.fault = cause
+            self.state = BackendState.FAULT
+            self._hold_at = list(self.img.target)
+            log.error("EtherCAT fault: %s", cause)
+
+    def _step_targets(self, q_cmd: np.ndarray) -> str:
+        """Move the targets towards q_cmd by at most velocity_limit * dt per joint."""
+        q_cmd = np.asarray(q_cmd, dtype=float)
+        if q_cmd.shape != self._target_rad.shape or not np.all(np.isfinite(q_cmd)):
+            cause = f"q_cmd must be {len(self._target_rad)} finite numbers, got {q_cmd!r}"
+            self._check(cause)
+            return cause
+        self._target_rad += np.clip(q_cmd - self._target_rad, -self._dq_max, self._dq_max)
+        try:
+            self.img.target = self.img.scale.to_counts(self._target_rad)
+        except ValueError as exc:
+            self._check(str(exc))
+            return str(exc)
+        return ""
+
+    # ---- helpers ---------------------------------------------------------------------------
+    def _pace(self) -> None:
+        """Cycles the backend runs itself (enable, recovery) keep the bus period."""
+        now = time.perf_counter()
+        t = self._next_t + self.dt if now - self._next_t < 2 * self.dt else now + self.dt
+        self._next_t = t
+        if t > now:
+            time.sleep(t - now)
+
+    def _close_master(self) -> None:
+        m = self.img.m
+        self.img.detach()
+        if m is not None:
+            m.close()
+
+
+def build_backend(app, kin, ifname: str | None = None, config_path=None) -> EtherCATBackend:
+    """The backend for `app` (pipebolt AppConfig) and `kin` (Kinematics), from
+    config/ethercat.toml (or config_path); ifname overrides the file's interface."""
+    cfg = load_ethercat_config(config_path)
+    if len(cfg.joints) != kin.nq:
+        raise ConfigError(
+            f"the EtherCAT config has {len(cfg.joints)} joint drives, the robot model has "
+            f"{kin.nq} joints ({', '.join(kin.joint_names)})"
+        )
+    if abs(app.controller.dt - cfg.cycle_s) > 1e-12:
+        raise ConfigError(
+            f"controller.dt = {app.controller.dt} s but the EtherCAT cycle_s = {cfg.cycle_s} s; "
+            "they must be equal (one bus cycle per control cycle)"
+        )
+    return EtherCATBackend(cfg, ifname or cfg.interface, kin.velocity_limit)
