@@ -34,10 +34,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from backends.ethercat import build_backend  # noqa: E402
-from backends.sim.backend import hole_frame  # noqa: E402
 from controller.cycle import ControlCycle  # noqa: E402
 from controller.gravity import PayloadParams  # noqa: E402
 from controller.payload import nominal_payload  # noqa: E402
+from controller.task import hole_frame  # noqa: E402
 from pipebolt import rig as rig_mod  # noqa: E402
 from pipebolt.pacing import raise_priority, sleep_until  # noqa: E402
 from pipebolt.rig import load_kinematics  # noqa: E402

@@ -76,8 +76,9 @@ def _ethercat(
         module = importlib.import_module("backends.ethercat")
     except ImportError as exc:
         raise ConfigError(
-            f"the ethercat backend is not installed ({exc}); install pipebolt with its "
-            "ethercat extra: pip install -e '.[ethercat]'"
+            f"the ethercat backend could not be loaded ({exc}); it needs pysoem, a "
+            "dependency of pipebolt: reinstall with `python3 run.py --help` or "
+            "`pip install -e .`"
         ) from None
     return module.build_backend(app, kin, ifname=ifname, config_path=Path(config_path))
 

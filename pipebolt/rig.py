@@ -181,8 +181,11 @@ def calibrate(rig: Rig, on_tick=None) -> None:
 
 def assemble(rig: Rig, on_tick=None, max_time_s: float = 400.0) -> None:
     rig.cycle.start_assembly()
-    rig.track_peaks = True
+    # The first assembly cycle's filtered wrench still carries the calibration's last value,
+    # compensated with the payload from before calibration (the cycle re-seeds its filter only
+    # then): not a contact force, so peaks count from the next cycle on.
     paced_step(rig)
+    rig.track_peaks = True
     run_until(rig, lambda: rig.cycle.sm.finished, max_time_s, on_tick)
     rig.track_peaks = False
     run_until(rig, lambda: False, 0.2)  # a little settled tail for the plots

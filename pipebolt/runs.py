@@ -50,8 +50,7 @@ class ActiveRun:
 
     def begin_assembly(self) -> None:
         self.rig.cycle.start_assembly()
-        self.rig.track_peaks = True
-        self.stage = "assemble"
+        self.stage = "assemble"  # peaks from the second cycle on (see rig.assemble)
 
     def track(self) -> Transition | None:
         cyc = self.rig.cycle
@@ -63,6 +62,8 @@ class ActiveRun:
             self.calibration = calibration_summary(cal.result)
             self.begin_assembly()
             return Transition(state="running")
+        if self.stage == "assemble" and not self.rig.track_peaks:
+            self.rig.track_peaks = True
         if self.stage == "assemble" and cyc.sm.finished:
             self.rig.track_peaks = False
             self.stage, self.tail_until = "tail", cyc.t + TAIL_S

@@ -114,7 +114,7 @@ def test_factory_errors_say_what_is_allowed(app, kin, monkeypatch):
     with pytest.raises(ConfigError, match="takes no options"):
         make_backend(app, "sim", kin=kin, ifname="eth0")
     monkeypatch.setitem(sys.modules, "backends.ethercat", None)  # as if not installed
-    with pytest.raises(ConfigError, match="the ethercat backend is not installed"):
+    with pytest.raises(ConfigError, match="the ethercat backend could not be loaded"):
         make_backend(app, "ethercat", kin=kin, ifname="eth0")
 
 

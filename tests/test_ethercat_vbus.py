@@ -278,44 +278,32 @@ def test_bias_sensor_tares_the_wrench(backend):
 
 
 def test_full_calibrated_assembly_over_the_bus(app_kin):
-    """Rig built by hand as pipebolt.rig.build_rig builds it, with the EtherCAT backend."""
-    from backends.sim.backend import hole_frame
-    from controller.cycle import ControlCycle
-    from controller.gravity import PayloadParams
-    from controller.payload import nominal_payload
+    """The rig the headless demo builds (pipebolt.rig.build_rig), on the EtherCAT backend
+    from the factory: calibration (with the sensor's bias command) and assembly."""
     from pipebolt import rig as rig_mod
-    from pipebolt.telemetry import Recorder
+    from pipebolt.backend_factory import make_backend
 
     app, kin = app_kin
-    c = app.controller
     fresh = Bus("a")  # the simulated cell as a fresh demo run starts it: arm at home
     try:
-        backend = build_backend(app, kin, fresh.ifname)
         with realtime():
-            backend.configure()
-            backend.activate()
-            mass, com = nominal_payload(kin.urdf_path, c.robot.sensor_frame)
-            nominal = PayloadParams(mass, com, np.zeros(3), np.zeros(3))
-            oMhole = hole_frame(c.task.hole_position_base, c.task.hole_normal_base)
-            poses = kin.calibration_poses if len(kin.calibration_poses) >= 3 else None
-            cycle = ControlCycle(c, kin, nominal, oMhole, poses)
-            recorder = Recorder(kin.nq, c.telemetry_decimation)
-            rig = rig_mod.Rig(app, kin, backend, cycle, oMhole, nominal, recorder)
-            pause = lambda _rig: time.sleep(0.03)  # noqa: E731 - every 0.5 s of robot time
+            backend = make_backend(app, "ethercat", kin=kin, ifname=fresh.ifname)
+            rig = rig_mod.build_rig(app, kin=kin, backend=backend)
             t0 = time.perf_counter()
-            rig_mod.calibrate(rig, pause)
-            assert cycle.fault == "", cycle.fault
-            rig_mod.assemble(rig, pause)
+            rig_mod.calibrate(rig)  # paced at 1 kHz: a realtime backend
+            assert rig.cycle.fault == "", rig.cycle.fault
+            rig_mod.assemble(rig)
             wall = time.perf_counter() - t0
-        sm = cycle.sm
+        sm = rig.cycle.sm
         print(
             f"\nassembly over the bus: {sm.result.value}, turns {sm.metrics.get('turns'):.3f}, "
             f"search {sm.metrics.get('search_time_s'):.3f} s, peak force "
-            f"{rig.peak_force**0.5:.2f} N, robot time {backend.t:.1f} s in {wall:.1f} s wall, "
+            f"{rig.peak_force:.2f} N, robot time {backend.t:.1f} s in {wall:.1f} s wall, "
             f"WKC errors {backend.wkc_errors}, frames lost {backend.frames_lost}"
         )
         assert sm.success, sm.reason
         assert backend.wkc_errors == 0
+        assert 4.5 < rig.peak_force < 7.0  # the 5 N contact, not a transient
         backend.close()
     finally:
         fresh.down()

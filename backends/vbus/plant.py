@@ -18,8 +18,8 @@ import numpy as np
 
 from backends.ethercat.config import EtherCATConfig, JointSlave
 from backends.ethercat.pdo import JointScale
-from backends.sim.backend import SimBackend, hole_frame
-from controller.payload import nominal_payload
+from backends.sim.backend import SimBackend
+from pipebolt.backend_factory import make_backend
 from pipebolt.rig import load_kinematics
 from pipebolt.settings import AppConfig
 
@@ -28,15 +28,10 @@ from .cia402_drive import RGM_REVISION, Cia402Drive
 
 
 def build_sim(app: AppConfig) -> SimBackend:
-    """The SimBackend of build_rig (pipebolt/rig.py), configured and active."""
-    c = app.controller
-    kin = load_kinematics(app)
-    mass, com = nominal_payload(kin.urdf_path, c.robot.sensor_frame)
-    oMhole = hole_frame(c.task.hole_position_base, c.task.hole_normal_base)
-    q_home = kin.q_home if kin.q_home is not None else np.zeros(kin.nq)
-    backend = SimBackend(app.sim, kin, q_home, oMhole, (mass, com), dt=c.dt)
-    backend.configure()
-    backend.activate()
+    """The simulated cell a headless demo drives (pipebolt/backend_factory.py), configured
+    and active."""
+    backend = make_backend(app, "sim", kin=load_kinematics(app))
+    assert isinstance(backend, SimBackend)
     return backend
 
 
