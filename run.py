@@ -6,8 +6,9 @@
     python3 run.py <any pipebolt subcommand> ...  # e.g. campaign, calibrate, serve, bench
 
 Creates .venv/ next to this file on first use and installs the project into it (again only when
-pyproject.toml changes). `test` also needs Debian's chromium for the browser tests: installed
-with apt-get when missing and running as root; otherwise those tests say how to get it.
+pyproject.toml changes). `test` also needs Debian's chromium (browser tests) and iproute2 (the
+virtual EtherCAT bus tests, which run as root): installed with apt-get when missing and running
+as root; otherwise those tests skip and say why.
 """
 
 from __future__ import annotations
@@ -46,16 +47,24 @@ def ensure_venv() -> None:
     STAMP.write_text(want)
 
 
-def ensure_chromium() -> None:
-    if shutil.which("chromium") or Path("/usr/bin/chromium").exists():
+def ensure_test_tools() -> None:
+    """Debian's chromium (browser tests) and iproute2 (`ip`: the virtual EtherCAT bus tests make
+    veth pairs). Installed with apt-get when missing and running as root; otherwise the tests
+    that need them skip and say how to get them."""
+    missing = []
+    if not (shutil.which("chromium") or Path("/usr/bin/chromium").exists()):
+        missing.append("chromium")
+    if not (shutil.which("ip") or Path("/usr/sbin/ip").exists() or Path("/sbin/ip").exists()):
+        missing.append("iproute2")
+    if not missing:
         return
     if os.name == "posix" and os.geteuid() == 0 and shutil.which("apt-get"):
-        print("run.py: installing Debian's chromium for the browser tests", flush=True)
+        print(f"run.py: installing Debian's {' and '.join(missing)} for the tests", flush=True)
         env = {**os.environ, "DEBIAN_FRONTEND": "noninteractive"}
         subprocess.run(["apt-get", "update", "-qq"], check=True, env=env)
-        subprocess.run(["apt-get", "install", "-y", "-qq", "chromium"], check=True, env=env)
+        subprocess.run(["apt-get", "install", "-y", "-qq", *missing], check=True, env=env)
     else:
-        print("run.py: chromium not found; browser tests need `apt-get install chromium`")
+        print(f"run.py: {', '.join(missing)} not found; the tests that need them will skip")
 
 
 def main(argv: list[str]) -> int:
@@ -64,7 +73,7 @@ def main(argv: list[str]) -> int:
         return 0
     ensure_venv()
     if argv[0] == "test":
-        ensure_chromium()
+        ensure_test_tools()
         cmd = [str(PY), "-m", "pytest", *argv[1:]]
     else:
         cmd = [str(BIN / "pipebolt"), *argv]
