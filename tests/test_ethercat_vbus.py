@@ -77,15 +77,20 @@ class Bus:
 
 @contextlib.contextmanager
 def realtime():
-    """SCHED_FIFO 1 for the calling thread (the controller's loop asks for 50)."""
+    """SCHED_FIFO 1 for the calling thread (the controller's loop asks for 50), pinned off the
+    emulator's CPU."""
+    cpus = os.sched_getaffinity(0)
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
     except PermissionError:
         pytest.skip("SCHED_FIFO not permitted")
+    if len(cpus) > 1:  # off the emulator's CPU (it pins itself to the last one), as on a cell
+        os.sched_setaffinity(0, cpus - {max(cpus)})
     try:
         yield
     finally:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setaffinity(0, cpus)
 
 
 @pytest.fixture(scope="module")
