@@ -142,8 +142,8 @@ def test_scene_nodes_exist_and_bind_loopback(view):
         "/tcp/torque",
     ):
         assert scene.get_handle_by_name(name) is not None, name
-    assert handle.planned.points.shape[1:] == (2, 3)
-    assert len(handle.urdf.get_actuated_joint_names()) == 6
+    assert handle.scene.planned.points.shape[1:] == (2, 3)
+    assert len(handle.scene.urdf.get_actuated_joint_names()) == 6
     np.testing.assert_allclose(scene.get_handle_by_name("/hole").position, [0.58, 0.0, 0.40])
 
 
@@ -152,27 +152,27 @@ def test_telemetry_moves_tcp_arrows_and_status(view):
     msg = source.message(10)
     source.publish(msg)
     assert wait_for(lambda: handle.update_count >= 1)
-    np.testing.assert_allclose(handle.tcp.position, msg["tool_position"])
-    np.testing.assert_allclose(handle.tcp.wxyz, msg["tool_wxyz"])
+    np.testing.assert_allclose(handle.scene.tcp.position, msg["tool_position"])
+    np.testing.assert_allclose(handle.scene.tcp.wxyz, msg["tool_wxyz"])
     np.testing.assert_allclose(
-        handle.force_arrow.points[0, 1], np.array(msg["wrench"][:3]) * 5e-3, atol=1e-9
+        handle.scene.force_arrow.points[0, 1], np.array(msg["wrench"][:3]) * 5e-3, atol=1e-9
     )
     np.testing.assert_allclose(
-        handle.torque_arrow.points[0, 1], np.array(msg["wrench"][3:]) * 0.2, atol=1e-9
+        handle.scene.torque_arrow.points[0, 1], np.array(msg["wrench"][3:]) * 0.2, atol=1e-9
     )
-    assert "search" in handle._status_text and "running" in handle._status_text
+    assert "search" in handle.panel.status_text and "running" in handle.panel.status_text
     n = handle.update_count
-    handle.force_scale.value = 10.0  # the GUI scale applies on the next tick
+    handle.panel.force_scale.value = 10.0  # the GUI scale applies on the next tick
     source.publish({**msg, "seq": 11})
     assert wait_for(lambda: handle.update_count > n)
     np.testing.assert_allclose(
-        handle.force_arrow.points[0, 1], np.array(msg["wrench"][:3]) * 10e-3, atol=1e-9
+        handle.scene.force_arrow.points[0, 1], np.array(msg["wrench"][:3]) * 10e-3, atol=1e-9
     )
 
 
 def wrist_frame(handle):
     """The scene frame that wrist_3_joint moves (ViserUrdf internals; viser is pinned)."""
-    urdf = handle.urdf
+    urdf = handle.scene.urdf
     for joint, frame in zip(urdf._joint_map_values, urdf._joint_frames, strict=False):
         if joint.name == "wrist_3_joint":
             return frame
@@ -182,12 +182,12 @@ def wrist_frame(handle):
 def test_arm_config_reaches_urdf(view, monkeypatch):
     handle, source, _ = view
     seen = []
-    original = handle.urdf.update_cfg
-    monkeypatch.setattr(handle.urdf, "update_cfg", lambda cfg: (original(cfg), seen.append(cfg)))
+    original = handle.scene.urdf.update_cfg
+    monkeypatch.setattr(handle.scene.urdf, "update_cfg", lambda cfg: (original(cfg), seen.append(cfg)))
     q = Q_HOME + 0.1
     source.publish(source.message(1, q=q.tolist()))
     assert wait_for(lambda: seen)
-    names = handle.urdf.get_actuated_joint_names()
+    names = handle.scene.urdf.get_actuated_joint_names()
     assert names[0] == "shoulder_pan_joint" and names[5] == "wrist_3_joint"
     np.testing.assert_allclose(seen[-1], q)
     before = wrist_frame(handle).wxyz.copy()
@@ -207,13 +207,13 @@ def test_located_hole_and_task_frame(view):
     handle, source, _ = view
     source.publish(source.message(1, task_origin=None, task_wxyz=None))
     assert wait_for(lambda: handle.update_count >= 1)
-    assert not handle.located.visible
+    assert not handle.scene.located.visible
     n = handle.update_count
     source.publish(source.message(2, located_hole=[0.002, -0.001], phase="hole_found"))
     assert wait_for(lambda: handle.update_count > n)
-    assert handle.located.visible
-    np.testing.assert_allclose(handle.located.position[:2], [0.002, -0.001])
-    np.testing.assert_allclose(handle.task.position, [0.57, 0.0, 0.4])
+    assert handle.scene.located.visible
+    np.testing.assert_allclose(handle.scene.located.position[:2], [0.002, -0.001])
+    np.testing.assert_allclose(handle.scene.task.position, [0.57, 0.0, 0.4])
 
 
 def test_update_rate_at_least_20_hz_and_path_capped(view):
@@ -225,19 +225,19 @@ def test_update_rate_at_least_20_hz_and_path_capped(view):
     rate = (len(times) - 1) / (times[-1] - times[0])
     assert rate >= 20.0, rate
     assert rate <= 1.2 * handle.cfg.rate_hz, rate  # capped
-    segments = sum(len(c.points) for c in handle._chunks)
+    segments = sum(len(c.points) for c in handle.path.chunks)
     assert 0 < segments <= 60 + 20
-    assert handle.force_plot.data[0].size > 10  # plot got samples
+    assert handle.panel.force_plot.data[0].size > 10  # plot got samples
 
 
 def test_buttons_call_commands(view):
     handle, _, commands = view
     for name in ("start", "calibrate", "reset", "stop"):
-        handle.buttons[name].value = True  # fires on_click synchronously, client=None
+        handle.panel.buttons[name].value = True  # fires on_click synchronously, client=None
     assert commands.calls == ["start", "calibrate", "reset", "stop"]
-    assert "stop: ok" in handle.command_md.content
-    handle.buttons["calibrate"].value = True
-    assert "refused (busy)" in handle.command_md.content
+    assert "stop: ok" in handle.panel.command_md.content
+    handle.panel.buttons["calibrate"].value = True
+    assert "refused (busy)" in handle.panel.command_md.content
 
 
 def test_stop_frees_port():
