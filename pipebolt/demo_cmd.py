@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import logging
 import math
@@ -13,27 +12,10 @@ from pathlib import Path
 from controller.errors import ConfigError, PipeboltError
 
 from .backend_factory import add_backend_options, backend_options
+from .cell_options import SIM_OPTIONS, add_cell_options
 from .settings import DEFAULT_CONFIG, load_config
 
 log = logging.getLogger("pipebolt.demo")
-
-# the options that describe the simulated cell (argparse dest -> flag)
-SIM_OPTIONS = {
-    "seed": "--seed",
-    "hole_offset": "--hole-offset",
-    "tilt_deg": "--tilt-deg",
-    "fault": "--fault",
-}
-
-
-def parse_offset_mm(text: str) -> list[float]:
-    try:
-        x, y = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"--hole-offset takes two numbers in mm separated by a comma, like 3,-1.5; got {text!r}"
-        ) from None
-    return [x, y]
 
 
 def register(sub) -> None:
@@ -41,21 +23,7 @@ def register(sub) -> None:
         "demo", help="run one simulated assembly (calibrate, search, screw in and out)"
     )
     p.add_argument("--headless", action="store_true", help="no console: write files and exit")
-    p.add_argument("--seed", type=int, default=None, help="simulator seed (hole pose, noise)")
-    p.add_argument(
-        "--hole-offset",
-        type=parse_offset_mm,
-        default=None,
-        metavar="X,Y",
-        help="true hole offset from nominal, in mm, in the hole plane",
-    )
-    p.add_argument("--tilt-deg", type=float, default=None, help="hole axis tilt [deg]")
-    p.add_argument(
-        "--fault",
-        choices=["cross_thread", "jam", "no_hole"],
-        default=None,
-        help="inject a simulator fault",
-    )
+    add_cell_options(p)
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration file")
     add_backend_options(p)

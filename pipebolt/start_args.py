@@ -14,10 +14,9 @@ from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, ValidationError,
 
 from backends.sim.config import Uncertainty
 
+from .cell_options import FAULTS
 from .refusals import Rejected
 from .settings import AppConfig, with_updates
-
-FAULTS = ("cross_thread", "jam", "no_hole")
 
 
 class StartArgs(BaseModel):

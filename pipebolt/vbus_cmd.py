@@ -302,7 +302,7 @@ def fault(pair: Pair, kind: str, args: list[str]) -> dict:
 
 # ---- argparse -------------------------------------------------------------------------------
 def register(sub) -> None:
-    from .demo_cmd import parse_offset_mm
+    from .cell_options import add_cell_options
 
     p = sub.add_parser("vbus", help="the virtual EtherCAT bus (emulated drives + F/T sensor)")
     vsub = p.add_subparsers(dest="vbus_command", required=True, metavar="ACTION")
@@ -314,10 +314,7 @@ def register(sub) -> None:
         return parser
 
     u = named(vsub.add_parser("up", help="create the pair, start the emulator, print the iface"))
-    u.add_argument("--seed", type=int, default=None, help="simulator seed (hole pose, noise)")
-    u.add_argument("--hole-offset", type=parse_offset_mm, default=None, metavar="X,Y")
-    u.add_argument("--tilt-deg", type=float, default=None, help="hole axis tilt [deg]")
-    u.add_argument("--fault", choices=["cross_thread", "jam", "no_hole"], default=None)
+    add_cell_options(u)
     u.add_argument("--ethercat-config", type=Path, default=None, help="ethercat.toml")
     u.add_argument(
         "--sm-watchdog-ms",

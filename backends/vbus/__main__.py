@@ -13,7 +13,7 @@ from controller.errors import PipeboltError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from pipebolt.demo_cmd import parse_offset_mm
+    from pipebolt.cell_options import add_cell_options
     from pipebolt.settings import DEFAULT_CONFIG
 
     p = argparse.ArgumentParser(
@@ -21,16 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Virtual EtherCAT bus: 6 CiA 402 drives + 1 ATI Axia80 on the simulator.",
     )
     p.add_argument("--ifname", required=True, help="interface to serve (the emulator's veth end)")
-    p.add_argument("--seed", type=int, default=None, help="simulator seed (hole pose, noise)")
-    p.add_argument(
-        "--hole-offset",
-        type=parse_offset_mm,
-        default=None,
-        metavar="X,Y",
-        help="true hole offset from nominal, in mm, in the hole plane",
-    )
-    p.add_argument("--tilt-deg", type=float, default=None, help="hole axis tilt [deg]")
-    p.add_argument("--fault", choices=["cross_thread", "jam", "no_hole"], default=None)
+    add_cell_options(p)
     p.add_argument("--control", type=Path, default=None, help="control socket path (unix)")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="pipebolt.toml")
     p.add_argument(
