@@ -68,9 +68,9 @@ def test_emulator_refuses_a_missing_interface():
 
 
 def test_up_without_root_says_what_it_needs(monkeypatch):
-    from pipebolt import vbus_cmd
+    from pipebolt import vbus_cmd, vbus_pair
 
-    monkeypatch.setattr(vbus_cmd.os, "geteuid", lambda: 1000)
+    monkeypatch.setattr(vbus_pair.os, "geteuid", lambda: 1000)
     with pytest.raises(VbusError, match=r"needs root \(CAP_NET_ADMIN"):
         vbus_cmd.up(Pair(unique_name()), [])
     with pytest.raises(VbusError, match="needs root"):
