@@ -20,6 +20,10 @@ The SII is built from the OD's identity object 0x1018 and the name given (layout
 vbus-emulator.md section 4: CoE mailbox SM0 0x1000/128, SM1 0x1080/128, SM2 0x1100,
 SM3 0x1400). Register accesses come from bus.py as (address, memoryview) calls; `read`
 and `write` return whether the access succeeded (counts in the WKC).
+
+This file: register/RAM access, FMMUs and logical addressing, EEPROM, DC. The register map is
+esc_registers.py, the AL state machine and SM watchdog esc_al.py, the mailbox sync managers
+esc_sync.py (both mixins of `Esc`).
 """
 
 from __future__ import annotations
@@ -29,72 +33,47 @@ import time
 from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
-from .coe import CoeServer, emergency
+from .coe import CoeServer
+from .esc_al import AlStateMachine
+from .esc_registers import (
+    _FMMU,
+    _RO_RANGES,
+    _U16,
+    _U32,
+    _U64,
+    DL_STATUS_LAST,
+    DL_STATUS_MIDDLE,
+    EEP_8BYTE,
+    FEATURES_DC,
+    FEATURES_NO_DC,
+    HOP_DELAY_NS,
+    INIT,
+    MEMORY_SIZE,
+    PROCESS_RAM,
+    REG_AL_CONTROL,
+    REG_DC_DELAY,
+    REG_DC_OFFSET,
+    REG_DC_PORT0,
+    REG_DC_RECEIVE_TIME,
+    REG_DC_SYSTEM_TIME,
+    REG_DL_STATUS,
+    REG_EEP_ADDRESS,
+    REG_EEP_CONTROL,
+    REG_EEP_DATA,
+    REG_FEATURES,
+    REG_FMMU,
+    REG_PDI_CONTROL,
+    REG_SM,
+    REG_STATION,
+    REG_WD_DIVIDER,
+    REG_WD_PDI,
+    REG_WD_SM,
+    REG_WD_STATUS,
+)
+from .esc_sync import SyncManagers
 from .mailbox import TYPE_COE, Mailbox
 from .od import ObjectDictionary
 from .sii import CAT_SYNCM, SiiDescription, build_sii, categories
-
-INIT, PRE_OP, BOOT, SAFE_OP, OP = 1, 2, 3, 4, 8
-AL_ERROR = 0x10
-STATE_NAMES = {INIT: "INIT", PRE_OP: "PRE-OP", BOOT: "BOOT", SAFE_OP: "SAFE-OP", OP: "OP"}
-
-# AL status codes (ETG.1000.6 Table 11)
-AL_NO_ERROR = 0x0000
-AL_INVALID_STATE_CHANGE = 0x0011
-AL_UNKNOWN_STATE = 0x0012
-AL_BOOT_NOT_SUPPORTED = 0x0013
-AL_INVALID_MAILBOX_CONFIG = 0x0016
-AL_SM_WATCHDOG = 0x001B
-AL_INVALID_OUTPUT_CONFIG = 0x001D
-AL_INVALID_INPUT_CONFIG = 0x001E
-
-MEMORY_SIZE = 0x2000
-PROCESS_RAM = 0x1000
-
-REG_STATION = 0x0010
-REG_FEATURES = 0x0008
-REG_DL_STATUS = 0x0110
-REG_AL_CONTROL = 0x0120
-REG_AL_STATUS = 0x0130
-REG_AL_CODE = 0x0134
-REG_PDI_CONTROL = 0x0140
-REG_WD_DIVIDER = 0x0400
-REG_WD_PDI = 0x0410
-REG_WD_SM = 0x0420
-REG_WD_STATUS = 0x0440
-REG_WD_COUNTER = 0x0442
-REG_EEP_CONTROL = 0x0502
-REG_EEP_ADDRESS = 0x0504
-REG_EEP_DATA = 0x0508
-REG_FMMU = 0x0600
-REG_SM = 0x0800
-REG_DC_PORT0 = 0x0900
-REG_DC_SYSTEM_TIME = 0x0910
-REG_DC_RECEIVE_TIME = 0x0918
-REG_DC_OFFSET = 0x0920
-REG_DC_DELAY = 0x0928
-
-FEATURES_DC = 0x01CC  # vbus-emulator.md section 9: bit 2 = DC available
-FEATURES_NO_DC = 0x01C8
-DL_STATUS_MIDDLE = 0x5A31  # ports 0/1 link + communication, 2/3 closed, PDI operational
-DL_STATUS_LAST = 0x5611  # port 0 only: the end of the ring
-EEP_8BYTE = 0x0040
-HOP_DELAY_NS = 250  # port-to-port delay per slave for the DC latch times
-
-_SM = struct.Struct("<HHBBBB")  # start, length, control, status, activate, PDI control
-_FMMU = struct.Struct("<IHBBHBBB")
-_U16 = struct.Struct("<H")
-_U32 = struct.Struct("<I")
-_U64 = struct.Struct("<Q")
-_RO_RANGES = (
-    (0x0000, 0x0010),  # type, revision, build, FMMU/SM counts, RAM size, ports, features
-    (0x0110, 0x0112),  # DL status
-    (0x0130, 0x0136),  # AL status, code
-    (0x0440, 0x0444),  # watchdog status, counters
-    (0x0900, 0x0920),  # DC receive times, system time (writes feed the drift loop: ignored)
-    *((REG_SM + 8 * k + 5, REG_SM + 8 * k + 6) for k in range(8)),  # SM status
-    *((REG_SM + 8 * k + 7, REG_SM + 8 * k + 8) for k in range(8)),  # SM PDI control
-)
 
 
 @runtime_checkable
@@ -112,7 +91,7 @@ def _overlaps(a: int, b: int, lo: int, hi: int) -> bool:
     return a < hi and b > lo
 
 
-class Esc:
+class Esc(SyncManagers, AlStateMachine):
     """The slave controller of one device. `clock` returns ns (DC time, watchdog)."""
 
     def __init__(
@@ -282,204 +261,6 @@ class Esc:
             self._eeprom_command()
         if _overlaps(ado, end, REG_DC_PORT0, REG_DC_PORT0 + 4):
             self._dc_latch()
-
-    # ---- sync managers and the mailbox ------------------------------------------------------
-    def sm(self, k: int) -> tuple[int, int, int, int, int, int]:
-        """SM k's registers: start, length, control, status, activate, PDI control."""
-        return _SM.unpack_from(self.mem, REG_SM + 8 * k)
-
-    def _mailbox_sms(self) -> tuple[tuple[int, int, int] | None, tuple[int, int, int] | None]:
-        w = r = None
-        for k in range(8):
-            start, length, ctrl, _st, act, _pdi = self.sm(k)
-            if act & 1 and length and ctrl & 0x03 == 0x02:
-                if ctrl >> 2 & 0x03 == 1 and w is None:
-                    w = (k, start, start + length)
-                elif ctrl >> 2 & 0x03 == 0 and r is None:
-                    r = (k, start, start + length)
-        return w, r
-
-    def _sm_written(self, old: bytes) -> None:
-        w, r = self._mailbox_sms()
-        if (w, r) != (self._mbx_w, self._mbx_r):
-            self._mbx_w, self._mbx_r = w, r
-            self._reset_mailbox()
-            self._load_read_mailbox()
-        elif r is not None:
-            act = REG_SM + 8 * r[0] + 6
-            if (old[act - REG_SM] ^ self.mem[act]) & 0x02:  # repeat request toggled
-                self._repeat(act)
-
-    def _repeat(self, act: int) -> None:
-        msg = self.mailbox.repeat(self._r_msg if self._r_full else None)
-        self._r_full = False
-        if msg is not None:
-            self._present(msg)
-        self.mem[act + 1] = self.mem[act + 1] & ~0x02 | self.mem[act] & 0x02  # repeat ack
-
-    def _reset_mailbox(self) -> None:
-        self.mailbox.reset()
-        if self.coe is not None:
-            self.coe.reset()
-        self._r_full = False
-        self._r_msg = None
-        for k in range(8):
-            self.mem[REG_SM + 8 * k + 7] &= ~0x02
-        self._set_sm_status()
-
-    def _load_read_mailbox(self) -> None:
-        if self._r_full or self._mbx_r is None:
-            return
-        msg = self.mailbox.next_message()
-        if msg is not None:
-            self._present(msg)
-
-    def _present(self, msg: bytes) -> None:
-        _, start, end = self._mbx_r  # type: ignore[misc]
-        self.mv[start:end] = msg.ljust(end - start, b"\0")
-        self._r_full = True
-        self._r_msg = msg
-        self._set_sm_status()
-
-    def _set_sm_status(self) -> None:
-        for k in range(8):
-            self.mem[REG_SM + 8 * k + 5] = 0
-        if self._mbx_r is not None and self._r_full:
-            self.mem[REG_SM + 8 * self._mbx_r[0] + 5] = 0x08
-
-    def send_emergency(self, code: int, register: int, data: bytes = b"") -> None:
-        """Queue a CoE emergency {code, error register, 5 B} (delivered ahead of later replies)."""
-        self.mailbox.post(TYPE_COE, emergency(code, register, data))
-        self._load_read_mailbox()
-
-    # ---- AL state machine -----------------------------------------------------------------
-    def _set_al_status(self, code: int | None = None) -> None:
-        self.mem[REG_AL_STATUS] = self.state | (AL_ERROR if self.error else 0)
-        self.mem[REG_AL_STATUS + 1] = 0
-        if code is not None:
-            _U16.pack_into(self.mem, REG_AL_CODE, code)
-
-    def _al_control(self, value: int) -> None:
-        req, ack = value & 0x0F, value & AL_ERROR or value == INIT
-        if self.error and not ack:
-            return  # an error must be acknowledged first (an INIT request counts, as in SOES)
-        if ack and self.error:
-            self.error = False
-            self._set_al_status(AL_NO_ERROR)
-        cur = self.state
-        if req == cur:
-            return
-        if req == INIT:
-            self._enter(INIT)
-            return
-        code = self._transition_error(cur, req)
-        if code == AL_NO_ERROR:
-            check = getattr(self.device, "check_al_state", None)
-            code = (check(req) or AL_NO_ERROR) if check is not None else AL_NO_ERROR
-        if code != AL_NO_ERROR:
-            fallback = INIT if req == PRE_OP and cur == INIT else cur
-            self._fail(fallback, code)
-            return
-        self._enter(req)
-
-    def _transition_error(self, cur: int, req: int) -> int:
-        if req == BOOT:
-            return AL_BOOT_NOT_SUPPORTED
-        if req not in (PRE_OP, SAFE_OP, OP):
-            return AL_UNKNOWN_STATE
-        if req == PRE_OP:
-            return self._check_mailbox_sms() if cur == INIT else AL_NO_ERROR
-        if req == SAFE_OP:
-            if cur == PRE_OP:
-                return self._check_process_sms()
-            return AL_NO_ERROR if cur == OP else AL_INVALID_STATE_CHANGE
-        return AL_NO_ERROR if cur == SAFE_OP else AL_INVALID_STATE_CHANGE
-
-    def _check_mailbox_sms(self) -> int:
-        mbx = self.sii_description.mailbox
-        if mbx is None:
-            return AL_NO_ERROR
-        for k, (start, size) in enumerate(
-            ((mbx.rx_offset, mbx.rx_size), (mbx.tx_offset, mbx.tx_size))
-        ):
-            s_start, s_len, _c, _s, act, _p = self.sm(k)
-            if (s_start, s_len) != (start, size) or not act & 1:
-                return AL_INVALID_MAILBOX_CONFIG
-        return AL_NO_ERROR
-
-    def _check_process_sms(self) -> int:
-        for k, want, code in (
-            (2, self.od.rx_pdo_bytes(), AL_INVALID_OUTPUT_CONFIG),
-            (3, self.od.tx_pdo_bytes(), AL_INVALID_INPUT_CONFIG),
-        ):
-            start, length, _c, _s, act, _p = self.sm(k)
-            enabled = bool(act & 1) and length > 0
-            sii_start = self._sii_sms[k][0] if k < len(self._sii_sms) else start
-            if want == 0 and enabled:
-                return code
-            if want and (not enabled or length != want or start != sii_start):
-                return code
-        return AL_NO_ERROR
-
-    def _enter(self, new: int) -> None:
-        old = self.state
-        self.state = new
-        if new == INIT:
-            self._reset_mailbox()
-        if new == SAFE_OP and old == PRE_OP:
-            self.sm2_start, self.sm2_length = self.sm(2)[:2]
-            self.sm3_start, self.sm3_length = self.sm(3)[:2]
-            if self.sm3_length:
-                self.device.pack_inputs(self.mem, self.sm3_start)
-        self.inputs_on = new in (SAFE_OP, OP)
-        self.outputs_on = new == OP or (new == SAFE_OP and self.outputs_in_safeop)
-        if new == OP:
-            self._arm_watchdog()
-        else:
-            self.wd_armed = False
-        self._set_al_status()
-        self.od.al_state = new
-        self.device.set_al_state(new)
-
-    def _fail(self, state: int, code: int) -> None:
-        """Go to `state` with the error flag and `code` (outputs stopped)."""
-        if state != self.state:
-            self._enter(state)
-        self.error = True
-        self.outputs_on = False
-        self.wd_armed = False
-        self._set_al_status(code)
-
-    def force_al_error(self, code: int = AL_SM_WATCHDOG, state: int = SAFE_OP) -> None:
-        """Fault injection: drop to `state` (or stay lower) + ERROR with `code`."""
-        self._fail(min(self.state, state), code)
-
-    @property
-    def al_status(self) -> int:
-        return self.mem[REG_AL_STATUS]
-
-    @property
-    def al_code(self) -> int:
-        return _U16.unpack_from(self.mem, REG_AL_CODE)[0]
-
-    # ---- SM watchdog -----------------------------------------------------------------------
-    def watchdog_ns(self) -> int:
-        """0x0420 x (0x0400 + 2) x 40 ns; 0 = off."""
-        div = _U16.unpack_from(self.mem, REG_WD_DIVIDER)[0]
-        return _U16.unpack_from(self.mem, REG_WD_SM)[0] * (div + 2) * 40
-
-    def _arm_watchdog(self) -> None:
-        self._wd_ns = self.watchdog_ns()
-        self.wd_armed = bool(self._wd_ns) and bool(self.sm(2)[2] & 0x40) and self.sm2_length > 0
-        self.wd_deadline = self._clock() + self._wd_ns
-        _U16.pack_into(self.mem, REG_WD_STATUS, 1)
-
-    def poll(self, now: int) -> None:
-        """Timers, checked lazily when a frame arrives: the SM watchdog."""
-        if self.wd_armed and now > self.wd_deadline:
-            self.mem[REG_WD_STATUS] &= ~0x01
-            self.mem[REG_WD_COUNTER] = (self.mem[REG_WD_COUNTER] + 1) & 0xFF
-            self._fail(SAFE_OP, AL_SM_WATCHDOG)
 
     # ---- logical addressing ---------------------------------------------------------------
     def _build_fmmus(self) -> None:
