@@ -16,227 +16,66 @@ The pack/unpack plan is compiled from the current assignment (0x1C12/0x1C13) and
 (0x16xx/0x1Axx) objects, so a remap by the master in PRE-OP is honoured. Complete-access
 layouts (vbus-emulator.md section 6): sub 0 is a U8 padded to 16 bits, then subs 1..n packed.
 Only byte-aligned mappings (8/16/32 bits) are supported, which is what every real drive here uses.
+
+The entries and types are in od_types.py, the PDO objects, write rules and plan in od_pdo.py;
+this module re-exports what the device models and tests import.
 """
 
 from __future__ import annotations
 
-import enum
-import struct
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from collections.abc import Iterable
 
-# ---- abort codes (ETG.1000.6 Table 41, SOES esc.h) -----------------------------------------
-ABORT_TOGGLE = 0x05030000
-ABORT_UNKNOWN_COMMAND = 0x05040001
-ABORT_UNSUPPORTED_ACCESS = 0x06010000
-ABORT_WRITE_ONLY = 0x06010001
-ABORT_READ_ONLY = 0x06010002
-ABORT_SUB0_NOT_ZERO = 0x06010003  # "subindex cannot be written, SI0 must be 0 for write access"
-ABORT_NO_OBJECT = 0x06020000
-ABORT_NOT_MAPPABLE = 0x06040041
-ABORT_PDO_TOO_LONG = 0x06040042
-ABORT_LENGTH = 0x06070010
-ABORT_NO_SUBINDEX = 0x06090011
-ABORT_VALUE_RANGE = 0x06090030
-ABORT_GENERAL = 0x08000000
-ABORT_WRONG_STATE = 0x08000022
+from .od_pdo import (
+    RX_ASSIGN,
+    TX_ASSIGN,
+    PdoPlan,
+    check_pdo_write,
+    compile_plan,
+    is_pdo_object,
+    map_word,
+    pdo_assign_object,
+    pdo_mapping_object,
+)
+from .od_types import (
+    ABORT_LENGTH,
+    ABORT_NO_OBJECT,
+    ABORT_READ_ONLY,
+    ABORT_UNSUPPORTED_ACCESS,
+    ABORT_WRONG_STATE,
+    OP,
+    PRE_OP,
+    SAFE_OP,
+    Access,
+    DataType,
+    Entry,
+    ObjectCode,
+    OdObject,
+    PdoDir,
+    SdoAbort,
+    record,
+    var,
+)
 
-PRE_OP = 2
-SAFE_OP = 4
-OP = 8
-
-
-class SdoAbort(Exception):  # noqa: N818 (the name the contract gives)
-    """An SDO request the slave refuses; `code` is the CoE abort code sent back."""
-
-    def __init__(self, code: int, message: str = ""):
-        super().__init__(f"SDO abort 0x{code:08X}" + (f": {message}" if message else ""))
-        self.code = code
-
-
-class DataType(enum.IntEnum):
-    """CoE data type codes (ETG.1000.6 Table 64) with their struct format."""
-
-    BOOL = 0x0001
-    I8 = 0x0002
-    I16 = 0x0003
-    I32 = 0x0004
-    U8 = 0x0005
-    U16 = 0x0006
-    U32 = 0x0007
-    STRING = 0x0009  # VISIBLE_STRING
-
-    @property
-    def fmt(self) -> str:
-        return _FMT[self]
-
-
-_FMT = {
-    DataType.BOOL: "B",
-    DataType.I8: "b",
-    DataType.I16: "h",
-    DataType.I32: "i",
-    DataType.U8: "B",
-    DataType.U16: "H",
-    DataType.U32: "I",
-}
-_RANGE = {
-    DataType.BOOL: (0, 1),
-    DataType.I8: (-(1 << 7), (1 << 7) - 1),
-    DataType.I16: (-(1 << 15), (1 << 15) - 1),
-    DataType.I32: (-(1 << 31), (1 << 31) - 1),
-    DataType.U8: (0, (1 << 8) - 1),
-    DataType.U16: (0, (1 << 16) - 1),
-    DataType.U32: (0, (1 << 32) - 1),
-}
-
-
-class Access(enum.Enum):
-    RO = "ro"
-    RW = "rw"
-    RW_PREOP = "rw_preop"  # writable in PRE-OP only (PDO assignment and mapping)
-
-
-class ObjectCode(enum.IntEnum):
-    VAR = 7
-    ARRAY = 8
-    RECORD = 9
-
-
-class PdoDir(enum.Enum):
-    RX = "rx"  # master -> slave (outputs, SM2)
-    TX = "tx"  # slave -> master (inputs, SM3)
-
-
-@dataclass
-class Entry:
-    """One subindex. `value` is an int for numeric types, a str for STRING (padded with NULs
-    to `size` bytes on complete access; a plain upload returns the string's own bytes)."""
-
-    name: str
-    dtype: DataType
-    access: Access = Access.RO
-    value: int | str = 0
-    size: int = 0  # bytes; derived for numeric types, the fixed capacity for STRING
-    pdo: PdoDir | None = None  # mappable into a PDO of this direction
-    check: Callable[[int], str | None] | None = None  # returns why a value is refused
-
-    def __post_init__(self) -> None:
-        if self.dtype == DataType.STRING:
-            self.size = max(self.size, len(str(self.value).encode()))
-        else:
-            self.size = struct.calcsize(self.dtype.fmt)
-
-    @property
-    def bits(self) -> int:
-        return 8 * self.size
-
-    def encode(self) -> bytes:
-        if self.dtype == DataType.STRING:
-            return str(self.value).encode()
-        return struct.pack("<" + self.dtype.fmt, self.value)
-
-    def encode_fixed(self) -> bytes:
-        """The entry's bytes at its full size (the complete-access layout)."""
-        return self.encode().ljust(self.size, b"\0")
-
-    def decode(self, data: bytes) -> int | str:
-        """The value `data` would write; raises SdoAbort on a wrong length or value."""
-        if self.dtype == DataType.STRING:
-            if len(data) > self.size:
-                raise SdoAbort(ABORT_LENGTH, f"{self.name}: at most {self.size} bytes")
-            return data.rstrip(b"\0").decode(errors="replace")
-        if len(data) != self.size:
-            raise SdoAbort(ABORT_LENGTH, f"{self.name}: {self.size} bytes, got {len(data)}")
-        (v,) = struct.unpack("<" + self.dtype.fmt, data)
-        self._validate(v)
-        return v
-
-    def _validate(self, v: int) -> None:
-        lo, hi = _RANGE[self.dtype]
-        if not lo <= v <= hi:
-            raise SdoAbort(ABORT_VALUE_RANGE, f"{self.name}: {v} outside {lo}..{hi}")
-        if self.check is not None and (why := self.check(v)) is not None:
-            raise SdoAbort(ABORT_VALUE_RANGE, f"{self.name}: {why}")
-
-
-@dataclass
-class OdObject:
-    """One index: a VAR (sub 0 only) or an ARRAY/RECORD (sub 0 = highest subindex, U8)."""
-
-    index: int
-    name: str
-    code: ObjectCode
-    subs: dict[int, Entry] = field(default_factory=dict)
-
-    def sub(self, sub: int) -> Entry:
-        try:
-            return self.subs[sub]
-        except KeyError:
-            raise SdoAbort(ABORT_NO_SUBINDEX, f"0x{self.index:04X} has no subindex {sub}") from None
-
-    def complete_subs(self, first: int) -> list[Entry]:
-        """The entries a complete access starting at `first` (0 or 1) covers: sub 0 (if
-        first is 0) and subs 1..n, n = sub 0's current value."""
-        n = int(self.subs[0].value)
-        return [e for s, e in sorted(self.subs.items()) if first <= s <= n]
-
-
-def var(index: int, name: str, dtype: DataType, access=Access.RO, value=0, **kw) -> OdObject:
-    return OdObject(index, name, ObjectCode.VAR, {0: Entry(name, dtype, access, value, **kw)})
-
-
-def record(index: int, name: str, entries: dict[int, Entry], code=ObjectCode.RECORD) -> OdObject:
-    """A RECORD/ARRAY with a read-only sub 0 = the highest subindex."""
-    subs = {0: Entry("highest subindex", DataType.U8, Access.RO, max(entries))}
-    subs.update(entries)
-    return OdObject(index, name, code, subs)
-
-
-def pdo_mapping_object(index: int, name: str, entries: Iterable[int], capacity: int = 16):
-    """0x16xx / 0x1Axx: sub 0 = number of mapped entries, subs 1..capacity U32
-    (index<<16 | sub<<8 | bits), all writable in PRE-OP."""
-    entries = list(entries)
-    subs = {0: Entry("number of mapped objects", DataType.U8, Access.RW_PREOP, len(entries))}
-    for s in range(1, capacity + 1):
-        v = entries[s - 1] if s <= len(entries) else 0
-        subs[s] = Entry(f"mapping entry {s}", DataType.U32, Access.RW_PREOP, v)
-    return OdObject(index, name, ObjectCode.RECORD, subs)
-
-
-def pdo_assign_object(index: int, name: str, pdos: Iterable[int], capacity: int = 4):
-    """0x1C12 / 0x1C13: sub 0 = number of assigned PDOs, subs 1..capacity U16 PDO indices."""
-    pdos = list(pdos)
-    subs = {0: Entry("number of assigned PDOs", DataType.U8, Access.RW_PREOP, len(pdos))}
-    for s in range(1, capacity + 1):
-        v = pdos[s - 1] if s <= len(pdos) else 0
-        subs[s] = Entry(f"assigned PDO {s}", DataType.U16, Access.RW_PREOP, v)
-    return OdObject(index, name, ObjectCode.ARRAY, subs)
-
-
-RX_ASSIGN, TX_ASSIGN = 0x1C12, 0x1C13
-_PDO_RANGES = {RX_ASSIGN: (0x1600, 0x17FF, PdoDir.RX), TX_ASSIGN: (0x1A00, 0x1BFF, PdoDir.TX)}
-_PAD_FMT = {8: "x", 16: "2x", 32: "4x"}
-
-
-@dataclass(frozen=True)
-class PdoPlan:
-    """The compiled process-image layout of one direction: a struct and the entries it fills."""
-
-    struct: struct.Struct
-    entries: tuple[Entry, ...]
-    keys: tuple[tuple[int, int], ...] = ()  # (index, sub) of each entry
-
-    @property
-    def size(self) -> int:
-        return self.struct.size
-
-    def position(self, index: int, sub: int = 0) -> int | None:
-        """Where (index, sub) sits in the unpacked values, or None if it is not mapped."""
-        try:
-            return self.keys.index((index, sub))
-        except ValueError:
-            return None
+__all__ = [
+    "OP",
+    "PRE_OP",
+    "RX_ASSIGN",
+    "SAFE_OP",
+    "TX_ASSIGN",
+    "Access",
+    "DataType",
+    "Entry",
+    "ObjectCode",
+    "ObjectDictionary",
+    "OdObject",
+    "PdoDir",
+    "PdoPlan",
+    "SdoAbort",
+    "communication_objects",
+    "map_word",
+    "record",
+    "var",
+]
 
 
 class ObjectDictionary:
@@ -340,56 +179,13 @@ class ObjectDictionary:
         if self._is_pdo_object(o.index):
             self._plans = {}
 
-    # ---- PDO assignment and mapping -------------------------------------------------------
+    # ---- PDO assignment and mapping (od_pdo.py) --------------------------------------------
     @staticmethod
     def _is_pdo_object(index: int) -> bool:
-        return index in _PDO_RANGES or 0x1600 <= index <= 0x17FF or 0x1A00 <= index <= 0x1BFF
+        return is_pdo_object(index)
 
     def _check_pdo_write(self, o: OdObject, values: dict[int, int | str]) -> None:
-        n_old = int(o.subs[0].value)
-        if 0 not in values and n_old != 0:
-            raise SdoAbort(
-                ABORT_SUB0_NOT_ZERO,
-                f"0x{o.index:04X}: write sub 0 = 0 before changing its entries",
-            )
-        merged = {s: e.value for s, e in o.subs.items()} | values
-        n = int(merged[0])
-        if n > max(o.subs):
-            raise SdoAbort(ABORT_VALUE_RANGE, f"0x{o.index:04X}: at most {max(o.subs)} entries")
-        if o.index in _PDO_RANGES:
-            lo, hi, _ = _PDO_RANGES[o.index]
-            for s in range(1, n + 1):
-                pdo = int(merged[s])
-                if not lo <= pdo <= hi or pdo not in self.objects:
-                    raise SdoAbort(
-                        ABORT_VALUE_RANGE,
-                        f"0x{o.index:04X}:{s:02X} = 0x{pdo:04X} is not a PDO of this slave "
-                        f"(0x{lo:04X}..0x{hi:04X})",
-                    )
-        else:
-            direction = PdoDir.RX if o.index < 0x1A00 else PdoDir.TX
-            self._mapped_entries(o.index, [int(merged[s]) for s in range(1, n + 1)], direction)
-
-    def _mapped_entries(self, pdo: int, words: list[int], direction: PdoDir) -> list[Entry | int]:
-        """Resolve mapping words to entries (or pad widths in bits); aborts name the word."""
-        out: list[Entry | int] = []
-        for w in words:
-            index, sub, bits = w >> 16, (w >> 8) & 0xFF, w & 0xFF
-            if index == 0:
-                if bits not in _PAD_FMT:
-                    raise SdoAbort(ABORT_NOT_MAPPABLE, f"0x{pdo:04X}: padding of {bits} bits")
-                out.append(bits)
-                continue
-            o = self.objects.get(index)
-            e = o.subs.get(sub) if o is not None else None
-            if e is None or e.pdo != direction or e.bits != bits:
-                raise SdoAbort(
-                    ABORT_NOT_MAPPABLE,
-                    f"0x{pdo:04X}: 0x{w:08X} (0x{index:04X}:{sub:02X}, {bits} bits) cannot "
-                    f"be mapped into a{'n Rx' if direction == PdoDir.RX else ' Tx'}PDO",
-                )
-            out.append(e)
-        return out
+        check_pdo_write(self.objects, o, values)
 
     def plan(self, assign: int) -> PdoPlan:
         """The compiled layout of 0x1C12 (outputs) or 0x1C13 (inputs), cached until a remap."""
@@ -399,22 +195,7 @@ class ObjectDictionary:
         return p
 
     def _compile(self, assign: int) -> PdoPlan:
-        if assign not in self.objects:
-            return PdoPlan(struct.Struct("<"), ())
-        a = self.objects[assign]
-        direction = _PDO_RANGES[assign][2]
-        fmt, entries, keys = "<", [], []
-        for s in range(1, int(a.subs[0].value) + 1):
-            m = self.obj(int(a.subs[s].value))
-            words = [int(m.subs[k].value) for k in range(1, int(m.subs[0].value) + 1)]
-            for w, item in zip(words, self._mapped_entries(m.index, words, direction), strict=True):
-                if isinstance(item, int):
-                    fmt += _PAD_FMT[item]
-                else:
-                    fmt += item.dtype.fmt
-                    entries.append(item)
-                    keys.append((w >> 16, (w >> 8) & 0xFF))
-        return PdoPlan(struct.Struct(fmt), tuple(entries), tuple(keys))
+        return compile_plan(self.objects, assign, self.obj)
 
     def rx_pdo_bytes(self) -> int:
         return self.plan(RX_ASSIGN).size
@@ -488,7 +269,3 @@ def communication_objects(
     objs.append(pdo_assign_object(RX_ASSIGN, "RxPDO assign", rx_pdos))
     objs.append(pdo_assign_object(TX_ASSIGN, "TxPDO assign", tx_pdos))
     return objs
-
-
-def map_word(index: int, sub: int, bits: int) -> int:
-    return index << 16 | sub << 8 | bits
