@@ -183,7 +183,9 @@ def test_arm_config_reaches_urdf(view, monkeypatch):
     handle, source, _ = view
     seen = []
     original = handle.scene.urdf.update_cfg
-    monkeypatch.setattr(handle.scene.urdf, "update_cfg", lambda cfg: (original(cfg), seen.append(cfg)))
+    monkeypatch.setattr(
+        handle.scene.urdf, "update_cfg", lambda cfg: (original(cfg), seen.append(cfg))
+    )
     q = Q_HOME + 0.1
     source.publish(source.message(1, q=q.tolist()))
     assert wait_for(lambda: seen)
