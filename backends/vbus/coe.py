@@ -120,13 +120,9 @@ class CoeServer:
         return head + data[:room]
 
     def _upload_segment(self, cmd: int) -> bytes:
-        t = self._upload
-        if t is None:
-            raise SdoAbort(ABORT_UNKNOWN_COMMAND, "upload segment without an upload in progress")
-        toggle = cmd & 0x10
-        if toggle != t.toggle:
-            raise SdoAbort(ABORT_TOGGLE, "upload segment toggle bit not alternated")
-        t.toggle ^= 0x10
+        t, toggle = _next_segment(
+            self._upload, cmd, "upload", "upload segment without an upload in progress"
+        )
         room = self.size_out - 9  # 6 mailbox + 2 CoE + 1 command
         chunk = bytes(t.data[t.pos : t.pos + room])
         t.pos += len(chunk)
@@ -156,13 +152,9 @@ class CoeServer:
         return self._download_ok(index, sub)
 
     def _download_segment(self, p: bytes, cmd: int) -> bytes:
-        t = self._download
-        if t is None:
-            raise SdoAbort(ABORT_UNKNOWN_COMMAND, "download segment without a download")
-        toggle = cmd & 0x10
-        if toggle != t.toggle:
-            raise SdoAbort(ABORT_TOGGLE, "download segment toggle bit not alternated")
-        t.toggle ^= 0x10
+        t, toggle = _next_segment(
+            self._download, cmd, "download", "download segment without a download"
+        )
         last = bool(cmd & 0x01)
         body = p[3:]
         n = len(body)
@@ -180,3 +172,15 @@ class CoeServer:
     @staticmethod
     def _download_ok(index: int, sub: int) -> bytes:
         return SDO_FULL.pack(_HDR_RESPONSE, 0x60, index, sub, 0)
+
+
+def _next_segment(t: _Transfer | None, cmd: int, what: str, missing: str) -> tuple[_Transfer, int]:
+    """The transfer a segment of `what` (upload/download) continues and its toggle bit (0x10),
+    which must alternate; flips the expected toggle. Aborts with `missing` if none is open."""
+    if t is None:
+        raise SdoAbort(ABORT_UNKNOWN_COMMAND, missing)
+    toggle = cmd & 0x10
+    if toggle != t.toggle:
+        raise SdoAbort(ABORT_TOGGLE, f"{what} segment toggle bit not alternated")
+    t.toggle ^= 0x10
+    return t, toggle
