@@ -9,6 +9,8 @@ controller/config_checks.py.
 from __future__ import annotations
 
 import math
+import tomllib
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError
@@ -137,6 +139,17 @@ def _section(model: type[BaseModel], loc: tuple) -> list[str]:
             return []
         model = f.annotation
     return list(model.model_fields)
+
+
+def read_toml(path: Path, what: str = "config file") -> dict[str, Any]:
+    """The table in the TOML file `path`; ConfigError "<what> <path> not found" or "not valid
+    TOML" (with the parser's line and column) otherwise."""
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{what} {path} not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
 
 
 class RobotConfig(Strict):

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from backends.sim.config import SimConfig
 from controller import config_checks
-from controller.config import ControllerConfig, explain_error
+from controller.config import ControllerConfig, explain_error, read_toml
 from controller.errors import ConfigError
 
 from . import CONFIG_DIR, REPO_ROOT
@@ -28,12 +27,7 @@ def load_config(path: str | Path | None = None) -> AppConfig:
     Raises ConfigError naming the file and, one line each, every field, its value and what is
     allowed."""
     path = Path(path) if path is not None else DEFAULT_CONFIG
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"config file {path} not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path)
     try:
         app = AppConfig.model_validate(data)
     except ValidationError as exc:

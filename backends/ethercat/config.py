@@ -9,12 +9,12 @@ refused; every error names the file, the field, the value and what is allowed.
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from controller.config import read_toml
 from controller.errors import ConfigError
 
 U32 = Annotated[int, Field(ge=0, le=0xFFFFFFFF)]
@@ -154,12 +154,7 @@ class EtherCATConfig(_Strict):
 def load_ethercat_config(path: str | Path | None = None) -> EtherCATConfig:
     """Read and validate the TOML file; errors name the file, field, value and what is allowed."""
     path = Path(path) if path is not None else DEFAULT_PATH
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"EtherCAT config file {path} not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, "EtherCAT config file")
     return parse_ethercat_config(data, str(path))
 
 
