@@ -22,6 +22,8 @@ SW_WARNING = 0x0080
 SW_INTERNAL_LIMIT = 0x0800
 
 
+# The emulated drive (backends/vbus/cia402_state.py) has its own State and statusword patterns
+# on purpose: an emulator that reused this decoder could not catch a decoding bug here.
 class State(enum.Enum):
     NOT_READY_TO_SWITCH_ON = "not ready to switch on"
     SWITCH_ON_DISABLED = "switch on disabled"

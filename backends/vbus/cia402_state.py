@@ -18,6 +18,9 @@ SW_FOLLOWS_COMMAND = 0x1000  # CSP: drive follows the command value
 SW_FOLLOWING_ERROR = 0x2000  # CSP: following error
 
 
+# Kept apart from the master's decoder (backends/ethercat/cia402.py) on purpose: the emulator
+# writes these patterns from the CiA 402 table itself, so the master's decoding is tested
+# against an independent encoding instead of against itself.
 class State(enum.Enum):
     NOT_READY = "not ready to switch on"
     SWITCH_ON_DISABLED = "switch on disabled"
