@@ -1,5 +1,6 @@
-"""What the tests and the benchmarks share: the nominal phases, headless Chromium, and the two
-processes (`pipebolt serve`, the controller process) started on free loopback ports.
+"""What the tests and the benchmarks share: the nominal phases, headless Chromium, the two
+processes (`pipebolt serve`, the controller process) started on free loopback ports, and the
+virtual EtherCAT bus (`pipebolt vbus`, root only) with its fault-injection socket.
 
 The tests import it as `helpers` (pytest puts tests/ on sys.path, as it does for conftest);
 bench/ scripts put tests/ on sys.path first. Harness code, so not in the pipebolt package.
@@ -163,3 +164,139 @@ def start_controller(data_dir: Path | str, *args: str) -> tuple[subprocess.Popen
     ready = json.loads(line)
     assert ready["event"] == "ready", ready
     return proc, f"ws://127.0.0.1:{ready['link_port']}"
+
+
+# ---- the virtual EtherCAT bus (root only) ------------------------------------------------------
+PIPEBOLT = [sys.executable, "-m", "pipebolt.cli"]
+VBUS_STATE = Path("/run/pipebolt-vbus")
+
+
+def cli(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    """`pipebolt ARGS...` from the repository root, output captured."""
+    return subprocess.run(
+        [*PIPEBOLT, *args], cwd=REPO, capture_output=True, text=True, timeout=timeout
+    )
+
+
+# The bus configuration the application-level runs use on this shared 2-core VM: the master's
+# thread is sometimes off its CPU for 5-12 ms (other jobs' interrupts and network load, measured
+# in the receive call), longer than config/ethercat.toml's 3 cycles without a frame allow. Only
+# wkc_error_cycles differs (30); frames lost are still counted (GET /status `bus`, the demo's
+# summary `bus`), and the 3-cycle detection itself is tested in test_ethercat_vbus.py.
+SHARED_BOX_WKC_ERROR_CYCLES = 30
+
+
+def shared_box_config(directory: Path) -> Path:
+    """config/ethercat.toml with wkc_error_cycles = SHARED_BOX_WKC_ERROR_CYCLES, in directory."""
+    text = (REPO / "config" / "ethercat.toml").read_text()
+    new, n = re.subn(
+        r"(?m)^wkc_error_cycles\s*=\s*\d+",
+        f"wkc_error_cycles = {SHARED_BOX_WKC_ERROR_CYCLES}",
+        text,
+    )
+    if n != 1:
+        raise RuntimeError("config/ethercat.toml has no single 'wkc_error_cycles = N' line")
+    path = Path(directory) / "ethercat-shared-box.toml"
+    path.write_text(new)
+    return path
+
+
+def why_no_bus() -> str:
+    """Why the virtual bus cannot run here ('' when it can): Linux, root, the emulator."""
+    if not sys.platform.startswith("linux"):
+        return "veth pairs need Linux"
+    if os.geteuid() != 0:
+        return "needs root (CAP_NET_ADMIN for the veth pair, CAP_NET_RAW for the raw sockets)"
+    try:
+        import backends.vbus.server  # noqa: F401
+    except ImportError as exc:
+        return f"the virtual bus is not available: {exc}"
+    return ""
+
+
+class Bus:
+    """One emulator on a fresh veth pair (`pipebolt vbus up`), named `prefix` + this process's
+    pid so that parallel runs never share one; `seed` draws the simulated cell's hole as
+    `pipebolt demo --seed` does (None: the configured seed). The emulator pins itself to the
+    last CPU it may use; `cpu` chooses that CPU."""
+
+    def __init__(self, prefix: str, seed: int | None = None, cpu: int | None = None):
+        self.name = f"{prefix}{os.getpid() % 100000}"
+        extra = [] if seed is None else ["--seed", str(seed)]
+        pin = [] if cpu is None else ["taskset", "-c", str(cpu)]
+        cmd = [*pin, *PIPEBOLT, "vbus", "up", "--name", self.name, *extra]
+        r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=120)
+        if r.returncode != 0:
+            raise RuntimeError(f"pipebolt vbus up --name {self.name} failed:\n{r.stdout}{r.stderr}")
+        self.ifname = r.stdout.strip().splitlines()[-1].removeprefix("interface: ")
+        self.control = VBUS_STATE / self.name / "control.sock"
+        self.pid = int((VBUS_STATE / self.name / "pid").read_text())
+        self.cpus = os.sched_getaffinity(self.pid)  # the emulator pins itself to one CPU
+
+    @property
+    def taskset(self) -> list[str]:
+        """`taskset -c CPUS`: a command prefix that keeps a master off the emulator's CPU. A
+        SCHED_FIFO master sharing that CPU with it loses frames (ethercat.md, section 2);
+        [] on a one-CPU machine."""
+        free = os.sched_getaffinity(0) - self.cpus
+        return ["taskset", "-c", ",".join(map(str, sorted(free)))] if free else []
+
+    def fault(self, kind: str, *args) -> dict:
+        """A request on the emulator's control socket (a fault kind, `clear` or `stats`)."""
+        from backends.vbus.control import request
+
+        answer = request(self.control, kind, *args)
+        if not answer.get("ok", True):
+            raise RuntimeError(f"vbus fault {kind} {args}: {answer}")
+        return answer
+
+    def down(self) -> None:
+        cli("vbus", "down", "--name", self.name)
+
+    def __enter__(self) -> Bus:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.down()
+
+
+# ---- the same assembly on the simulator and over the bus ---------------------------------------
+# |bus - sim| allowed per summary figure of the headless demo on the same seed. Measured over
+# seeds 0-4 (docs/results.md, "EtherCAT over the virtual bus"); the bounds keep a wide margin.
+DEMO_TOLERANCE = {"search_time_s": 0.02, "peak_force_N": 0.5, "turns": 2e-3}
+DEMO_OUTPUTS = ("summary.json", "telemetry.csv", "wrench.png")
+
+
+def headless_demo(
+    out: Path, *args: str, prefix: list[str] | None = None, timeout: float = 300.0
+) -> dict:
+    """`[PREFIX] pipebolt demo --headless --out OUT ARGS...`; its summary.json (RuntimeError if
+    the command failed without one)."""
+    cmd = [*(prefix or []), *PIPEBOLT, "demo", "--headless", "--out", str(out), *args]
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    path = out / "summary.json"
+    if not path.exists():
+        raise RuntimeError(f"demo {' '.join(args)} wrote no summary (exit {r.returncode}):\n"
+                           f"{r.stdout[-2000:]}{r.stderr[-4000:]}")  # fmt: skip
+    return json.loads(path.read_text())
+
+
+def sim_and_bus_demo(seed: int, out: Path, prefix: str) -> tuple[dict, dict]:
+    """The headless demo of `seed` on the simulator (out/sim) and over a fresh virtual bus of
+    the same seed (out/bus, the arm at home as a fresh simulator run starts; the demo kept off
+    the emulator's CPU, shared_box_config): both summaries."""
+    sim = headless_demo(out / "sim", "--seed", str(seed))
+    config = shared_box_config(out)
+    with Bus(prefix, seed=seed) as bus:
+        args = ["--backend", "ethercat", "--ifname", bus.ifname, "--ethercat-config", str(config)]
+        over = headless_demo(out / "bus", *args, prefix=bus.taskset)
+    return sim, over
+
+
+def demo_differences(sim: dict, bus: dict) -> dict[str, float]:
+    """|bus - sim| of each figure in DEMO_TOLERANCE (nan when either is missing)."""
+    out = {}
+    for k in DEMO_TOLERANCE:
+        a, b = sim.get(k), bus.get(k)
+        out[k] = abs(float(b) - float(a)) if a is not None and b is not None else float("nan")
+    return out

@@ -16,63 +16,20 @@ import contextlib
 import json
 import os
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import Bus, cli, why_no_bus
 
 from backends.ethercat import EtherCATBackend, build_backend
 from backends.ethercat.config import load_ethercat_config
 from controller.backend import BackendState
 from controller.errors import BackendError
 
-ROOT = Path(__file__).resolve().parents[1]
-PIPEBOLT = [sys.executable, "-m", "pipebolt.cli"]
 CFG = load_ethercat_config()
 
-
-def _can_run() -> str:
-    if not sys.platform.startswith("linux"):
-        return "veth pairs need Linux"
-    if os.geteuid() != 0:
-        return "needs root (CAP_NET_ADMIN for the veth pair, CAP_NET_RAW for the raw sockets)"
-    try:
-        import backends.vbus.server  # noqa: F401
-    except ImportError as exc:
-        return f"the virtual bus is not available: {exc}"
-    return ""
-
-
-pytestmark = pytest.mark.skipif(bool(_can_run()), reason=_can_run() or "runs")
-
-
-def cli(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [*PIPEBOLT, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout
-    )
-
-
-class Bus:
-    """One emulator on a fresh veth pair with a name unique to this test process."""
-
-    def __init__(self, tag: str):
-        self.name = f"mst{tag}{os.getpid() % 100000}"
-        r = cli("vbus", "up", "--name", self.name)
-        assert r.returncode == 0, r.stdout + r.stderr
-        self.ifname = r.stdout.strip().splitlines()[-1].removeprefix("interface: ")
-        self.control = Path("/run/pipebolt-vbus", self.name, "control.sock")
-
-    def fault(self, kind: str, *args) -> dict:
-        from backends.vbus.control import request
-
-        answer = request(self.control, kind, *args)
-        assert answer.get("ok", True), answer
-        return answer
-
-    def down(self) -> None:
-        cli("vbus", "down", "--name", self.name)
+pytestmark = pytest.mark.skipif(bool(why_no_bus()), reason=why_no_bus() or "runs")
 
 
 @contextlib.contextmanager
@@ -90,7 +47,7 @@ def realtime():
 
 @pytest.fixture(scope="module")
 def bus():
-    b = Bus("f")
+    b = Bus("mstf")
     yield b
     b.down()
 
@@ -284,7 +241,7 @@ def test_full_calibrated_assembly_over_the_bus(app_kin):
     from pipebolt.backend_factory import make_backend
 
     app, kin = app_kin
-    fresh = Bus("a")  # the simulated cell as a fresh demo run starts it: arm at home
+    fresh = Bus("msta")  # the simulated cell as a fresh demo run starts it: arm at home
     try:
         with realtime():
             backend = make_backend(app, "ethercat", kin=kin, ifname=fresh.ifname)
@@ -330,7 +287,7 @@ def test_distributed_clocks_on(app_kin):
     """dc = true: config_dc + SYNC0 on the drives, the DC time follows, process data as usual."""
     _app, kin = app_kin
     cfg = CFG.model_copy(update={"dc": True})
-    dc_bus = Bus("d")
+    dc_bus = Bus("mstd")
     try:
         b = EtherCATBackend(cfg, dc_bus.ifname, kin.velocity_limit)
         with realtime():
