@@ -7,8 +7,11 @@ has it (`GroundTruth`)."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,9 +25,12 @@ from controller.calibration import CalibrationResult
 
 from .backend_factory import make_backend, release
 from .jsonsafe import json_safe
+from .pacing import raise_priority
 from .rig import Rig, assemble, build_rig, calibrate, load_kinematics
 from .settings import AppConfig
 from .telemetry import Recorder
+
+log = logging.getLogger("pipebolt.demo")
 
 
 @dataclass(frozen=True)
@@ -146,10 +152,16 @@ def run_demo(
         return _run_demo(app, out_dir, progress)
     kin = load_kinematics(app)
     made = make_backend(app, backend, kin=kin, **(backend_opts or {}))
+    # a real-time backend exchanges its frames in this thread: SCHED_FIFO where allowed, as
+    # the controller's loop thread (pipebolt.session) asks for
+    log.info("%s backend: loop at %s", made.name, raise_priority(made.realtime))
     try:
         return _run_demo(app, out_dir, progress, kin, made)
     finally:
         release(made)
+        if made.realtime and hasattr(os, "sched_setscheduler"):
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def _run_demo(app, out_dir, progress, kin=None, backend=None) -> dict:
@@ -167,6 +179,9 @@ def _run_demo(app, out_dir, progress, kin=None, backend=None) -> dict:
             calibration = {"error": rig.cycle.fault}
     assemble(rig, progress)
     summary = summarize(capture(rig), time.perf_counter() - wall0, calibration)
+    bus_stats = getattr(rig.backend, "bus_stats", None)  # a fieldbus backend's counters
+    if bus_stats is not None:
+        summary["bus"] = bus_stats()
     if out_dir is not None:
         write_outputs(rig, summary, Path(out_dir))
     return summary

@@ -195,7 +195,7 @@ class Session(GainsCommands):
         return self.publisher.events_since(seq)
 
     def status(self) -> dict:
-        return status_view(
+        view = status_view(
             self.rig.cycle,
             state=self._state.value,
             run_id=self.runs.current_id,
@@ -204,6 +204,10 @@ class Session(GainsCommands):
             stats=self.stats,
             fault=self._fault,
         )
+        bus_stats = getattr(self.rig.backend, "bus_stats", None)  # a fieldbus backend's
+        if bus_stats is not None:
+            view["bus"] = bus_stats()
+        return view
 
     def _call(self, fn, timeout: float = 2.0) -> Any:
         return self.mailbox.call(fn, timeout)

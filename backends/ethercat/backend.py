@@ -98,6 +98,20 @@ class EtherCATBackend:
     def cycles(self) -> int:
         return self.img.cycles
 
+    def bus_stats(self) -> dict:
+        """The process-data counters GET /api/v1/status reports under `bus` (plain numbers,
+        safe to read from another thread)."""
+        return {
+            "interface": self.ifname,
+            "cycles": self.img.cycles,
+            "expected_wkc": self.img.expected_wkc,
+            "last_wkc": self.img.last_wkc,
+            "wkc_errors": self.wkc_errors,
+            "frames_lost": self.frames_lost,
+            "open_to_op_s": self.timings.get("open_to_op_s"),
+            "enable_s": self.timings.get("enable_s"),
+        }
+
     @property
     def last_wkc(self) -> int:
         return self.img.last_wkc
