@@ -470,7 +470,7 @@ def test_gain_bounds_in_the_openapi_schema(client: TestClient) -> None:
 
 def test_openapi_documents_codes(client: TestClient) -> None:
     paths = client.get("/openapi.json").json()["paths"]
-    assert set(paths[f"{API}/start"]["post"]["responses"]) == {"200", "401", "409", "503"}
+    assert set(paths[f"{API}/start"]["post"]["responses"]) == {"200", "401", "409", "422", "503"}
     assert set(paths[f"{API}/stop"]["post"]["responses"]) == {"200", "401", "503"}
     assert set(paths[f"{API}/gains"]["put"]["responses"]) == {"200", "401", "422", "503"}
     assert "404" in paths[f"{API}/runs/{{run_id}}"]["get"]["responses"]

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Body
 
 from server.deps import Authorized, CommandsDep, responses
 from server.schemas import Accepted
@@ -14,11 +16,21 @@ router = APIRouter(tags=["control"], dependencies=Authorized)
     "/start",
     summary="Start an assembly run",
     response_model=Accepted,
-    responses=responses(401, 409, 503),
+    responses=responses(401, 409, 422, 503),
 )
-async def start(commands: CommandsDep) -> Accepted:
-    """Start screwing in one bolt. 409 while running, calibrating or in fault (reset first)."""
-    return Accepted(command="start", data=await commands.start())
+async def start(
+    commands: CommandsDep,
+    args: Annotated[
+        dict[str, Any] | None,
+        Body(
+            description="optional, simulator only (the controller validates them): seed, "
+            "hole_offset_mm [x, y], tilt_deg, fault; any of them on a hardware backend is a 422",
+        ),
+    ] = None,
+) -> Accepted:
+    """Start screwing in one bolt. 409 while running, calibrating or in fault (reset first);
+    422 for a start argument the controller refuses (unknown, invalid, or sim-only on hardware)."""
+    return Accepted(command="start", data=await commands.start(args))
 
 
 @router.post(
