@@ -1,19 +1,25 @@
-"""The EtherCAT backend over the virtual bus at 1 kHz, paced as the controller's loop thread
-paces itself (SCHED_FIFO 50, absolute deadlines: pipebolt/pacing.py).
+"""The EtherCAT backend over the virtual bus at 1 kHz.
 
-Phases, all in one run:
+Default mode: the backend from the factory (pipebolt.backend_factory.make_backend) driven by
+the rig the headless demo builds (pipebolt.rig.build_rig), paced as the controller's loop thread
+paces itself (SCHED_FIFO 50, absolute deadlines: pipebolt/pacing.py). Phases, all in one run:
 1. baseline: the same paced loop without the bus (just the pacing) for a few seconds;
 2. bring-up: open -> OP, and activate (CiA 402 enable of the 6 drives);
-3. run: `--seconds` of calibration + assembly through pipebolt.rig (then holding), each cycle
-   write (send) -> read (receive) -> control, so send -> receive is the frame round trip;
-4. faults: each fault kind injected through the emulator's control socket while joint 1 moves,
+3. run: `--seconds` of calibration + assembly (then holding), each cycle receive -> control ->
+   send as pipebolt.rig.step does;
+4. round trip: send -> receive of one frame, holding still;
+5. faults: each fault kind injected through the emulator's control socket while joint 1 moves,
    cycles from the fault showing in the inputs to the quick stop/hold in the outputs (the
    emulator's own bookkeeping), then `clear` and the recovery time of activate();
-5. seeds: the calibrated assembly on `--seeds` (default 0-4), over the bus (lockstep, as fast
-   as the bus answers) and on the simulator backend, summary figures side by side.
+6. seeds: `pipebolt demo --headless` on `--seeds` (default 0-4), on the simulator and over a
+   fresh bus of the same seed, summary figures side by side (tests/helpers.sim_and_bus_demo).
+
+`--console`: the issue's target run instead (bench_console_ethercat.py).
 
 Run (root): python bench/bench_ethercat.py [--seconds 60] [--seeds 0,1,2,3,4] [--name NAME]
-Prints medians and ratios; asserts nothing. The console is not attached here.
+            python bench/bench_ethercat.py --seeds-only [--seeds 0,1,2,3,4]
+            python bench/bench_ethercat.py --console [--seconds 60]
+Prints medians and ratios; asserts nothing.
 """
 
 from __future__ import annotations
@@ -32,15 +38,15 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))  # helpers.py
+sys.path.insert(0, str(ROOT / "bench"))  # ethercat_console.py (also when run by pipebolt bench)
 
-from backends.ethercat import build_backend  # noqa: E402
-from controller.cycle import ControlCycle  # noqa: E402
-from controller.gravity import PayloadParams  # noqa: E402
-from controller.payload import nominal_payload  # noqa: E402
-from controller.task import hole_frame  # noqa: E402
-from pipebolt import rig as rig_mod  # noqa: E402
+from ethercat_console import run_console  # noqa: E402
+from helpers import DEMO_TOLERANCE, demo_differences, sim_and_bus_demo  # noqa: E402
+
+from pipebolt.backend_factory import make_backend  # noqa: E402
 from pipebolt.pacing import raise_priority, sleep_until  # noqa: E402
-from pipebolt.rig import load_kinematics  # noqa: E402
+from pipebolt.rig import build_rig, load_kinematics  # noqa: E402
 from pipebolt.settings import load_config  # noqa: E402
 
 FAULTS = [
@@ -98,16 +104,6 @@ def pin_away_from(pid: int) -> str:
     except OSError:
         pass
     return "not pinned"
-
-
-def build_rig(app, kin, backend):
-    c = app.controller
-    mass, com = nominal_payload(kin.urdf_path, c.robot.sensor_frame)
-    nominal = PayloadParams(mass, com, np.zeros(3), np.zeros(3))
-    oMhole = hole_frame(c.task.hole_position_base, c.task.hole_normal_base)
-    poses = kin.calibration_poses if len(kin.calibration_poses) >= 3 else None
-    cycle = ControlCycle(c, kin, nominal, oMhole, poses)
-    return rig_mod.Rig(app, kin, backend, cycle, oMhole, nominal, None)
 
 
 class Runner:
@@ -197,57 +193,74 @@ def fault_phase(b, control: Path, period: float) -> list[dict]:
     return out
 
 
-def assembly_figures(rig, t0: float) -> dict:
-    sm = rig.cycle.sm
-    return {
-        "result": sm.result.value,
-        "peak_force_N": math.sqrt(rig.peak_force),
-        "turns": sm.metrics.get("turns", 0.0),
-        "search_s": sm.metrics.get("search_time_s", math.nan),
-        "wall_s": time.perf_counter() - t0,
-    }
+FIGURES = ("result", "search_time_s", "peak_force_N", "peak_torque_Nm", "turns", "wall_time_s")
 
 
 def seeds_phase(seeds: list[int], name: str) -> list[tuple[int, dict, dict]]:
-    """The same calibrated assembly per seed on the simulator and over the bus."""
-    from backends.vbus.plant import app_config
+    """`pipebolt demo --headless` per seed on the simulator and over a fresh bus of that seed."""
+    import tempfile
 
-    pause = lambda _rig: time.sleep(0.02)  # noqa: E731 - the bus answers; let the kernel breathe
     out = []
-    for seed in seeds:
-        app = app_config(seed=seed)
-        kin = load_kinematics(app)
-        t0 = time.perf_counter()
-        sim = rig_mod.build_rig(app, record=False, kin=kin)
-        rig_mod.calibrate(sim)
-        rig_mod.assemble(sim)
-        sim_fig = assembly_figures(sim, t0)
-        ifname = vbus("up", "--name", name, "--seed", str(seed)).strip().splitlines()[-1]
-        b = build_backend(app, kin, ifname.split(": ", 1)[1])
-        try:
-            t0 = time.perf_counter()
-            b.configure()
-            b.activate()
-            bus = build_rig(app, kin, b)
-            rig_mod.calibrate(bus, pause)
-            rig_mod.assemble(bus, pause)
-            bus_fig = assembly_figures(bus, t0)
-            bus_fig["wkc_errors"] = b.wkc_errors + b.frames_lost
-        finally:
-            b.close()
-            vbus("down", "--name", name)
-        out.append((seed, sim_fig, bus_fig))
+    with tempfile.TemporaryDirectory(prefix="bench-ethercat-") as tmp:
+        for seed in seeds:
+            sim, bus = sim_and_bus_demo(seed, Path(tmp) / f"seed{seed}", name)
+            out.append((seed, {k: sim.get(k) for k in FIGURES}, {k: bus.get(k) for k in FIGURES}))
+            print(f"  seed {seed}: sim {out[-1][1]}\n          bus {out[-1][2]}", flush=True)
     return out
+
+
+def print_seeds(per_seed: list[tuple[int, dict, dict]]) -> None:
+    print("== seeds: pipebolt demo --headless, simulator | EtherCAT over the bus (1 kHz paced)")
+    keys = ("search_time_s", "peak_force_N", "turns")
+    for seed, a, b in per_seed:
+        pair = "  ".join(f"{k} {_f(a[k])} | {_f(b[k])}" for k in keys)
+        print(
+            f"  seed {seed}: {a['result']} | {b['result']}  {pair}  (wall {_f(a['wall_time_s'])}"
+            f" | {_f(b['wall_time_s'])} s)"
+        )
+    diffs = [demo_differences(a, b) for _, a, b in per_seed]
+    for k in keys:
+        d = [x[k] for x in diffs if math.isfinite(x[k])]
+        if d:
+            print(
+                f"  |bus - sim| {k}: median {statistics.median(d):.4g}, max {max(d):.4g} "
+                f"(tolerance {DEMO_TOLERANCE[k]:g})"
+            )
+    same = sum(a["result"] == b["result"] for _, a, b in per_seed)
+    print(f"  same result on {same} / {len(per_seed)} seeds")
+
+
+def _f(v) -> str:
+    return "-" if v is None else f"{v:.4f}"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="length of the 1 kHz run [s]")
-    ap.add_argument("--name", default=f"mstb{os.getpid() % 10000}", help="vbus name")
-    ap.add_argument("--seeds", default="0,1,2,3,4", help="seeds of phase 5 ('' skips it)")
+    ap.add_argument("--name", default=f"e2eb{os.getpid() % 10000}", help="vbus name")
+    ap.add_argument("--seeds", default="0,1,2,3,4", help="seeds of phase 6 ('' skips it)")
+    ap.add_argument("--seeds-only", action="store_true", help="only phase 6")
+    ap.add_argument(
+        "--console", action="store_true", help="the target run with the console attached instead"
+    )
+    ap.add_argument(
+        "--baseline-seconds",
+        type=float,
+        default=20.0,
+        help="--console: the same clients on a simulator serve first, for the ratios [s]",
+    )
     args = ap.parse_args()
     if os.geteuid() != 0:
-        raise SystemExit("bench_ethercat needs root (veth pair, raw sockets, SCHED_FIFO)")
+        raise SystemExit(
+            "bench_ethercat needs root (veth pair, raw sockets, SCHED_FIFO): run it as root"
+        )
+    seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
+    if args.console:
+        run_console(args.seconds, args.baseline_seconds)
+        return
+    if args.seeds_only:
+        print_seeds(seeds_phase(seeds, args.name))
+        return
 
     app = load_config()
     kin = load_kinematics(app)
@@ -260,14 +273,12 @@ def main() -> None:
     state = Path("/run/pipebolt-vbus", args.name)
     control = state / "control.sock"
     pinned = pin_away_from(int((state / "pid").read_text()))
-    b = build_backend(app, kin, ifname)
+    b = None
     try:
-        t0 = time.perf_counter()
-        b.configure()
-        t_op = time.perf_counter() - t0
-        b.activate()
-        t_enabled = time.perf_counter() - t0
-        rig = build_rig(app, kin, b)
+        b = make_backend(app, "ethercat", kin=kin, ifname=ifname)  # configured and enabled
+        t_op = b.timings["open_to_op_s"]
+        t_enabled = t_op + b.timings["enable_s"]
+        rig = build_rig(app, record=False, kin=kin, backend=b)
         runner = Runner(rig)
         rig.cycle.start_calibration()
         gc.collect()
@@ -279,11 +290,10 @@ def main() -> None:
         result = sm.result.value if runner.mode != "calibrate" else "(still calibrating)"
         faults = fault_phase(b, control, period)
     finally:
-        b.close()
+        if b is not None:
+            b.close()
         vbus("down", "--name", args.name)
-    seeds = [int(x) for x in args.seeds.split(",") if x.strip()]
     per_seed = seeds_phase(seeds, args.name) if seeds else []
-
     print(f"loop thread: {priority}, {pinned}, period {period * 1e3:g} ms")
     us = 1e6
     print("\n== baseline: the paced loop alone (no bus)")
@@ -335,20 +345,7 @@ def main() -> None:
         print(f"  median {statistics.median(cycles):g} cycles, max {max(cycles)} (target <= 2)")
 
     if per_seed:
-        print("== seeds: simulator backend | EtherCAT over the bus (lockstep)")
-        keys = ("peak_force_N", "turns", "search_s")
-        for seed, a, b in per_seed:
-            pair = "  ".join(f"{k} {a[k]:.3f} | {b[k]:.3f}" for k in keys)
-            print(
-                f"  seed {seed}: {a['result']} | {b['result']}  {pair}  (bus WKC errors "
-                f"{b['wkc_errors']}, wall {a['wall_s']:.0f} s | {b['wall_s']:.0f} s)"
-            )
-        for k in keys:
-            d = [abs(b[k] - a[k]) for _, a, b in per_seed if math.isfinite(a[k] + b[k])]
-            if d:
-                print(f"  max |bus - sim| {k}: {max(d):.4f}")
-        same = sum(a["result"] == b["result"] for _, a, b in per_seed)
-        print(f"  same result on {same} / {len(per_seed)} seeds")
+        print_seeds(per_seed)
 
 
 if __name__ == "__main__":

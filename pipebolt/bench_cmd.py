@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import runpy
 import sys
 
@@ -15,7 +16,9 @@ BENCHES = {
     "calibration": "bench_calibration.py",
     "stop": "bench_stop_latency.py",
     "view": "bench_view.py",
+    "ethercat": "bench_ethercat.py --console",  # issue 8's target: the console over the vbus
 }
+NEEDS_ROOT = {"ethercat": "a veth pair, raw sockets and SCHED_FIFO"}
 
 
 def register(sub) -> None:
@@ -33,13 +36,17 @@ def register(sub) -> None:
 def run(args) -> int:
     names = args.names or list(BENCHES)
     for name in names:
-        path = REPO_ROOT / "bench" / BENCHES[name]
+        script, *bench_args = BENCHES[name].split()
+        path = REPO_ROOT / "bench" / script
         if not path.exists():
             print(f"== {name}: {path.name} not present, skipped")
             continue
-        print(f"== {name} ({path.name})", flush=True)
+        if name in NEEDS_ROOT and os.geteuid() != 0:
+            print(f"== {name}: skipped, needs root ({NEEDS_ROOT[name]}); run it as root")
+            continue
+        print(f"== {name} ({' '.join([path.name, *bench_args])})", flush=True)
         saved = sys.argv
-        sys.argv = [str(path)]
+        sys.argv = [str(path), *bench_args]
         try:
             runpy.run_path(str(path), run_name="__main__")
         finally:
