@@ -33,8 +33,9 @@ class CalibrationRoutine:
         self.result: CalibrationResult | None = None
         self.error = ""
 
-    def start(self, t: float, q: np.ndarray) -> None:
-        self.q_home = np.array(q, dtype=float)
+    def start(self, t: float, q: np.ndarray, q_return: np.ndarray | None = None) -> None:
+        """Begin at joint positions q; the routine ends at q_return (default: q)."""
+        self.q_home = np.array(q if q_return is None else q_return, dtype=float)
         self.index = 0
         self.rots: list[np.ndarray] = []
         self.means: list[np.ndarray] = []

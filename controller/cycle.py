@@ -202,7 +202,9 @@ class ControlCycle:
         else:
             assert self.calibration_poses is not None  # start_calibration checked it
             self.calibration = CalibrationRoutine(self.calibration_poses, self.cfg.calibration)
-            self.calibration.start(m.t, m.q)
+            # it ends at home, so that every assembly after it starts there, wherever the arm
+            # was (a hardware cell keeps the pose a faulted or stopped run left it in)
+            self.calibration.start(m.t, m.q, self.kin.q_home)
         self.mode = mode
 
     def _hold(self, reason: str, result: Result) -> np.ndarray:

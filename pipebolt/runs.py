@@ -58,6 +58,7 @@ class ActiveRun:
             cal = cyc.calibration
             if cal is None or cal.result is None:
                 failed = cyc.fault or "calibration failed"
+                self.calibration = {"error": failed}  # the record names the cause, as the demo's
                 return Transition(finish=("fault", "calibration_failed"), fault=failed)
             self.calibration = calibration_summary(cal.result)
             self.begin_assembly()

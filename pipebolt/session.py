@@ -55,6 +55,9 @@ class State(enum.StrEnum):
     FAULT = "fault"
 
 
+IDLE_STATES = (State.IDLE, State.STOPPED)  # nothing running: a backend fault enters fault
+
+
 class Session(GainsCommands):
     """Owns a rig and runs it at dt / speed per cycle (speed None: as fast as the CPU allows).
 
@@ -237,10 +240,15 @@ class Session(GainsCommands):
             self.rig.cycle.stop()  # again: a command drained above may have cleared it
         if not self._halted:
             try:
-                self._q = rig_step(self.rig).q
+                m = rig_step(self.rig)
+                self._q = m.q
             except Exception as exc:  # the cycle never raises; a backend may
                 self._halted = True
                 self._enter_fault(f"control loop error: {type(exc).__name__}: {exc}")
+            else:
+                if not m.ok and self.runs.active is None and self._state in IDLE_STATES:
+                    # a backend fault with nothing running: the cycle holds, the state says why
+                    self._enter_fault(f"backend fault: {m.fault}")
         if token != mail.applied:
             self._apply_stop(token)
         # a stop that landed inside this step is applied and recorded by the next cycle, and
