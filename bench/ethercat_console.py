@@ -59,8 +59,16 @@ FAULTS = [
     ("leave_op", [5]),
     ("drop_frames", [SHARED_BOX_WKC_ERROR_CYCLES + 10]),
 ]
-DEBOUNCED = ("wkc_short", "drop_frames")  # detected after wkc_error_cycles by design
-ETH_P_ECAT = 0x88A4
+# detected after a debounce by design: the targets are held from the first short/lost cycle
+# (the emulator records that hold), the fault after wkc_error_cycles; a stalled counter is
+# stale data after sensor_stale_cycles
+DEBOUNCED = {
+    "wkc_short": f"targets held, fault after {SHARED_BOX_WKC_ERROR_CYCLES} cycles",
+    "drop_frames": f"targets held, fault after {SHARED_BOX_WKC_ERROR_CYCLES} cycles",
+    "sensor_stall": "sensor_stale_cycles = 10 unchanged counters",
+}
+ETH_P_ALL = 0x0003
+ECAT_TYPE = (0x88A4).to_bytes(2, "big")
 SO_TIMESTAMPNS = 35  # linux/asm-generic/socket.h (SCM_TIMESTAMPNS the same)
 PACKET_OUTGOING = 4
 LRW = 0x0C
@@ -89,23 +97,24 @@ class FrameTimes(threading.Thread):
 
     def __init__(self, ifname: str):
         super().__init__(daemon=True, name="frame-times")
-        self.sock = socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.htons(ETH_P_ECAT))
-        self.sock.bind((ifname, ETH_P_ECAT))
+        # ETH_P_ALL: the kernel hands outgoing frames only to all-protocol taps
+        self.sock = socket.socket(socket.AF_PACKET, socket.SOCK_RAW, socket.htons(ETH_P_ALL))
+        self.sock.bind((ifname, ETH_P_ALL))
         self.sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
         self.sock.settimeout(0.2)
         self.rtt_us: list[float] = []
         self.unanswered = 0
         self.recording = False
-        self._stop = threading.Event()
+        self._done = threading.Event()
 
     def run(self) -> None:
         sent: dict[int, float] = {}
-        while not self._stop.is_set():
+        while not self._done.is_set():
             try:
                 data, anc, _flags, addr = self.sock.recvmsg(2048, 64)
             except TimeoutError:
                 continue
-            if len(data) < 18 or data[16] != LRW:
+            if len(data) < 18 or data[12:14] != ECAT_TYPE or data[16] != LRW:
                 continue
             ts = next(
                 (
@@ -129,7 +138,7 @@ class FrameTimes(threading.Thread):
                     self.rtt_us.append((ts - t0) * 1e6)
 
     def stop(self) -> None:
-        self._stop.set()
+        self._done.set()
         self.join(2.0)
         self.sock.close()
 
@@ -142,7 +151,7 @@ class TelemetryClient(threading.Thread):
         self.url = f"ws://127.0.0.1:{api_port}/api/v1/telemetry?rate_hz={rate_hz}&token={TOKEN}"
         self.messages = 0
         self.latency_ms: list[float] = []
-        self._stop = threading.Event()
+        self._done = threading.Event()
 
     def run(self) -> None:
         asyncio.run(self._read())
@@ -151,7 +160,7 @@ class TelemetryClient(threading.Thread):
         import websockets
 
         async with websockets.connect(self.url) as ws:
-            while not self._stop.is_set():
+            while not self._done.is_set():
                 try:
                     msg = json.loads(await asyncio.wait_for(ws.recv(), 1.0))
                 except TimeoutError:
@@ -162,7 +171,7 @@ class TelemetryClient(threading.Thread):
                         self.latency_ms.append(1e3 * (time.monotonic() - msg["mono"]))
 
     def stop(self) -> None:
-        self._stop.set()
+        self._done.set()
         self.join(5.0)
 
 
@@ -343,10 +352,7 @@ def report(seconds, baseline_s, base, run, faults, frames, net, serve_ready_s, b
     )
     print("== faults while holding: cycles from showing in the inputs to the quick stop (emulator)")
     for f in faults:
-        extra = ""
-        if f["kind"] in DEBOUNCED and f["cycles"] is not None:
-            after = f["cycles"] - (SHARED_BOX_WKC_ERROR_CYCLES - 1)
-            extra = f" ({after} after the {SHARED_BOX_WKC_ERROR_CYCLES}-cycle debounce)"
+        extra = f" ({DEBOUNCED[f['kind']]})" if f["kind"] in DEBOUNCED else ""
         reset = "reset ok" if f["reset"] == 200 else f"reset {f['reset']}: {f['reset_detail']}"
         print(
             f"  {f['kind']:16s} {f['reaction'] or '-':10s} {f['cycles']} cycles{extra}; "
