@@ -186,19 +186,11 @@ def cli(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
 SHARED_BOX_WKC_ERROR_CYCLES = 30
 
 
-def shared_box_config(directory: Path) -> Path:
-    """config/ethercat.toml with wkc_error_cycles = SHARED_BOX_WKC_ERROR_CYCLES, in directory."""
-    text = (REPO / "config" / "ethercat.toml").read_text()
-    new, n = re.subn(
-        r"(?m)^wkc_error_cycles\s*=\s*\d+",
-        f"wkc_error_cycles = {SHARED_BOX_WKC_ERROR_CYCLES}",
-        text,
-    )
-    if n != 1:
-        raise RuntimeError("config/ethercat.toml has no single 'wkc_error_cycles = N' line")
-    path = Path(directory) / "ethercat-shared-box.toml"
-    path.write_text(new)
-    return path
+def shared_box_config(directory: Path | None = None) -> Path:
+    """config/ethercat-vbus.toml: config/ethercat.toml with wkc_error_cycles =
+    SHARED_BOX_WKC_ERROR_CYCLES, for the virtual bus on this shared, non-real-time machine
+    (`directory` is not used any more; kept for the callers)."""
+    return REPO / "config" / "ethercat-vbus.toml"
 
 
 def why_no_bus() -> str:

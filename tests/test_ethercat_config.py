@@ -80,3 +80,22 @@ def test_file_errors(tmp_path):
     p.write_text("cycle_s = [")
     with pytest.raises(ConfigError, match="not valid TOML"):
         load_ethercat_config(p)
+
+
+def test_vbus_file_is_the_cell_with_a_shared_machine_tolerance():
+    """config/ethercat-vbus.toml = config/ethercat.toml but for wkc_error_cycles (30, not 3)."""
+    import re
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent / "config"
+    cell = load_ethercat_config(root / "ethercat.toml")
+    vbus = load_ethercat_config(root / "ethercat-vbus.toml")
+    assert cell.wkc_error_cycles == 3 and vbus.wkc_error_cycles == 30
+    assert vbus.model_copy(update={"wkc_error_cycles": 3}) == cell
+
+    def settings(name: str) -> list[str]:
+        lines = (root / name).read_text().splitlines()
+        body = [re.sub(r"\s*#.*$", "", ln) for ln in lines if not ln.startswith("#")]
+        return [ln for ln in body if ln and not ln.startswith("wkc_error_cycles")]
+
+    assert settings("ethercat-vbus.toml") == settings("ethercat.toml")
