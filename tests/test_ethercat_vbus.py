@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import Bus, cli, why_no_bus
+from helpers import Bus, cli, shared_box_config, why_no_bus
 
 from backends.ethercat import EtherCATBackend, build_backend
 from backends.ethercat.config import load_ethercat_config
@@ -249,7 +249,11 @@ def test_full_calibrated_assembly_over_the_bus(app_kin):
     fresh = Bus("msta")  # the simulated cell as a fresh demo run starts it: arm at home
     try:
         with realtime():
-            backend = make_backend(app, "ethercat", kin=kin, ifname=fresh.ifname)
+            # the shared-machine tolerance (config/ethercat-vbus.toml): this test is about the
+            # assembly; the 3-cycle detection of the committed config is tested above
+            backend = make_backend(
+                app, "ethercat", kin=kin, ifname=fresh.ifname, config_path=shared_box_config()
+            )
             rig = rig_mod.build_rig(app, kin=kin, backend=backend)
             t0 = time.perf_counter()
             rig_mod.calibrate(rig)  # paced at 1 kHz: a realtime backend
