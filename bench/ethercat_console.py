@@ -34,8 +34,6 @@ import struct
 import tempfile
 import threading
 import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 
 from helpers import (
@@ -44,6 +42,7 @@ from helpers import (
     SHARED_BOX_WKC_ERROR_CYCLES,
     Bus,
     Served,
+    api_json,
     launch_chromium,
     shared_box_config,
 )
@@ -74,17 +73,8 @@ PACKET_OUTGOING = 4
 LRW = 0x0C
 
 
-def http(method: str, url: str, body: dict | None = None) -> tuple[int, dict]:
-    data = None if body is None else json.dumps(body).encode()
-    req = urllib.request.Request(url, data=data, method=method)
-    req.add_header("Authorization", f"Bearer {TOKEN}")
-    if data is not None:
-        req.add_header("Content-Type", "application/json")
-    try:
-        with urllib.request.urlopen(req, timeout=15) as r:
-            return r.status, json.loads(r.read() or b"{}")
-    except urllib.error.HTTPError as e:
-        return e.code, json.loads(e.read() or b"{}")
+def http(method: str, url: str, body: dict | None = None) -> tuple[int, dict | list]:
+    return api_json(method, url, TOKEN, body)
 
 
 def pct(xs: list[float], q: float) -> float:

@@ -56,6 +56,22 @@ def launch_chromium(playwright):
     return playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
 
 
+def api_json(
+    method: str, url: str, token: str, body: dict | None = None, timeout: float = 15.0
+) -> tuple[int, dict | list]:
+    """(status, JSON body) of an authorised API request; HTTP errors are answers, not raised."""
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(url, data=data, method=method)
+    req.add_header("Authorization", f"Bearer {token}")
+    if data is not None:
+        req.add_header("Content-Type", "application/json")
+    try:
+        with urllib.request.urlopen(req, timeout=timeout) as r:
+            return r.status, json.loads(r.read() or b"{}")
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read() or b"{}")
+
+
 def http_status(url: str, token: str | None = None, timeout: float = 1.0) -> int | None:
     """The HTTP status of GET url, or None when nothing answers."""
     req = urllib.request.Request(url)

@@ -16,11 +16,8 @@ The bus configuration is config/ethercat.toml with a longer run of lost frames a
 
 from __future__ import annotations
 
-import json
 import math
 import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 
 import pytest
@@ -31,6 +28,7 @@ from helpers import (
     SERVE,
     Bus,
     Served,
+    api_json,
     cli,
     demo_differences,
     shared_box_config,
@@ -64,16 +62,7 @@ def test_headless_demo_over_the_bus_matches_the_simulator(tmp_path: Path):
 
 # ---- pipebolt serve over the bus -----------------------------------------------------------------
 def call(method: str, url: str, body: dict | None = None) -> tuple[int, dict | list]:
-    data = None if body is None else json.dumps(body).encode()
-    req = urllib.request.Request(url, data=data, method=method)
-    req.add_header("Authorization", f"Bearer {TOKEN}")
-    if data is not None:
-        req.add_header("Content-Type", "application/json")
-    try:
-        with urllib.request.urlopen(req, timeout=15) as r:
-            return r.status, json.loads(r.read() or b"{}")
-    except urllib.error.HTTPError as e:
-        return e.code, json.loads(e.read() or b"{}")
+    return api_json(method, url, TOKEN, body)
 
 
 def wait_state(api: str, done, timeout: float, seen: list[str] | None = None) -> dict:
