@@ -23,9 +23,14 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from pipebolt.jsonsafe import json_safe
+from server.audit import AuditLog
+from server.audit_middleware import AuditMiddleware
+from server.auth import ForbiddenError, document_roles
 from server.commands import Commands, ControllerRefused, ControllerUnreachable, ViewCommands
+from server.credentials import Credentials
 from server.hub import TelemetryHub
-from server.routes import config, control, gains, runs, status, telemetry
+from server.routes import audit as audit_route
+from server.routes import config, control, gains, runs, session, status, telemetry
 from server.settings import API_VERSION, ServerSettings
 
 log = logging.getLogger("pipebolt.server")
@@ -45,9 +50,15 @@ def create_app(
     """The API. link: a pipebolt.link.LinkClient-like object (default: one to
     settings.link_url); runstore: a pipebolt.runstore.RunStore (default: settings.runs_db,
     opened on first use); start_view: server.viser_view.start_view, started in the lifespan."""
-    if settings.token is None:
-        raise ValueError("settings.token is not set; use settings.with_token()")
+    env_token = settings.token.get_secret_value() if settings.token else None
+    credentials = Credentials(settings.tokens_file, env_token)  # TokensFileError if invalid
+    if credentials.count == 0:
+        raise ValueError(
+            f"no tokens: {settings.tokens_file} has none and settings.token is not set; "
+            "add one with `pipebolt token add NAME --role R` or use settings.with_token()"
+        )
     opener = _RunStoreOpener(settings, runstore)
+    audit = AuditLog(settings.runs_db)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -76,6 +87,7 @@ def create_app(
             if view is not None:
                 await asyncio.to_thread(view.stop)
             opener.close()
+            await asyncio.to_thread(audit.close)
 
     app = FastAPI(
         title="pipebolt",
@@ -85,8 +97,12 @@ def create_app(
     )
     app.state.settings = settings
     app.state.open_runstore = opener
-    for module in (status, control, gains, runs, telemetry, config):
+    app.state.credentials, app.state.audit = credentials, audit
+    for module in (status, control, gains, runs, telemetry, config, session, audit_route):
         app.include_router(module.router, prefix=PREFIX)
+    document_roles(app)
+    app.add_middleware(AuditMiddleware)
+    app.add_exception_handler(ForbiddenError, _forbidden)
     app.add_exception_handler(ControllerUnreachable, _unreachable)
     app.add_exception_handler(ControllerRefused, _refused)
     app.add_exception_handler(RequestValidationError, _invalid)
@@ -141,6 +157,13 @@ async def _feed(link: Any, hub: TelemetryHub) -> None:
     """Move every message the link receives (telemetry, events) into the hub."""
     while True:
         hub.publish(await link.next_message())
+
+
+async def _forbidden(request: Request, exc: Exception) -> JSONResponse:
+    """403 naming the role the route needs and the caller's."""
+    assert isinstance(exc, ForbiddenError)
+    body = {"detail": str(exc), "needed_role": exc.needed.label, "role": exc.who.role.label}
+    return JSONResponse(body, status_code=403)
 
 
 async def _unreachable(request: Request, exc: Exception) -> JSONResponse:

@@ -67,6 +67,13 @@ class Fault(BaseModel):
     reason: str = Field(description="why the controller faulted, in words")
 
 
+class AuditHealth(BaseModel):
+    ok: bool = Field(description="the last write to the audit table succeeded")
+    error: str | None = Field(None, description="why the audit table cannot be written")
+    pending: int = Field(0, description="entries waiting to be written")
+    dropped: int = Field(0, description="entries dropped while waiting (queue full)")
+
+
 class Status(BaseModel):
     """The controller's state. Unknown keys the controller adds are passed through."""
 
@@ -77,6 +84,10 @@ class Status(BaseModel):
     backend: str | None = Field(None, description="backend the controller drives (sim, ...)")
     loop: LoopStats | None = None
     fault: Fault | None = Field(None, description="last fault, if any")
+    audit: AuditHealth | None = Field(None, description="the server's audit log (server side)")
+    credentials_problem: str | None = Field(
+        None, description="tokens.json turned invalid while running (the last good one is used)"
+    )
 
 
 class Accepted(BaseModel):
@@ -138,3 +149,37 @@ class Detail(BaseModel):
     """Error body: what went wrong, in words."""
 
     detail: str
+
+
+class ForbiddenBody(BaseModel):
+    """403: the token is valid but its role is too small."""
+
+    detail: str = Field(description="e.g. \"needs the operator role; token 'ann' has viewer\"")
+    needed_role: str = Field(description="the smallest role this route accepts")
+    role: str = Field(description="the caller's role")
+
+
+class WhoAmI(BaseModel):
+    """The caller's token."""
+
+    name: str = Field(description="the token's name ('engineer' for PIPEBOLT_TOKEN)")
+    role: Literal["viewer", "operator", "engineer"]
+    allowed: list[str] = Field(description="'METHOD /path' of every route this role may call")
+    reads_open: bool = Field(description="GET routes answer without a token (protect_reads off)")
+
+
+class AuditEntry(BaseModel):
+    id: int
+    at: str = Field(description="wall time, ISO 8601 UTC")
+    who: str = Field(description="token name; '-' unauthenticated; 'controller' for its events")
+    role: str = Field(description="viewer, operator, engineer or '-'")
+    client: str = Field(description="client address")
+    route: str = Field(description="method and path, e.g. 'POST /api/v1/start'")
+    body_sha256: str = Field(description="SHA-256 of the request body (hex)")
+    status: int = Field(description="HTTP status of the answer")
+    detail: str = Field(description="why it was refused, in a few words ('' when accepted)")
+
+
+class AuditPage(BaseModel):
+    entries: list[AuditEntry]
+    next_before: int | None = Field(description="pass as `before` for the next page (null: end)")

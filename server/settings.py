@@ -1,7 +1,10 @@
 """Server configuration (pydantic-settings): environment variables PIPEBOLT_*, then defaults.
 
-`PIPEBOLT_TOKEN` is the bearer token every mutating request must carry. Without one,
-`with_token()` generates a random token and the server prints it at start.
+Tokens: the named ones of `<data_dir>/tokens.json` (`pipebolt token add`), each with a role, and
+`PIPEBOLT_TOKEN`, an engineer token named "engineer". Without either, `with_token()` generates
+a random PIPEBOLT_TOKEN and the server prints it at start. Reads (status, runs, telemetry, the
+3D view) need at least a viewer token unless `protect_reads` is turned off for a trusted
+network (PIPEBOLT_PROTECT_READS=false).
 """
 
 from __future__ import annotations
@@ -20,9 +23,13 @@ class ServerSettings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="PIPEBOLT_", extra="ignore", frozen=True)
 
     token: SecretStr | None = Field(
-        None, min_length=8, description="bearer token for POST/PUT (and reads if protected)"
+        None, min_length=8, description="the engineer token (named 'engineer'), besides tokens.json"
     )
-    protect_reads: bool = Field(False, description="GET routes and the telemetry stream need it")
+    protect_reads: bool = Field(
+        True,
+        description="reads (GET, telemetry, 3D view) need a viewer token; false: open to anyone "
+        "who reaches the port (a trusted network only)",
+    )
     link_url: str = Field(
         "ws://127.0.0.1:8766", description="websocket URL of the controller process"
     )
@@ -44,6 +51,10 @@ class ServerSettings(BaseSettings):
     @property
     def runs_db(self) -> Path:
         return self.data_dir / "runs.sqlite"
+
+    @property
+    def tokens_file(self) -> Path:
+        return self.data_dir / "tokens.json"
 
     def with_token(self) -> tuple[ServerSettings, bool]:
         """These settings with a token; the flag says whether it was generated now."""

@@ -6,17 +6,19 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Body
 
-from server.deps import Authorized, CommandsDep, responses
+from server.auth import AnyRole, Operator
+from server.deps import CommandsDep, responses
 from server.schemas import Accepted
 
-router = APIRouter(tags=["control"], dependencies=Authorized)
+router = APIRouter(tags=["control"])
 
 
 @router.post(
     "/start",
     summary="Start an assembly run",
     response_model=Accepted,
-    responses=responses(401, 409, 503),
+    dependencies=Operator,
+    responses=responses(401, 403, 409, 503),
 )
 async def start(
     commands: CommandsDep,
@@ -37,11 +39,13 @@ async def start(
     "/stop",
     summary="Stop now",
     response_model=Accepted,
+    dependencies=AnyRole,
     responses=responses(401, 503),
 )
 async def stop(commands: CommandsDep) -> Accepted:
     """Forwarded at once, never queued behind other requests, and always accepted while the
-    controller is reachable (when there is nothing to stop, `data.note` says so)."""
+    controller is reachable (when there is nothing to stop, `data.note` says so). Any valid
+    token may stop, whatever its role; never an anonymous caller, even with reads open."""
     return Accepted(command="stop", data=await commands.stop())
 
 
@@ -49,7 +53,8 @@ async def stop(commands: CommandsDep) -> Accepted:
     "/calibrate",
     summary="Identify the payload",
     response_model=Accepted,
-    responses=responses(401, 409, 503),
+    dependencies=Operator,
+    responses=responses(401, 403, 409, 503),
 )
 async def calibrate(commands: CommandsDep) -> Accepted:
     """Move through the calibration poses and identify mass, centre of mass and sensor bias.
@@ -61,7 +66,8 @@ async def calibrate(commands: CommandsDep) -> Accepted:
     "/reset",
     summary="Clear a fault",
     response_model=Accepted,
-    responses=responses(401, 409, 503),
+    dependencies=Operator,
+    responses=responses(401, 403, 409, 503),
 )
 async def reset(commands: CommandsDep) -> Accepted:
     """Acknowledge a fault or a finished run and return to idle. 409 while running."""

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Depends
+from fastapi import APIRouter
 
-from server.deps import CommandsDep, Readable, require_token, responses
+from server.auth import Engineer, Viewer
+from server.deps import CommandsDep, responses
 from server.schemas import Gains, GainsUpdate
 
 router = APIRouter(tags=["gains"])
@@ -14,7 +15,7 @@ router = APIRouter(tags=["gains"])
     "/gains",
     summary="Current gains",
     response_model=Gains,
-    dependencies=Readable,
+    dependencies=Viewer,
     responses=responses(401, 503),
 )
 async def get_gains(commands: CommandsDep) -> Gains:
@@ -26,9 +27,9 @@ async def get_gains(commands: CommandsDep) -> Gains:
     "/gains",
     summary="Change some gains",
     response_model=Gains,
-    dependencies=[Depends(require_token)],
+    dependencies=Engineer,
     responses={
-        **responses(401, 503),
+        **responses(401, 403, 503),
         422: {
             "description": "a value out of range, or gains the controller cannot run stably "
             "at its period; `loc` names the field, `msg` the allowed range. Nothing is applied."

@@ -5,10 +5,11 @@ from __future__ import annotations
 
 from fastapi import APIRouter, HTTPException, Response, status
 
-from server.deps import Readable, RunStoreDep, responses
+from server.auth import Viewer
+from server.deps import RunStoreDep, responses
 from server.schemas import Detail, Run
 
-router = APIRouter(prefix="/runs", tags=["runs"], dependencies=Readable)
+router = APIRouter(prefix="/runs", tags=["runs"], dependencies=Viewer)
 
 NOT_FOUND = {
     404: {"description": "no run with this id, or it has no telemetry yet", "model": Detail}

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 
-from server.deps import CommandsDep, Readable, responses
+from server.auth import Viewer
+from server.deps import CommandsDep, responses
 from server.schemas import Status
 
-router = APIRouter(tags=["status"], dependencies=Readable)
+router = APIRouter(tags=["status"], dependencies=Viewer)
 
 
 @router.get(
@@ -16,8 +17,12 @@ router = APIRouter(tags=["status"], dependencies=Readable)
     response_model=Status,
     responses=responses(401, 503),
 )
-async def get_status(commands: CommandsDep) -> Status:
+async def get_status(request: Request, commands: CommandsDep) -> Status:
     """State (idle, calibrating, running, stopping, stopped, fault), assembly phase, result of
     the last run, backend, control-loop statistics and the last fault with its reason.
-    503 when the controller cannot be reached."""
-    return Status.model_validate(await commands.status())
+    503 when the controller cannot be reached. `audit` and `credentials_problem` are the
+    server's own: whether the audit log is being written, and a tokens.json gone bad."""
+    body = Status.model_validate(await commands.status())
+    body.audit = request.app.state.audit.health()
+    body.credentials_problem = request.app.state.credentials.problem
+    return body

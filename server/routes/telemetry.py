@@ -6,6 +6,8 @@ really gives 30 Hz; a message that would go over the client's byte budget pushes
 back by size/budget instead, which lowers the rate. When the client reads slowly it gets the
 newest message when it is ready, never a backlog. Events are sent as they come.
 The first message is `{"type": "stream", "rate_hz", "budget_bytes_per_s"}`.
+Authentication (server.auth, Viewer): the Bearer header, `?token=` or the `pipebolt_token`
+cookie; refused with close code 1008 before the handshake completes.
 """
 
 from __future__ import annotations
@@ -15,25 +17,23 @@ import contextlib
 import json
 from typing import Annotated
 
-from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect, WebSocketException, status
+from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 
-from server.deps import HubDep, SettingsDep, token_ok
+from server.auth import Viewer
+from server.deps import HubDep, SettingsDep
 from server.hub import Reader, TelemetryHub
 from server.settings import MAX_TELEMETRY_RATE_HZ
 
 router = APIRouter(tags=["telemetry"])
 
 
-@router.websocket("/telemetry")
+@router.websocket("/telemetry", dependencies=Viewer)
 async def telemetry(
     ws: WebSocket,
     hub: HubDep,
     settings: SettingsDep,
     rate_hz: Annotated[float | None, Query(gt=0, le=MAX_TELEMETRY_RATE_HZ)] = None,
-    token: Annotated[str | None, Query()] = None,
 ) -> None:
-    if settings.protect_reads and not token_ok(settings, token):
-        raise WebSocketException(status.WS_1008_POLICY_VIOLATION, "missing or wrong token")
     rate = rate_hz or settings.telemetry_rate_hz
     budget = float(settings.client_budget_bytes_per_s)
     await ws.accept()
