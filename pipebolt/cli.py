@@ -14,6 +14,7 @@ SUBCOMMANDS = [
     "pipebolt.calibrate_cmd",
     "pipebolt.campaign_cmd",
     "pipebolt.serve_cmd",
+    "pipebolt.token_cmd",
     "pipebolt.bench_cmd",
     "pipebolt.ethercat_cmd",
     "pipebolt.vbus_cmd",

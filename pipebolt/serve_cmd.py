@@ -19,6 +19,7 @@ from .backend_factory import add_backend_options, backend_argv, backend_options
 from .link import request_sync, wait_ready
 from .logs import current_level
 from .settings import DEFAULT_CONFIG
+from .tokens_file import TokensFile
 
 log = logging.getLogger("pipebolt.serve")
 
@@ -31,7 +32,18 @@ def register(sub) -> None:
     p.add_argument("--viser-port", type=int, default=8080, help="3D view port")
     p.add_argument("--data-dir", type=Path, default=Path("var"), help="gains.json, runs.sqlite")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration file")
-    p.add_argument("--token", default=None, help="bearer token for commands (default: generated)")
+    p.add_argument(
+        "--token",
+        default=None,
+        help="the engineer token, named 'engineer' (default: $PIPEBOLT_TOKEN; generated when "
+        "neither it nor tokens.json gives one); more tokens: pipebolt token add",
+    )
+    p.add_argument(
+        "--open-reads",
+        action="store_true",
+        help="status, runs, telemetry and the 3D view without a token (a trusted network only; "
+        "commands still need one). Same as PIPEBOLT_PROTECT_READS=false",
+    )
     p.set_defaults(func=run)
 
 
@@ -147,7 +159,8 @@ def serve(args, config: Path, on_ready=None) -> int:
         return 2
     try:
         backend_opts = backend_options(args)
-    except ConfigError as exc:
+        TokensFile.in_dir(args.data_dir).load()  # an invalid credentials file: refuse to start
+    except ConfigError as exc:  # TokensFileError: `<file>: what is wrong: what is allowed`
         log.error("%s", exc)
         return 2
     run_server = load_run_server()
@@ -163,7 +176,16 @@ def serve(args, config: Path, on_ready=None) -> int:
         )
         if on_ready is not None:
             on_ready(ctl)
-        run_server(host, args.api_port, args.viser_port, ctl.url, str(args.data_dir), args.token)
+        open_reads = getattr(args, "open_reads", False)
+        run_server(
+            host,
+            args.api_port,
+            args.viser_port,
+            ctl.url,
+            str(args.data_dir),
+            args.token,
+            protect_reads=False if open_reads else None,
+        )
     except KeyboardInterrupt:
         pass
     finally:

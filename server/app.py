@@ -23,6 +23,7 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from pipebolt.jsonsafe import json_safe
+from pipebolt.tokens_file import TokensFile
 from server.audit import AuditLog
 from server.audit_middleware import AuditMiddleware
 from server.auth import ForbiddenError, document_roles
@@ -199,8 +200,8 @@ def run_server(
     protect_reads: bool | None = None,
 ) -> None:
     """Serve the API on host:api_port and the 3D view on host:viser_port until interrupted.
-    Arguments given here override the PIPEBOLT_* environment; a missing token is generated
-    and printed."""
+    Arguments given here override the PIPEBOLT_* environment; without a token and without
+    tokens in <data_dir>/tokens.json, one is generated and printed."""
     import uvicorn
 
     overrides: dict[str, Any] = {"viser_port": viser_port}
@@ -209,9 +210,11 @@ def run_server(
             overrides[key] = value
     if protect_reads is not None:
         overrides["protect_reads"] = protect_reads
-    settings, generated = ServerSettings(**overrides).with_token()
-    if generated:
-        print(f"pipebolt server token: {settings.token.get_secret_value()}", flush=True)
+    settings = ServerSettings(**overrides)
+    if not TokensFile(settings.tokens_file).load():  # nothing else to log in with
+        settings, generated = settings.with_token()
+        if generated:
+            print(f"pipebolt server token: {settings.token.get_secret_value()}", flush=True)
     start_view = None
     if importlib.util.find_spec("server.viser_view") is not None:
         from server.viser_view import start_view

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import asyncio
 import json
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
@@ -133,7 +135,9 @@ class FakeLink:
 
 
 def make_client(link: FakeLink, *, runstore=None, **settings) -> TestClient:
+    """The app on a fake link, its data dir (audit log, runs) a fresh temporary folder."""
     settings = {"reconnect_s": 0.05, "request_timeout_s": 0.5, **settings}
+    settings.setdefault("data_dir", Path(tempfile.mkdtemp(prefix="pipebolt-api-")))
     s = ServerSettings(token=TOKEN, **settings)
     return TestClient(create_app(s, link=link, runstore=runstore))
 
@@ -159,7 +163,7 @@ def _wait(cond, timeout: float = 2.0) -> None:
 
 # ---- status --------------------------------------------------------------------------------
 def test_status_200(client: TestClient) -> None:
-    r = client.get(f"{API}/status")
+    r = client.get(f"{API}/status", headers=AUTH)
     assert r.status_code == 200
     body = r.json()
     assert body["state"] == "idle" and body["backend"] == "sim" and body["fault"] is None
@@ -168,13 +172,13 @@ def test_status_200(client: TestClient) -> None:
 
 def test_status_fault_reason(client: TestClient, link: FakeLink) -> None:
     link.state = "fault"
-    body = client.get(f"{API}/status").json()
+    body = client.get(f"{API}/status", headers=AUTH).json()
     assert body["state"] == "fault" and body["fault"]["reason"].startswith("force_limit")
 
 
 def test_status_503_when_controller_down() -> None:
     with make_client(FakeLink(reachable=False)) as c:
-        r = c.get(f"{API}/status")
+        r = c.get(f"{API}/status", headers=AUTH)
     assert r.status_code == 503
     assert r.json() == {
         "detail": "controller unreachable: connect to ws://127.0.0.1:1: connection refused"
@@ -183,7 +187,7 @@ def test_status_503_when_controller_down() -> None:
 
 def test_503_when_controller_does_not_answer(client: TestClient, link: FakeLink) -> None:
     link.hang.add("status")
-    r = client.get(f"{API}/status")
+    r = client.get(f"{API}/status", headers=AUTH)
     assert r.status_code == 503
     assert r.json() == {"detail": "controller unreachable: no reply to 'status' within 0.5 s"}
 
@@ -276,7 +280,7 @@ def test_stop_has_its_own_short_timeout(link: FakeLink) -> None:
 
 # ---- gains ---------------------------------------------------------------------------------
 def test_get_gains(client: TestClient) -> None:
-    r = client.get(f"{API}/gains")
+    r = client.get(f"{API}/gains", headers=AUTH)
     assert r.status_code == 200 and r.json() == GAINS
 
 
@@ -397,49 +401,62 @@ def test_runs_from_a_real_runstore(store, link: FakeLink) -> None:
     live = store.create_run()
     link.reachable = False  # /runs answers without the controller
     with make_client(link, runstore=store) as c:
-        runs = c.get(f"{API}/runs").json()
+        runs = c.get(f"{API}/runs", headers=AUTH).json()
         assert [r["id"] for r in runs] == [live, done]
         assert runs[1]["state"] == "finished" and runs[1]["success"] is True
         assert runs[1]["has_telemetry"] and not runs[0]["has_telemetry"]
-        one = c.get(f"{API}/runs/{done}").json()
+        one = c.get(f"{API}/runs/{done}", headers=AUTH).json()
         assert one["summary"] == {"turns": 1.0} and one["result"] == "ok"
-        r = c.get(f"{API}/runs/{done}/telemetry.csv")
+        r = c.get(f"{API}/runs/{done}/telemetry.csv", headers=AUTH)
         assert r.status_code == 200 and r.content == csv
         assert r.headers["content-type"].startswith("text/csv")
         assert f"run-{done}-telemetry.csv" in r.headers["content-disposition"]
-        r = c.get(f"{API}/runs/{live}/telemetry.csv")
+        r = c.get(f"{API}/runs/{live}/telemetry.csv", headers=AUTH)
         assert r.status_code == 404 and r.json() == {"detail": f"run {live} has no telemetry yet"}
         for path in ("runs/999", "runs/999/telemetry.csv"):
-            r = c.get(f"{API}/{path}")
+            r = c.get(f"{API}/{path}", headers=AUTH)
             assert r.status_code == 404 and r.json() == {"detail": "run 999 not found"}
-        assert c.get(f"{API}/runs/abc").status_code == 422
+        assert c.get(f"{API}/runs/abc", headers=AUTH).status_code == 422
 
 
 def test_runs_default_store_in_data_dir(tmp_path, link: FakeLink) -> None:
     pytest.importorskip("pipebolt.runstore", reason="pipebolt/runstore.py not there")
     with make_client(link, data_dir=tmp_path / "data") as c:
-        assert c.get(f"{API}/runs").json() == []
+        assert c.get(f"{API}/runs", headers=AUTH).json() == []
     assert (tmp_path / "data" / "runs.sqlite").exists()
 
 
-# ---- reads protected -----------------------------------------------------------------------
-def test_protect_reads(link: FakeLink) -> None:
-    with make_client(link, protect_reads=True) as c:
+# ---- reads: a viewer token by default, open only when protect_reads is off ----------------
+def test_reads_need_a_token_by_default(client: TestClient) -> None:
+    for path in ("status", "gains", "runs", "config"):
+        r = client.get(f"{API}/{path}")
+        assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer", path
+    with pytest.raises(WebSocketDisconnect) as exc, client.websocket_connect(f"{API}/telemetry"):
+        pass
+    assert exc.value.code == 1008
+    with client.websocket_connect(f"{API}/telemetry?token={TOKEN}") as ws:
+        assert ws.receive_json()["type"] == "stream"
+
+
+def test_open_reads(link: FakeLink) -> None:
+    """protect_reads=False (a trusted network): reads without a token; commands still need
+    one, a wrong token is still refused, and stop is never anonymous."""
+    with make_client(link, protect_reads=False) as c:
         _wait(lambda: link.connected)
-        for path in ("status", "gains", "runs"):
-            assert c.get(f"{API}/{path}").status_code == 401
-        assert c.get(f"{API}/status", headers=AUTH).status_code == 200
-        assert c.get(f"{API}/gains", headers=AUTH).status_code == 200
-        assert c.get(f"{API}/config").status_code == 200  # what the dashboard needs to start
-        with pytest.raises(WebSocketDisconnect) as exc, c.websocket_connect(f"{API}/telemetry"):
-            pass
-        assert exc.value.code == 1008
-        with c.websocket_connect(f"{API}/telemetry?token={TOKEN}") as ws:
+        for path in ("status", "gains", "runs", "config"):
+            assert c.get(f"{API}/{path}").status_code == 200, path
+        wrong = {"Authorization": "Bearer wrong-token-xyz"}
+        assert c.get(f"{API}/status", headers=wrong).status_code == 401
+        with c.websocket_connect(f"{API}/telemetry") as ws:
             assert ws.receive_json()["type"] == "stream"
+        for path in ("start", "stop", "calibrate", "reset"):
+            assert c.post(f"{API}/{path}").status_code == 401
+        assert c.get(f"{API}/audit").status_code == 401
+    assert link.requests == [("status", {}), ("get_gains", {})]
 
 
 def test_config(client: TestClient) -> None:
-    body = client.get(f"{API}/config").json()
+    body = client.get(f"{API}/config", headers=AUTH).json()
     bounds = body.pop("gain_bounds")
     axes = body.pop("axes")
     assert body == {"viser_port": 8080, "telemetry_rate_hz": 30.0, "api_version": "1"}
@@ -470,9 +487,10 @@ def test_gain_bounds_in_the_openapi_schema(client: TestClient) -> None:
 
 def test_openapi_documents_codes(client: TestClient) -> None:
     paths = client.get("/openapi.json").json()["paths"]
-    assert set(paths[f"{API}/start"]["post"]["responses"]) == {"200", "401", "409", "422", "503"}
+    start = set(paths[f"{API}/start"]["post"]["responses"])
+    assert start == {"200", "401", "403", "409", "422", "503"}
     assert set(paths[f"{API}/stop"]["post"]["responses"]) == {"200", "401", "503"}
-    assert set(paths[f"{API}/gains"]["put"]["responses"]) == {"200", "401", "422", "503"}
+    assert set(paths[f"{API}/gains"]["put"]["responses"]) == {"200", "401", "403", "422", "503"}
     assert "404" in paths[f"{API}/runs/{{run_id}}"]["get"]["responses"]
     assert all(op.get("summary") for p in paths.values() for op in p.values())
     props = client.get("/openapi.json").json()["components"]["schemas"]["GainsUpdate"]["properties"]
@@ -504,7 +522,7 @@ def _rate(msgs) -> float:
 def test_telemetry_decimated_to_the_asked_rate(asked, expected) -> None:
     link = FakeLink(telemetry_hz=50.0)
     query = "" if asked is None else f"?rate_hz={asked}"
-    with make_client(link) as c, c.websocket_connect(f"{API}/telemetry{query}") as ws:
+    with make_client(link) as c, c.websocket_connect(f"{API}/telemetry{query}", headers=AUTH) as ws:
         hello = ws.receive_json()
         assert hello == {"type": "stream", "rate_hz": expected, "budget_bytes_per_s": 100000.0}
         msgs = _receive_for(ws, 1.5)
@@ -518,7 +536,10 @@ def test_telemetry_decimated_to_the_asked_rate(asked, expected) -> None:
 
 def test_telemetry_60hz_is_capped_by_the_source() -> None:
     link = FakeLink(telemetry_hz=50.0)
-    with make_client(link) as c, c.websocket_connect(f"{API}/telemetry?rate_hz=60") as ws:
+    with (
+        make_client(link) as c,
+        c.websocket_connect(f"{API}/telemetry?rate_hz=60", headers=AUTH) as ws,
+    ):
         ws.receive_json()
         msgs = [m for m in _receive_for(ws, 1.0) if m[1]["type"] == "telemetry"]
     seqs = [m[1]["seq"] for m in msgs]
@@ -530,7 +551,7 @@ def test_telemetry_60hz_is_capped_by_the_source() -> None:
 def test_telemetry_rate_out_of_range_closes_1008(client, bad) -> None:
     with (
         pytest.raises(WebSocketDisconnect) as exc,
-        client.websocket_connect(f"{API}/telemetry?rate_hz={bad}"),
+        client.websocket_connect(f"{API}/telemetry?rate_hz={bad}", headers=AUTH),
     ):
         pass
     assert exc.value.code == 1008
@@ -541,7 +562,7 @@ def test_telemetry_byte_budget_lowers_the_rate() -> None:
     link = FakeLink(telemetry_hz=50.0, pad=5000)
     with (
         make_client(link, client_budget_bytes_per_s=50_000) as c,
-        c.websocket_connect(f"{API}/telemetry?rate_hz=30") as ws,
+        c.websocket_connect(f"{API}/telemetry?rate_hz=30", headers=AUTH) as ws,
     ):
         ws.receive_json()
         msgs = _receive_for(ws, 2.0)
@@ -590,7 +611,7 @@ def test_telemetry_slow_client_gets_latest_not_backlog() -> None:
 
 def test_telemetry_forwards_events() -> None:
     link = FakeLink(reachable=True)
-    with make_client(link) as c, c.websocket_connect(f"{API}/telemetry") as ws:
+    with make_client(link) as c, c.websocket_connect(f"{API}/telemetry", headers=AUTH) as ws:
         ws.receive_json()
         link.reachable = False
         c.portal.call(link.close)  # the link drops: the server tells the clients
@@ -600,7 +621,7 @@ def test_telemetry_forwards_events() -> None:
 
 
 # ---- the 3D view's interface ---------------------------------------------------------------
-def test_view_gets_telemetry_and_guarded_commands(link: FakeLink) -> None:
+def test_view_gets_telemetry_and_guarded_commands(link: FakeLink, tmp_path) -> None:
     """The lifespan starts the view with hub.subscribe and ViewCommands; its buttons block in
     their own thread and get (ok, message), the same answers as the REST API."""
     link.telemetry_hz = 50.0
@@ -617,7 +638,7 @@ def test_view_gets_telemetry_and_guarded_commands(link: FakeLink) -> None:
         started["unsubscribe"] = subscribe(started["got"].append)
         return Handle()
 
-    s = ServerSettings(token=TOKEN, reconnect_s=0.05, viser_port=0)
+    s = ServerSettings(token=TOKEN, reconnect_s=0.05, viser_port=0, data_dir=tmp_path)
     with TestClient(create_app(s, link=link, start_view=start_view)):
         _wait(lambda: len(started["got"]) >= 5)
         assert all(m["type"] == "telemetry" for m in started["got"])

@@ -6,7 +6,7 @@ from fastapi import APIRouter, Request
 
 from server.auth import Viewer
 from server.deps import CommandsDep, responses
-from server.schemas import Status
+from server.schemas import AuditHealth, Status
 
 router = APIRouter(tags=["status"], dependencies=Viewer)
 
@@ -23,6 +23,6 @@ async def get_status(request: Request, commands: CommandsDep) -> Status:
     503 when the controller cannot be reached. `audit` and `credentials_problem` are the
     server's own: whether the audit log is being written, and a tokens.json gone bad."""
     body = Status.model_validate(await commands.status())
-    body.audit = request.app.state.audit.health()
+    body.audit = AuditHealth(**request.app.state.audit.health())
     body.credentials_problem = request.app.state.credentials.problem
     return body
