@@ -130,6 +130,8 @@ def main() -> None:
             with sync_playwright() as p:
                 browser = launch_chromium(p)
                 page = browser.new_page()
+                # logged in as the dashboard is after its token was entered (reads need one)
+                page.add_init_script(f"localStorage.setItem('pipebolt.token', '{TOKEN}')")
                 page.goto(f"http://127.0.0.1:{api_port}/")
                 page.wait_for_timeout(3000)
                 frac, cycles, over = loop_window(api, 15.0)

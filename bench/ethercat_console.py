@@ -177,6 +177,8 @@ def window(served: Served, seconds: float, frames: FrameTimes | None) -> dict:
             with sync_playwright() as p:
                 browser = launch_chromium(p)
                 page = browser.new_page()
+                # logged in as the dashboard is after its token was entered (reads need one)
+                page.add_init_script(f"localStorage.setItem('pipebolt.token', '{TOKEN}')")
                 page.goto(f"{served.url}/")
                 page.wait_for_timeout(3000)  # the dashboard connects, the 3D view loads
                 browser_note = "one Chromium on the dashboard (3D view embedded)"

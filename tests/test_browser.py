@@ -21,9 +21,12 @@ import numpy as np
 import pytest
 from helpers import CHROMIUM, NOMINAL_PHASES, Served, launch_chromium
 
+from pipebolt.tokens_file import Role, TokensFile, make_entry
+
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-TOKEN = "browser-test-token-0123456789"
+TOKEN = "browser-test-token-0123456789"  # PIPEBOLT_TOKEN: the engineer
+VIEWER_TOKEN = "browser-viewer-token-0123456789abcdef"  # "vic" in tokens.json
 PAST_APPROACH = set(NOMINAL_PHASES[NOMINAL_PHASES.index("search") :])
 
 
@@ -46,9 +49,12 @@ def serve(tmp_path_factory, chromium_path):
     kw = {}
     if "PIPEBOLT_TEST_SERVE" in os.environ:
         kw["template"] = os.environ["PIPEBOLT_TEST_SERVE"]
+    data_dir = tmp_path_factory.mktemp("serve-data")
+    with TokensFile.in_dir(data_dir).editing() as entries:
+        entries.append(make_entry("vic", Role.VIEWER, VIEWER_TOKEN))
     try:
         served = Served(
-            tmp_path_factory.mktemp("serve-data"),
+            data_dir,
             TOKEN,
             ready_paths=("/api/v1/config", "/"),
             **kw,
@@ -67,6 +73,12 @@ def browser(chromium_path):
         b = launch_chromium(p)
         yield b
         b.close()
+
+
+def _get_json(url: str, token: str = TOKEN):
+    req = urllib.request.Request(url, headers={"Authorization": f"Bearer {token}"})
+    with urllib.request.urlopen(req, timeout=5) as r:
+        return json.load(r)
 
 
 def _pixel_std(png: bytes) -> float:
@@ -100,8 +112,9 @@ def test_dashboard_start_view_stop(serve, browser):
     page.goto(f"http://127.0.0.1:{api_port}/")
 
     page.fill("#token", TOKEN)
-    page.click("#token-form button[type=submit]")
+    page.press("#token", "Enter")  # Enter applies it, as Save does
     _wait(page, "document.getElementById('link').textContent.includes('live')", 30)
+    assert page.locator("#whoami").text_content() == "engineer (engineer)"
     stop_box = page.locator("#stop").bounding_box()
     assert stop_box and stop_box["width"] >= 120 and stop_box["height"] >= 80
 
@@ -142,8 +155,7 @@ def test_gains_editor_is_built_from_config(serve, browser):
     the page with the bound's words, a good one is applied."""
     api_port, viser_port = serve
     base = f"http://127.0.0.1:{api_port}/api/v1"
-    with urllib.request.urlopen(f"{base}/config", timeout=5) as r:
-        cfg = json.load(r)
+    cfg = _get_json(f"{base}/config")
     page = browser.new_page(viewport={"width": 1400, "height": 1000})
     page.set_default_timeout(60_000)  # a busy 2-core box
     # no 3D view here: its software WebGL would only slow the page down
@@ -158,8 +170,7 @@ def test_gains_editor_is_built_from_config(serve, browser):
     vectors = [n for n, b in cfg["gain_bounds"].items() if b["size"] == 6]
     assert page.locator("#gains-rows th").all_text_contents() == vectors
     assert page.locator("#gains-rows input").count() == 6 * len(vectors)
-    with urllib.request.urlopen(f"{base}/gains", timeout=5) as r:
-        gains = json.load(r)
+    gains = _get_json(f"{base}/gains")
     mass_z = page.locator('input[name=mass][data-index="2"]')
     assert float(mass_z.input_value()) == gains["mass"][2]
 
@@ -178,6 +189,35 @@ def test_gains_editor_is_built_from_config(serve, browser):
         page.locator("#gains-msg").text_content(),
         page.locator(".field-error").all_text_contents(),
     )
-    with urllib.request.urlopen(f"{base}/gains", timeout=5) as r:
-        assert json.load(r)["filter_cutoff_hz"] == 40.0
+    assert _get_json(f"{base}/gains")["filter_cutoff_hz"] == 40.0
+    assert not errors, errors
+
+
+def test_roles_grey_out_buttons_and_audit_panel(serve, browser):
+    """A viewer token: the role is shown, Start/Calibrate/Reset/Apply are greyed out (STOP is
+    not), the audit panel is hidden; the engineer token shows the panel with its entries."""
+    api_port, viser_port = serve
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    page.set_default_timeout(60_000)
+    page.route(f"http://127.0.0.1:{viser_port}/**", lambda route: route.abort())
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(f"http://127.0.0.1:{api_port}/")
+    assert page.locator("#whoami").text_content() == "not logged in"
+    page.fill("#token", VIEWER_TOKEN)
+    page.press("#token", "Enter")
+    _wait(page, "document.getElementById('whoami').textContent === 'vic (viewer)'", 30)
+    for button in ("#start", "#calibrate", "#reset", "#gains-apply"):
+        assert page.locator(button).is_disabled(), button
+    assert page.locator("#stop").is_enabled()
+    assert page.locator("#audit-panel").is_hidden()
+    _wait(page, "document.getElementById('link').textContent.includes('live')", 30)  # cookie
+
+    page.fill("#token", TOKEN)
+    page.click("#token-form button[type=submit]")
+    _wait(page, "document.getElementById('whoami').textContent === 'engineer (engineer)'", 30)
+    assert page.locator("#start").is_enabled() and page.locator("#gains-apply").is_enabled()
+    _wait(page, "document.querySelectorAll('#audit-rows tr td').length > 1", 30)
+    rows = page.locator("#audit-rows tr").all_text_contents()
+    assert any("POST /api/v1/session" in row and "vic (viewer)" in row for row in rows), rows
     assert not errors, errors

@@ -21,14 +21,15 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 
 class Console(Served):
-    """helpers.Served with an HTTP client on the API (no token unless a call adds AUTH)."""
+    """helpers.Served with an HTTP client on the API (no token unless a call adds AUTH; reads
+    need one too)."""
 
     def __init__(self, data_dir: Path):
         super().__init__(data_dir, TOKEN)
         self.http = httpx.Client(base_url=self.api, timeout=10.0)
 
     def status(self) -> dict:
-        r = self.http.get("/status")
+        r = self.http.get("/status", headers=AUTH)
         assert r.status_code == 200, r.text
         return r.json()
 
@@ -69,7 +70,7 @@ def served_alone(tmp_path):
 def _wait_run_recorded(served: Console, run_id: int, timeout: float = 10.0) -> dict:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        run = served.http.get(f"/runs/{run_id}").json()
+        run = served.http.get(f"/runs/{run_id}", headers=AUTH).json()
         if run.get("state") not in (None, "running") and run["has_telemetry"]:
             return run
         time.sleep(0.2)
@@ -79,13 +80,14 @@ def _wait_run_recorded(served: Console, run_id: int, timeout: float = 10.0) -> d
 def test_full_assembly_through_the_api(served: Console) -> None:
     http = served.http
     assert http.post("/start").status_code == 401
+    assert http.get("/status").status_code == 401  # reads need a viewer token
     assert served.status()["state"] == "idle"
     damping = [450.0, 450.0, 400.0, 0.5, 0.5, 0.1]
     r = http.put("/gains", json={"damping": damping}, headers=AUTH)
     assert r.status_code == 200 and r.json()["damping"] == damping
     r = http.put("/gains", json={"damping": [5000.0] * 6}, headers=AUTH)  # unstable at 1 ms
     assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", "damping"]
-    assert http.get("/gains").json()["damping"] == damping  # nothing applied
+    assert http.get("/gains", headers=AUTH).json()["damping"] == damping  # nothing applied
 
     r = http.post("/start", headers=AUTH)
     assert r.status_code == 200, r.text
@@ -106,8 +108,8 @@ def test_full_assembly_through_the_api(served: Console) -> None:
 
     run = _wait_run_recorded(served, run_id)
     assert run["state"] == "finished" and run["success"] is True and run["result"] == "ok"
-    assert http.get("/runs").json()[0]["id"] == run_id
-    csv = http.get(f"/runs/{run_id}/telemetry.csv")
+    assert http.get("/runs", headers=AUTH).json()[0]["id"] == run_id
+    csv = http.get(f"/runs/{run_id}/telemetry.csv", headers=AUTH)
     assert csv.status_code == 200 and csv.headers["content-type"].startswith("text/csv")
     header = csv.text.splitlines()[0].split(",")
     assert header[:3] == ["t", "phase", "fx"] and len(csv.text.splitlines()) > 100
@@ -137,7 +139,7 @@ def test_controller_killed_gives_503_with_reason(served_alone: Console) -> None:
     os.kill(served.controller_pid, signal.SIGKILL)
     end = time.monotonic() + 5.0
     while time.monotonic() < end:
-        r = http.get("/status")
+        r = http.get("/status", headers=AUTH)
         if r.status_code == 503:
             break
         time.sleep(0.05)
@@ -149,16 +151,16 @@ def test_controller_killed_gives_503_with_reason(served_alone: Console) -> None:
         r = http.post(f"/{path}", headers=AUTH)
         assert r.status_code == 503 and r.json()["detail"].startswith("controller unreachable")
     assert http.post("/stop").status_code == 401  # auth first, even now
-    runs = http.get("/runs")  # straight from SQLite: still there
+    runs = http.get("/runs", headers=AUTH)  # straight from SQLite: still there
     assert runs.status_code == 200 and runs.json()[0]["state"] == "running"
-    assert http.get("/config").json()["viser_port"] == served.viser_port
+    assert http.get("/config", headers=AUTH).json()["viser_port"] == served.viser_port
 
 
 def test_telemetry_stream_from_the_controller(served: Console) -> None:
     from websockets.sync.client import connect
 
     url = f"ws://127.0.0.1:{served.api_port}/api/v1/telemetry?rate_hz=20"
-    with connect(url) as ws:
+    with connect(url, additional_headers=AUTH) as ws:
         hello = json.loads(ws.recv(timeout=5.0))
         assert hello["type"] == "stream" and hello["rate_hz"] == 20
         msgs, t0 = [], time.monotonic()

@@ -1,6 +1,10 @@
 // pipebolt operator dashboard: plain JS, no build step.
-// REST: /api/v1/*, Bearer token from localStorage on every request that needs it.
-// Telemetry: WS /api/v1/telemetry?rate_hz=30&token=..., reconnect with backoff. At 30 Hz the
+// REST: /api/v1/*, Bearer token from localStorage on every request.
+// Login (Enter or Save in the token field, and on load): POST /api/v1/session sets the
+// HttpOnly cookie the telemetry websocket and the 3D view's iframe carry (they cannot send a
+// header); GET-only on the server side. GET /api/v1/whoami names the role; buttons the role
+// may not use are greyed out (STOP never is: any role may stop).
+// Telemetry: WS /api/v1/telemetry?rate_hz=30 (the cookie), reconnect with backoff. At 30 Hz the
 // ~0.7 kB messages are ~20 kB/s, well under the server's 100 kB/s per-browser budget.
 "use strict";
 
@@ -25,12 +29,38 @@ const ui = {
 // ---- token -------------------------------------------------------------------------------
 function token() { return localStorage.getItem(TOKEN_KEY) || ""; }
 ui.token.value = token();
-$("token-form").addEventListener("submit", (ev) => {
-  ev.preventDefault();
+function applyToken(ev) {
+  if (ev) ev.preventDefault();
   localStorage.setItem(TOKEN_KEY, ui.token.value.trim());
+  login();
+}
+$("token-form").addEventListener("submit", applyToken);
+ui.token.addEventListener("keydown", (ev) => { if (ev.key === "Enter") applyToken(ev); });
+
+// ---- login: the cookie, the role, which buttons apply -------------------------------------
+const ROLE_NEEDS = {  // button -> the route it calls ("METHOD /path" as GET /whoami lists them)
+  start: "POST /start", calibrate: "POST /calibrate", reset: "POST /reset",
+  "gains-apply": "PUT /gains",
+};
+let whoami = null;
+const may = (route) => Boolean(whoami && whoami.allowed.includes(route.replace(" /", ` ${API}/`)));
+async function login() {
+  const r = token() ? await api("POST", "/session") : { ok: false, status: 401, data: null };
+  whoami = r.ok ? r.data : null;
+  const who = $("whoami");
+  who.textContent = whoami ? `${whoami.name} (${whoami.role})` : (token() ? "token refused" : "not logged in");
+  who.className = whoami ? "in" : "muted";
+  for (const [id, route] of Object.entries(ROLE_NEEDS)) {
+    const el = $(id);
+    if (!el) continue;
+    el.disabled = !may(route);
+    el.title = el.disabled ? `needs a role that may ${route}` : "";
+  }
+  document.dispatchEvent(new CustomEvent("pipebolt:login", { detail: whoami }));
   telemetry.reconnectNow();
-  loadGains(); loadRuns();
-});
+  if (!gainSpec) loadConfig(); else loadGains();
+  loadRuns();
+}
 
 // ---- REST ----------------------------------------------------------------------------------
 async function api(method, path, body) {
@@ -89,6 +119,7 @@ async function command(name) {
   let msg;
   if (r.ok) msg = `${name}: accepted`;
   else if (r.status === 401) msg = `${name}: token missing or wrong (401)`;
+  else if (r.status === 403) msg = `${name}: needs the ${r.data.needed_role} role; this token is ${r.data.role} (403)`;
   else if (r.status === 409) msg = `${name} refused: ${detailText(r.data)}`;
   else if (r.status === 503) msg = `${name}: controller unreachable`;
   else msg = `${name} failed (${r.status}): ${detailText(r.data)}`;
@@ -137,8 +168,7 @@ const telemetry = {
   ws: null, backoff: 0.5, timer: null, lastMsg: 0, bytes: 0, bytesT0: performance.now(),
   url() {
     const proto = location.protocol === "https:" ? "wss:" : "ws:";
-    const q = new URLSearchParams({ rate_hz: String(TELEMETRY_RATE_HZ) });
-    if (token()) q.set("token", token());
+    const q = new URLSearchParams({ rate_hz: String(TELEMETRY_RATE_HZ) });  // token: the cookie
     return `${proto}//${location.host}${API}/telemetry?${q}`;
   },
   fresh() { return performance.now() - this.lastMsg < 2000; },
@@ -157,7 +187,7 @@ const telemetry = {
     ws.onclose = (ev) => {
       if (this.ws !== ws) return;
       setLink(false);
-      if (ev.code === 1008) alarms.set("telemetry", "telemetry refused: token missing or wrong");
+      if (ev.code === 1008) alarms.set("telemetry", `telemetry refused: ${ev.reason || "token missing or wrong"}`);
       this.timer = setTimeout(() => this.connect(), this.backoff * 1000);
       this.backoff = Math.min(this.backoff * 2, 10);
     };
@@ -418,9 +448,11 @@ $("runs-reload").addEventListener("click", loadRuns);
 
 // ---- 3D view ---------------------------------------------------------------------------------------------
 let viserUrl = null;
+let configRetry = null;
 async function loadConfig() {
+  clearTimeout(configRetry);
   const r = await api("GET", "/config");
-  if (!r.ok) { setTimeout(loadConfig, 3000); return; }
+  if (!r.ok) { configRetry = setTimeout(loadConfig, 3000); return; }
   viserUrl = `http://${location.hostname}:${r.data.viser_port}/`;
   ui.viser.src = viserUrl;
   buildGainsEditor(r.data);
@@ -433,7 +465,5 @@ $("view-toggle").addEventListener("click", (ev) => {
 });
 
 // ---- start ----------------------------------------------------------------------------------------------
-loadConfig();
-telemetry.connect();
+login();  // with the stored token: cookie, role, then config, gains, runs and the telemetry
 pollStatus();
-loadRuns();
