@@ -46,7 +46,7 @@ def run_console_demo(app, args) -> int:
             print(f"pipebolt demo: start refused: {r.get('error')}", flush=True)
         h = opts.host
         print(
-            f"\n  dashboard  http://{h}:{opts.api_port}/\n"
+            f"\n  dashboard  http://{h}:{opts.api_port}/#token={token}\n"
             f"  3D view    http://{h}:{opts.viser_port}/\n"
             f"  API docs   http://{h}:{opts.api_port}/docs\n"
             f"  token      {token}\n  (Ctrl-C stops the arm and both processes)\n",

@@ -28,6 +28,10 @@ const ui = {
 
 // ---- token -------------------------------------------------------------------------------
 function token() { return localStorage.getItem(TOKEN_KEY) || ""; }
+// `pipebolt demo` prints the dashboard's address with #token=...: the fragment never reaches
+// the server (nor its logs); keep the token and drop it from the address bar
+const fromUrl = new URLSearchParams(location.hash.slice(1)).get("token");
+if (fromUrl) { localStorage.setItem(TOKEN_KEY, fromUrl); history.replaceState(null, "", location.pathname); }
 ui.token.value = token();
 function applyToken(ev) {
   if (ev) ev.preventDefault();
