@@ -1,10 +1,11 @@
 """The tokens the server accepts: tokens.json (pipebolt.tokens_file) and PIPEBOLT_TOKEN.
 
 Verifying a presented token costs one scrypt per file entry, so the first success is cached:
-the cache holds HMAC-SHA256(process key, token) -> identity, and a lookup compares the presented
-token's HMAC against every cached one with hmac.compare_digest (no early exit). Wrong tokens are
-remembered the same way (bounded), so a dashboard left with a revoked token does not pay the KDF
-on every poll. The file is re-read when its (inode, mtime, size) changes, checked on each
+the cache maps HMAC-SHA256(process key, token) -> identity. A lookup finds the presented token's
+HMAC in that dict and confirms it with hmac.compare_digest: the dict's timing depends only on a
+keyed hash the caller cannot compute (a random key per process), never on how much of a token
+is right, and costs the same with 1 or 100 tokens. Wrong tokens are remembered the same way
+(bounded), so a dashboard left with a revoked token does not pay the KDF on every poll. The file is re-read when its (inode, mtime, size) changes, checked on each
 lookup (one stat), so `pipebolt token revoke` takes effect on the next request. A file that
 turns invalid while running keeps the last good set and reports the error (`problem`); at start
 an invalid file is an error (TokensFileError).
@@ -43,13 +44,15 @@ class Credentials:
         self._file = TokensFile(tokens_file) if tokens_file is not None else None
         self._key = secrets.token_bytes(32)
         self._lock = threading.Lock()
-        self._env = (
-            (self._mac(env_token), Identity(ENV_TOKEN_NAME, Role.ENGINEER)) if env_token else None
-        )
+        # HMAC -> (that HMAC, identity): the stored HMAC is compared again in constant time
+        self._env: dict[bytes, tuple[bytes, Identity]] = {}
+        if env_token:
+            mac = self._mac(env_token)
+            self._env[mac] = (mac, Identity(ENV_TOKEN_NAME, Role.ENGINEER))
         self.problem: str | None = None
         self._signature: object = None
         self._entries: list[TokenEntry] = []
-        self._verified: list[tuple[bytes, Identity]] = []
+        self._verified: dict[bytes, tuple[bytes, Identity]] = {}
         self._wrong: OrderedDict[bytes, None] = OrderedDict()
         if self._file is not None:
             self._signature = self._file.signature()
@@ -58,7 +61,7 @@ class Credentials:
     @property
     def count(self) -> int:
         """Tokens accepted: the file's and the environment's."""
-        return len(self._entries) + (self._env is not None)
+        return len(self._entries) + len(self._env)
 
     def _mac(self, token: str) -> bytes:
         return hmac.new(self._key, token.encode(), hashlib.sha256).digest()
@@ -67,13 +70,10 @@ class Credentials:
         """(known, identity) without any KDF: known=False means `verify` must decide."""
         self._reload_if_changed()
         mac = self._mac(token)
-        found = None
-        pairs = ([self._env] if self._env else []) + self._verified
-        for cached, who in pairs:  # every entry compared, in constant time each
-            if hmac.compare_digest(cached, mac):
-                found = who
-        if found is not None:
-            return True, found
+        for cache in (self._env, self._verified):
+            hit = cache.get(mac)
+            if hit is not None and hmac.compare_digest(hit[0], mac):
+                return True, hit[1]
         with self._lock:
             wrong = mac in self._wrong
         return wrong, None
@@ -90,7 +90,7 @@ class Credentials:
                 if e.matches(token):
                     found = Identity(e.name, e.role)
             if found is not None:
-                self._verified.append((mac, found))
+                self._verified[mac] = (mac, found)
             else:
                 self._wrong[mac] = None
                 while len(self._wrong) > MAX_REMEMBERED_WRONG:
@@ -115,5 +115,5 @@ class Credentials:
                 self._signature = signature
                 return
             self._signature, self._entries, self.problem = signature, entries, None
-            self._verified, self._wrong = [], OrderedDict()  # revoked ones must verify again
+            self._verified, self._wrong = {}, OrderedDict()  # revoked ones must verify again
             log.info("credentials reloaded from %s: %d tokens", self._file.path, len(entries))

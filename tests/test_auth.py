@@ -252,8 +252,8 @@ def test_the_kdf_is_paid_once_per_token(client, monkeypatch) -> None:
 
 
 def test_comparisons_are_constant_time(client, monkeypatch) -> None:
-    """Tokens are only ever compared with hmac.compare_digest, against every candidate (no
-    early exit): the cached ones and the environment's, then every file entry's hash."""
+    """Tokens are only ever compared with hmac.compare_digest: a new token's scrypt against
+    every file entry's hash (no early exit), a cached one's keyed HMAC once."""
     import server.credentials as credentials_mod
 
     compared: list[tuple[bytes, bytes]] = []
@@ -265,12 +265,15 @@ def test_comparisons_are_constant_time(client, monkeypatch) -> None:
 
     monkeypatch.setattr(credentials_mod.hmac, "compare_digest", counting)
     creds = client.app.state.credentials
-    assert creds.verify(ROLE_TOKENS["eve"][1]).name == "eve"  # fresh: env + every entry
-    assert len(compared) == 1 + len(ROLE_TOKENS)
-    assert creds.verify(ROLE_TOKENS["bob"][1]).name == "bob"
+    assert creds.verify(ROLE_TOKENS["eve"][1]).name == "eve"  # fresh: every entry
+    assert len(compared) == len(ROLE_TOKENS)
     compared.clear()
-    assert creds.verify(ROLE_TOKENS["eve"][1]).name == "eve"  # cached: env + both cached
-    assert len(compared) == 3 and all(len(a) == len(b) == 32 for a, b in compared)
+    assert creds.verify(ROLE_TOKENS["eve"][1]).name == "eve"  # cached: its HMAC, once
+    assert creds.verify(TOKEN).name == "engineer"
+    assert len(compared) == 2 and all(len(a) == len(b) == 32 for a, b in compared)
+    compared.clear()
+    assert creds.verify("wrong-token-0123456789-abcdef") is None  # every entry again
+    assert len(compared) == len(ROLE_TOKENS)
 
 
 def test_the_lease_hook_sees_every_identified_request(client) -> None:
