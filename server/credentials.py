@@ -5,8 +5,9 @@ the cache maps HMAC-SHA256(process key, token) -> identity. A lookup finds the p
 HMAC in that dict and confirms it with hmac.compare_digest: the dict's timing depends only on a
 keyed hash the caller cannot compute (a random key per process), never on how much of a token
 is right, and costs the same with 1 or 100 tokens. Wrong tokens are remembered the same way
-(bounded), so a dashboard left with a revoked token does not pay the KDF on every poll. The file is re-read when its (inode, mtime, size) changes, checked on each
-lookup (one stat), so `pipebolt token revoke` takes effect on the next request. A file that
+(bounded), so a dashboard left with a revoked token does not pay the KDF on every poll.
+The file is re-read when its (inode, mtime, size) changes, checked on each lookup (one stat),
+so `pipebolt token revoke` takes effect on the next request. A file that
 turns invalid while running keeps the last good set and reports the error (`problem`); at start
 an invalid file is an error (TokensFileError).
 """
