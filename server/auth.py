@@ -18,6 +18,7 @@ needed is a 403 whose body names both (websockets: close code 1008 with the reas
 from __future__ import annotations
 
 from typing import Annotated, Any
+from urllib.parse import urlsplit
 
 from fastapi import Depends, WebSocketException
 from fastapi.requests import HTTPConnection
@@ -60,9 +61,20 @@ def presented_token(conn: HTTPConnection) -> str | None:
     scheme, _, value = conn.headers.get("authorization", "").partition(" ")
     if scheme.lower() == "bearer" and value.strip():
         return value.strip()
-    if conn.scope["type"] == "websocket" or conn.scope.get("method") in COOKIE_METHODS:
-        return conn.query_params.get("token") or conn.cookies.get(COOKIE) or None
-    return None
+    websocket = conn.scope["type"] == "websocket"
+    if not websocket and conn.scope.get("method") not in COOKIE_METHODS:
+        return None
+    if conn.query_params.get("token"):
+        return conn.query_params["token"]
+    if websocket and not _same_origin(conn):
+        return None  # a page of another site opening our websocket with the browser's cookie
+    return conn.cookies.get(COOKIE) or None
+
+
+def _same_origin(conn: HTTPConnection) -> bool:
+    """No Origin header (not a browser), or one naming this host."""
+    origin = conn.headers.get("origin")
+    return origin is None or urlsplit(origin).netloc == conn.headers.get("host")
 
 
 def identify(conn: HTTPConnection) -> Identity | None:

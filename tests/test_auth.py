@@ -208,6 +208,20 @@ def test_cookie_and_query_token_only_for_get_and_websockets(client, link) -> Non
     finally:
         client.cookies.clear()
     assert client.get(f"{API}/status?token={operator}").status_code == 200
+    client.cookies.set("pipebolt_token", operator)
+    try:  # another site's page opening the websocket with our cookie: refused
+        evil = {"origin": "http://evil.example"}
+        with (
+            pytest.raises(WebSocketDisconnect) as exc,
+            client.websocket_connect(f"{API}/telemetry", headers=evil),
+        ):
+            pass
+        assert exc.value.code == 1008
+        same = {"origin": "http://testserver"}
+        with client.websocket_connect(f"{API}/telemetry", headers=same) as ws:
+            assert ws.receive_json()["type"] == "stream"
+    finally:
+        client.cookies.clear()
     assert client.post(f"{API}/start?token={operator}").status_code == 401
     assert client.post(f"{API}/start", headers=bearer(operator)).status_code == 200
 
