@@ -84,6 +84,36 @@ def wait_link(port: int) -> None:
     raise TimeoutError(f"server on {port} never reached the controller")
 
 
+def revoke_latency(port: int, data_dir: Path, rounds: int) -> tuple[int, list[float], list[float]]:
+    """Add a token, use it, revoke it (as `pipebolt token revoke` does), request again at once:
+    (requests still accepted after a revoke, ms from the revoke's rename to the first 401,
+    ms of the first request of a new token: its scrypt)."""
+    path = TokensFile.in_dir(data_dir)
+    late, to_401, first = 0, [], []
+    conn = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+
+    def status(token: str) -> int:
+        conn.request("GET", "/api/v1/status", headers={"Authorization": f"Bearer {token}"})
+        r = conn.getresponse()
+        r.read()
+        return r.status
+
+    for i in range(rounds):
+        secret = f"revoke-me-{i:03d}-0123456789abcdef"
+        with path.editing() as entries:
+            entries.append(make_entry(f"r{i}", Role.VIEWER, secret))
+        t0 = time.monotonic()
+        assert status(secret) == 200
+        first.append(1e3 * (time.monotonic() - t0))
+        with path.editing() as entries:
+            entries[:] = [e for e in entries if e.name != f"r{i}"]
+        t0 = time.monotonic()
+        while status(secret) == 200:
+            late += 1
+        to_401.append(1e3 * (time.monotonic() - t0))
+    return late, to_401, first
+
+
 def identify_cost(tmp: Path, n_tokens: int, calls: int = 20000) -> float:
     """Median microseconds of one cached-token lookup with n_tokens in tokens.json."""
     path = tmp / f"tokens-{n_tokens}.json"
@@ -133,6 +163,7 @@ def main() -> int:
                     rtt[n].append(a)
                     applied[n].append(b)
                     time.sleep(0.002)
+            revoke = revoke_latency(servers["A"][1], tmp / "A", 5 if args.quick else 20)
             for (server, thread), _ in servers.values():
                 server.should_exit = True
                 thread.join(10)
@@ -151,6 +182,12 @@ def main() -> int:
             f"p99 {b99:.3f} ms | ratio p50 x{a50 / b50:.3f} p99 x{a99 / b99:.3f}"
         )
     print(f"audit rows written by A: {audited} (expected {stops + 10})")
+    late, to_401, first = revoke
+    print(
+        f"revoke ({len(to_401)} rounds): {late} requests accepted after the file changed; "
+        f"rename -> first 401 p50 {statistics.median(to_401):.2f} ms max {max(to_401):.2f} ms "
+        f"(one request); a new token's first request (scrypt) p50 {statistics.median(first):.1f} ms"
+    )
     for n, us in lookups.items():
         print(f"identify a cached token, {n:2d} tokens in tokens.json: {us:.2f} us per request")
     return 0
