@@ -57,6 +57,7 @@ def serve(tmp_path_factory, chromium_path):
             data_dir,
             TOKEN,
             ready_paths=("/api/v1/config", "/"),
+            timeout=180.0,  # a shared 2-core box under load starts viser slowly
             **kw,
         )
     except (RuntimeError, TimeoutError) as exc:
