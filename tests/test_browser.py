@@ -166,7 +166,8 @@ def test_gains_editor_is_built_from_config(serve, browser):
     page.goto(f"http://127.0.0.1:{api_port}/")
     page.fill("#token", TOKEN)
     page.click("#token-form button[type=submit]")
-    _wait(page, "document.querySelector('input[name=mass]')?.value !== ''", 30)
+    # the editor is built after the login (POST /session) and GET /config: wait for a value
+    _wait(page, "(document.querySelector('input[name=mass]')?.value ?? '') !== ''", 30)
     assert page.locator("#gains-head th").all_text_contents()[1:] == cfg["axes"]
     vectors = [n for n, b in cfg["gain_bounds"].items() if b["size"] == 6]
     assert page.locator("#gains-rows th").all_text_contents() == vectors
