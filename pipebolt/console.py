@@ -28,6 +28,8 @@ def run_console_demo(app, args) -> int:
         host=getattr(args, "host", "127.0.0.1"),
         api_port=getattr(args, "api_port", 8000),
         viser_port=getattr(args, "viser_port", 8080),
+        tls_cert=getattr(args, "tls_cert", None),
+        tls_key=getattr(args, "tls_key", None),
         data_dir=data_dir,
         token=token,
     )
@@ -44,11 +46,11 @@ def run_console_demo(app, args) -> int:
             )
         else:
             print(f"pipebolt demo: start refused: {r.get('error')}", flush=True)
-        h = opts.host
+        base = f"{'https' if opts.tls_cert else 'http'}://{opts.host}:{opts.api_port}"
         print(
-            f"\n  dashboard  http://{h}:{opts.api_port}/\n"
-            f"  3D view    http://{h}:{opts.viser_port}/\n"
-            f"  API docs   http://{h}:{opts.api_port}/docs\n"
+            f"\n  dashboard  {base}/\n"
+            f"  3D view    {base}/view/\n"
+            f"  API docs   {base}/docs\n"
             f"  token      {token}\n  (Ctrl-C stops the arm and both processes)\n",
             flush=True,
         )

@@ -13,6 +13,7 @@ from controller.errors import ConfigError, PipeboltError
 
 from .backend_factory import add_backend_options, backend_options
 from .cell_options import SIM_OPTIONS, add_cell_options
+from .serve_cmd import add_tls_options
 from .settings import DEFAULT_CONFIG, load_config
 
 log = logging.getLogger("pipebolt.demo")
@@ -31,6 +32,7 @@ def register(sub) -> None:
     console.add_argument("--host", default="127.0.0.1", help="address the API and 3D view bind to")
     console.add_argument("--api-port", type=int, default=8000, help="REST API and dashboard port")
     console.add_argument("--viser-port", type=int, default=8080, help="3D view port")
+    add_tls_options(console)
     console.add_argument(
         "--data-dir",
         type=Path,

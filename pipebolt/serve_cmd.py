@@ -28,11 +28,20 @@ def register(sub) -> None:
     add_backend_options(p)
     p.add_argument("--host", default="127.0.0.1", help="address of the API and the 3D view")
     p.add_argument("--api-port", type=int, default=8000, help="REST API and dashboard port")
-    p.add_argument("--viser-port", type=int, default=8080, help="3D view port")
+    p.add_argument(
+        "--viser-port", type=int, default=8080, help="viser's own port, on 127.0.0.1 (0: any)"
+    )
+    add_tls_options(p)
     p.add_argument("--data-dir", type=Path, default=Path("var"), help="gains.json, runs.sqlite")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration file")
     p.add_argument("--token", default=None, help="bearer token for commands (default: generated)")
     p.set_defaults(func=run)
+
+
+def add_tls_options(p) -> None:
+    """--tls-cert/--tls-key (serve, and demo's console)."""
+    p.add_argument("--tls-cert", type=Path, default=None, help="PEM certificate: serve HTTPS/WSS")
+    p.add_argument("--tls-key", type=Path, default=None, help="PEM private key of --tls-cert")
 
 
 def port_in_use(host: str, port: int) -> bool:
@@ -132,9 +141,18 @@ MIN_TOKEN_CHARS = 8  # server.settings.ServerSettings.token
 def serve(args, config: Path, on_ready=None) -> int:
     """Check ports, start the controller, run the server until interrupted, stop both."""
     host = args.host
-    problem = check_ports(host, {"--api-port": args.api_port, "--viser-port": args.viser_port})
+    problem = check_ports(host, {"--api-port": args.api_port})
+    if problem is None and args.viser_port != 0:  # viser binds loopback, whatever --host says
+        problem = check_ports("127.0.0.1", {"--viser-port": args.viser_port})
     if problem:
         log.error("%s", problem)
+        return 2
+    from server.tls import TlsError, check_tls
+
+    try:
+        tls = check_tls(getattr(args, "tls_cert", None), getattr(args, "tls_key", None))
+    except TlsError as exc:
+        log.error("%s", exc)
         return 2
     token = args.token or os.environ.get("PIPEBOLT_TOKEN")
     if token is not None and len(token) < MIN_TOKEN_CHARS:
@@ -163,7 +181,10 @@ def serve(args, config: Path, on_ready=None) -> int:
         )
         if on_ready is not None:
             on_ready(ctl)
-        run_server(host, args.api_port, args.viser_port, ctl.url, str(args.data_dir), args.token)
+        run_server(
+            host, args.api_port, args.viser_port, ctl.url, str(args.data_dir), args.token,
+            tls=tls,
+        )  # fmt: skip
     except KeyboardInterrupt:
         pass
     finally:

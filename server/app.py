@@ -23,10 +23,12 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from pipebolt.jsonsafe import json_safe
+from server import view_proxy
 from server.commands import Commands, ControllerRefused, ControllerUnreachable, ViewCommands
 from server.hub import TelemetryHub
 from server.routes import config, control, gains, runs, status, telemetry
 from server.settings import API_VERSION, ServerSettings
+from server.tls import TlsFiles
 
 log = logging.getLogger("pipebolt.server")
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
@@ -60,9 +62,10 @@ def create_app(
         view = None
         if start_view is not None:
             view_commands = ViewCommands(commands, asyncio.get_running_loop())
-            view = await asyncio.to_thread(
-                start_view, host, settings.viser_port, hub.subscribe, view_commands
+            view = await asyncio.to_thread(  # loopback only: browsers come through /view/
+                start_view, "127.0.0.1", settings.viser_port, hub.subscribe, view_commands
             )
+        app.state.view = view
         try:
             yield
         finally:
@@ -73,6 +76,7 @@ def create_app(
                     await t
             with contextlib.suppress(Exception):
                 await the_link.close()
+            await view_proxy.close(app)
             if view is not None:
                 await asyncio.to_thread(view.stop)
             opener.close()
@@ -87,6 +91,8 @@ def create_app(
     app.state.open_runstore = opener
     for module in (status, control, gains, runs, telemetry, config):
         app.include_router(module.router, prefix=PREFIX)
+    app.include_router(view_proxy.router, prefix=PREFIX)
+    app.include_router(view_proxy.pages)
     app.add_exception_handler(ControllerUnreachable, _unreachable)
     app.add_exception_handler(ControllerRefused, _refused)
     app.add_exception_handler(RequestValidationError, _invalid)
@@ -174,10 +180,12 @@ def run_server(
     token: str | None = None,
     *,
     protect_reads: bool | None = None,
+    tls: TlsFiles | None = None,
 ) -> None:
-    """Serve the API on host:api_port and the 3D view on host:viser_port until interrupted.
-    Arguments given here override the PIPEBOLT_* environment; a missing token is generated
-    and printed."""
+    """Serve the API, the dashboard and the 3D view (/view/) on host:api_port until interrupted;
+    viser itself listens on 127.0.0.1:viser_port (0: any free port). With `tls` (checked
+    before, server/tls.py) uvicorn serves HTTPS/WSS. Arguments given here override the
+    PIPEBOLT_* environment; a missing token is generated and printed."""
     import uvicorn
 
     overrides: dict[str, Any] = {"viser_port": viser_port}
@@ -193,5 +201,9 @@ def run_server(
     if importlib.util.find_spec("server.viser_view") is not None:
         from server.viser_view import start_view
     app = create_app(settings, start_view=start_view, host=host)
-    print(f"pipebolt API on http://{host}:{api_port}{PREFIX} (docs /docs)", flush=True)
-    uvicorn.run(app, host=host, port=api_port, log_level="warning")
+    scheme = "https" if tls is not None else "http"
+    base = f"{scheme}://{host}:{api_port}"
+    print(f"pipebolt API on {base}{PREFIX} (docs /docs)", flush=True)
+    print(f"pipebolt dashboard on {base}/, 3D view on {base}/view/", flush=True)
+    ssl = {} if tls is None else {"ssl_certfile": str(tls.cert), "ssl_keyfile": str(tls.key)}
+    uvicorn.run(app, host=host, port=api_port, log_level="warning", **ssl)

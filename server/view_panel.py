@@ -15,10 +15,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import viser
 
+from server.auth import Role
+
 if TYPE_CHECKING:
     from server.viser_view import Commands, Telemetry, ViewConfig
 
 AXIS_STROKES = ("#d62728", "#2ca02c", "#1f77b4")  # x, y, z
+CAMERA_LABELS = ("Auto", "Overview", "Close-up")
+CAMERA_PRESETS = ("auto", "overview", "close_up")
 
 
 class PlotBuffer:
@@ -61,13 +65,34 @@ def status_markdown(msg: Telemetry) -> str:
 
 
 class Panel:
-    """The GUI handles; built (and sent) once on construction."""
+    """The GUI handles of one standalone client (``gui`` is its ``client.gui``); built on connect.
 
-    def __init__(self, server: viser.ViserServer, commands: Commands, view: ViewConfig) -> None:
+    Stop is there for every role; Start, Calibrate and Reset only from the operator role up (and
+    the click checks the role again). The camera buttons call ``on_camera(preset)``; the arrow
+    scales are shared by all clients (the scene is), ``scales`` holds them.
+    """
+
+    def __init__(
+        self,
+        gui: Any,
+        server: viser.ViserServer,
+        commands: Commands,
+        view: ViewConfig,
+        *,
+        role: Role = Role.ENGINEER,
+        on_camera: Callable[[str], None] | None = None,
+        scales: list[float] | None = None,
+    ) -> None:
         self.server = server
+        self.gui = gui
         self.commands = commands
+        self.role = role
         self.status_text = ""
-        gui = server.gui
+        self.scales = (
+            scales
+            if scales is not None
+            else [float(view.force_scale_mm_per_N), float(view.torque_scale_mm_per_Nm)]
+        )
         gui.configure_theme(show_share_button=False, control_width="medium", titlebar_content=None)
         self.buttons: dict[str, viser.GuiButtonHandle] = {}
         self.buttons["stop"] = gui.add_button(
@@ -75,29 +100,48 @@ class Panel:
         )
         self.status_md = gui.add_markdown("**state** -")
         with gui.add_folder("Run"):
-            self.buttons["start"] = gui.add_button(
-                "Start", color="green", icon=viser.Icon.PLAYER_PLAY
-            )
-            self.buttons["calibrate"] = gui.add_button("Calibrate", icon=viser.Icon.SCALE)
-            self.buttons["reset"] = gui.add_button("Reset", icon=viser.Icon.REFRESH)
+            if role >= Role.OPERATOR:
+                self.buttons["start"] = gui.add_button(
+                    "Start", color="green", icon=viser.Icon.PLAYER_PLAY
+                )
+                self.buttons["calibrate"] = gui.add_button("Calibrate", icon=viser.Icon.SCALE)
+                self.buttons["reset"] = gui.add_button("Reset", icon=viser.Icon.REFRESH)
+            else:
+                gui.add_markdown(f"role `{role.name.lower()}`: Stop only")
             self.command_md = gui.add_markdown("")
         for name, button in self.buttons.items():
             button.on_click(self._make_click(name))
+        with gui.add_folder("Camera"):
+            self.camera_buttons = gui.add_button_group("view", CAMERA_LABELS)
+            self.camera_md = gui.add_markdown("camera `auto`")
+        self.camera_buttons.on_click(self._camera_click)
+        self.on_camera = on_camera
         with gui.add_folder("Wrench (tool frame, applied by the tool)"):
             self.force_plot = self._add_plot("Force [N]", ("fx", "fy", "fz"))
             self.torque_plot = self._add_plot("Torque [N*m]", ("tx", "ty", "tz"))
         with gui.add_folder("Arrows", expand_by_default=False):
             gui.add_markdown("force red, torque blue, at the bolt tip")
             self.force_scale = gui.add_number(
-                "force [mm/N]", float(view.force_scale_mm_per_N), min=0.0, max=100.0, step=0.5
+                "force [mm/N]", self.scales[0], min=0.0, max=100.0, step=0.5
             )
             self.torque_scale = gui.add_number(
-                "torque [mm/(N*m)]",
-                float(view.torque_scale_mm_per_Nm),
-                min=0.0,
-                max=2000.0,
-                step=10.0,
+                "torque [mm/(N*m)]", self.scales[1], min=0.0, max=2000.0, step=10.0
             )
+        self.force_scale.on_update(lambda _: self._set_scale(0, self.force_scale.value))
+        self.torque_scale.on_update(lambda _: self._set_scale(1, self.torque_scale.value))
+
+    def _set_scale(self, i: int, value: float) -> None:
+        self.scales[i] = float(value)
+
+    def _camera_click(self, event: viser.GuiEvent) -> None:
+        preset = CAMERA_PRESETS[CAMERA_LABELS.index(self.camera_buttons.value)]
+        if self.on_camera is not None:
+            self.on_camera(preset)
+
+    def show_camera(self, mode: str, shown: str | None) -> None:
+        text = f"camera `{mode}`" + (f" (showing `{shown}`)" if mode == "auto" and shown else "")
+        if self.camera_md.content != text:
+            self.camera_md.content = text
 
     def _add_plot(self, title: str, labels: tuple[str, str, str]) -> viser.GuiUplotHandle:
         series = [viser.uplot.Series(label="t [s]")] + [
@@ -105,7 +149,7 @@ class Panel:
             for lab, col in zip(labels, AXIS_STROKES, strict=True)
         ]
         empty = tuple(np.zeros(1) for _ in range(4))
-        return self.server.gui.add_uplot(
+        return self.gui.add_uplot(
             data=empty,
             series=tuple(series),
             title=title,
@@ -116,6 +160,8 @@ class Panel:
     def _make_click(self, name: str) -> Callable[[viser.GuiEvent], None]:
         def on_click(event: viser.GuiEvent) -> None:
             try:
+                if name != "stop" and self.role < Role.OPERATOR:
+                    raise PermissionError(f"role {self.role.name.lower()} may only stop")
                 ok, message = getattr(self.commands, name)()
             except Exception as exc:  # a command must never kill the GUI thread
                 ok, message = False, f"{type(exc).__name__}: {exc}"

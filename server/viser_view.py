@@ -2,6 +2,13 @@
 
 ``start_view(host, port, subscribe, commands) -> ViewHandle``
 
+viser binds loopback only; browsers reach it through the API server's ``/view/`` proxy
+(server/view_proxy.py), which authenticates them. Every client gets its own GUI
+(``ClientHandle.gui``): a standalone page (``/view/``, or viser's port directly) gets the
+panel (server/view_panel.py) with the buttons its role allows, the dashboard's embedded view
+(``/view/embed/<key>/``) gets none. Each client's camera follows the presets of
+server/view_camera.py (close-up of the bolt tip from contact to retract).
+
 Threading: ``subscribe(callback)`` may call the callback from an asyncio task or from a thread
 at the telemetry rate; the callback only stores the newest message and appends to the plot ring
 buffer under a lock. One "viz" thread owns the scene: at most ``rate_hz`` times a second it
@@ -33,12 +40,18 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol
 
+import numpy as np
 import viser
 
 from controller.config import ControllerConfig
+from server.auth import Role
+from server.view_camera import FOLLOW_STEP_M, ClientCamera, close_up, overview
+from server.view_clients import LOCAL, Tickets, ViewClient, connection_path
 from server.view_panel import Panel, PlotBuffer, status_markdown
 from server.view_path import TravelledPath
 from server.view_scene import Scene
+
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
 
 Telemetry = dict[str, Any]
 
@@ -91,6 +104,7 @@ class ViewHandle:
         self.update_count = 0
         self.update_times: deque[float] = deque(maxlen=4096)
         self.messages_received = 0
+        self.status_text = "**state** -"
         self._lock = threading.Lock()
         self._latest: Telemetry | None = None
         self._latest_wall = 0.0
@@ -100,8 +114,18 @@ class ViewHandle:
         self._stop = threading.Event()
 
         self.scene = Scene(server, config, urdf_path, view)
-        self.panel = Panel(server, commands, view)
         self.path = TravelledPath(server, view)
+        self.hole_normal = np.asarray(config.task.hole_normal_base, dtype=float)
+        cam = server.initial_camera
+        self.overview = overview(cam.position, cam.look_at)
+        self.scales = [float(view.force_scale_mm_per_N), float(view.torque_scale_mm_per_Nm)]
+        self.tickets = Tickets()
+        self.clients: dict[int, ViewClient] = {}
+        self._clients_lock = threading.Lock()
+        self._plot_columns: np.ndarray | None = None
+        server.gui.configure_theme(show_share_button=False, show_logo=False, titlebar_content=None)
+        server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self._on_disconnect)
         self._next_plot = 0.0
         self._thread = threading.Thread(target=self._run, name="viser-view", daemon=True)
         self._thread.start()
@@ -119,6 +143,72 @@ class ViewHandle:
             if wrench is not None and msg.get("t") is not None:
                 self._plot.add(float(msg["t"]), wrench)
 
+    # ---- clients: a panel for standalone ones, a camera for each ------------------------
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        ticket = self.tickets.lookup(connection_path(self.server, client.client_id)) or LOCAL
+        entry = ViewClient(client, ticket, ClientCamera())
+        if ticket.kind == "standalone":
+            entry.panel = self.attach_panel(
+                client.gui, ticket.role, lambda preset: self.pick_camera(client.client_id, preset)
+            )
+            entry.panel.set_status(self.status_text)
+            if self._plot_columns is not None:
+                entry.panel.set_plots(self._plot_columns)
+        # else the dashboard's iframe: scene only, the dashboard has the buttons and plots
+        # (viser hides its control panel when a client has no GUI elements)
+        with self._clients_lock:
+            self.clients[client.client_id] = entry
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._clients_lock:
+            self.clients.pop(client.client_id, None)
+
+    def attach_panel(
+        self, gui: Any, role: Role = Role.ENGINEER, on_camera: Callable[[str], None] | None = None
+    ) -> Panel:
+        """A command/status/plot panel on ``gui`` (a client's, or the server's in tests)."""
+        return Panel(
+            gui, self.server, self.commands, self.cfg, role=role, on_camera=on_camera,
+            scales=self.scales,
+        )  # fmt: skip
+
+    def client_list(self) -> list[ViewClient]:
+        with self._clients_lock:
+            return list(self.clients.values())
+
+    def pick_camera(self, client_id: int | None, preset: str, *, key: str | None = None) -> int:
+        """Pick a camera preset ("auto", "overview", "close_up") for one client (by id, or all
+        clients of a page key); applied on the next tick. Returns how many clients it reached."""
+        n = 0
+        for entry in self.client_list():
+            if entry.client.client_id == client_id or (key and entry.ticket.key == key):
+                entry.camera.pick(preset)
+                n += 1
+        return n
+
+    def _update_cameras(self, msg: Telemetry) -> None:
+        tip = msg.get("tool_position")
+        state, phase = msg.get("state"), msg.get("phase")
+        for entry in self.client_list():
+            cam, camera = entry.camera, entry.client.camera
+            wanted = cam.wanted(state, phase)
+            if wanted == "close_up" and tip is None:
+                wanted = "overview"
+            if wanted != cam.shown:
+                preset = self.overview if wanted == "overview" else close_up(tip, self.hole_normal)
+                camera.up_direction = preset.up
+                camera.position = preset.position
+                camera.look_at = preset.look_at
+                camera.fov = preset.fov_rad
+                cam.shown, cam.tip = wanted, np.asarray(tip, dtype=float) if tip else None
+            elif wanted == "close_up" and cam.tip is not None:
+                delta = np.asarray(tip, dtype=float) - cam.tip
+                if float(np.linalg.norm(delta)) >= FOLLOW_STEP_M:
+                    camera.position = camera.position + delta  # moves look_at with it
+                    cam.tip = cam.tip + delta
+            if entry.panel is not None:
+                entry.panel.show_camera(cam.mode, cam.shown)
+
     # ---- the viz thread -------------------------------------------------------------------------
     def _run(self) -> None:
         period = 1.0 / self.cfg.rate_hz
@@ -128,7 +218,8 @@ class ViewHandle:
             try:
                 self._tick(time.monotonic())
             except Exception as exc:  # keep the view alive; show what went wrong
-                self.panel.set_status(f"**view error** `{type(exc).__name__}: {exc}`")
+                panels = [e.panel for e in self.client_list() if e.panel is not None]
+                self._set_status(f"**view error** `{type(exc).__name__}: {exc}`", panels)
             delay = next_tick - time.monotonic()
             if delay < 0:
                 next_tick = time.monotonic()
@@ -140,24 +231,31 @@ class ViewHandle:
             msg, wall, n = self._latest, self._latest_wall, self.messages_received
             plot = self._plot.columns() if self._plot.version != self._plot_sent else None
             plot_version = self._plot.version
+        panels = [e.panel for e in self.client_list() if e.panel is not None]
         if msg is None or n == self._seen:
             if msg is None or now - wall > self.cfg.stale_s:
-                self.panel.set_status("**no telemetry**")
+                self._set_status("**no telemetry**", panels)
             return
         self._seen = n
         with self.server.atomic():
-            self.scene.update_robot(
-                msg, self.panel.force_scale.value, self.panel.torque_scale.value
-            )
+            self.scene.update_robot(msg, self.scales[0], self.scales[1])
             self.scene.update_task(msg)
             self.path.update(msg, now)
-            self.panel.set_status(status_markdown(msg))
+            self._set_status(status_markdown(msg), panels)
             if plot is not None and now >= self._next_plot:
                 self._next_plot = now + 1.0 / self.cfg.plot_rate_hz
                 self._plot_sent = plot_version
-                self.panel.set_plots(plot)
+                self._plot_columns = plot
+                for panel in panels:
+                    panel.set_plots(plot)
+            self._update_cameras(msg)
         self.update_count += 1
         self.update_times.append(now)
+
+    def _set_status(self, text: str, panels: list[Panel]) -> None:
+        self.status_text = text
+        for panel in panels:
+            panel.set_status(text)
 
     # ---- lifecycle ---------------------------------------------------------------------
     def stop(self) -> None:
@@ -181,7 +279,7 @@ def start_view(
     urdf_path: str | Path | None = None,
     view: ViewConfig = ViewConfig(),
 ) -> ViewHandle:
-    """Start the viser server on host:port (0: ephemeral) and the viz thread.
+    """Start the viser server on the loopback host:port (0: ephemeral) and the viz thread.
 
     subscribe(callback) registers ``callback(telemetry_dict)``; if it returns a callable, that
     is called on stop() to unregister. commands: start/stop/calibrate/reset -> (ok, message).
@@ -189,6 +287,11 @@ def start_view(
     """
     if subscribe is None or commands is None:
         raise TypeError("start_view needs subscribe and commands")
+    if host not in LOOPBACK:
+        raise ValueError(
+            f"viser host {host!r}: the 3D view binds loopback only ({', '.join(LOOPBACK)}); "
+            "remote browsers reach it through the API server's /view/ (server/view_proxy.py)"
+        )
     if config is None:
         from pipebolt.settings import load_config
 

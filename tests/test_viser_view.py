@@ -160,9 +160,10 @@ def test_telemetry_moves_tcp_arrows_and_status(view):
     np.testing.assert_allclose(
         handle.scene.torque_arrow.points[0, 1], np.array(msg["wrench"][3:]) * 0.2, atol=1e-9
     )
-    assert "search" in handle.panel.status_text and "running" in handle.panel.status_text
+    assert "search" in handle.status_text and "running" in handle.status_text
     n = handle.update_count
-    handle.panel.force_scale.value = 10.0  # the GUI scale applies on the next tick
+    panel = handle.attach_panel(handle.server.gui)  # a standalone client's panel
+    panel.force_scale.value = 10.0  # the GUI scale applies (to everyone's scene) on the next tick
     source.publish({**msg, "seq": 11})
     assert wait_for(lambda: handle.update_count > n)
     np.testing.assert_allclose(
@@ -229,17 +230,29 @@ def test_update_rate_at_least_20_hz_and_path_capped(view):
     assert rate <= 1.2 * handle.cfg.rate_hz, rate  # capped
     segments = sum(len(c.points) for c in handle.path.chunks)
     assert 0 < segments <= 60 + 20
-    assert handle.panel.force_plot.data[0].size > 10  # plot got samples
+    assert handle._plot_columns is not None and handle._plot_columns[0].size > 10  # plot samples
 
 
 def test_buttons_call_commands(view):
     handle, _, commands = view
+    panel = handle.attach_panel(handle.server.gui)
     for name in ("start", "calibrate", "reset", "stop"):
-        handle.panel.buttons[name].value = True  # fires on_click synchronously, client=None
+        panel.buttons[name].value = True  # fires on_click synchronously, client=None
     assert commands.calls == ["start", "calibrate", "reset", "stop"]
-    assert "stop: ok" in handle.panel.command_md.content
-    handle.panel.buttons["calibrate"].value = True
-    assert "refused (busy)" in handle.panel.command_md.content
+    assert "stop: ok" in panel.command_md.content
+    panel.buttons["calibrate"].value = True
+    assert "refused (busy)" in panel.command_md.content
+
+
+def test_viewer_panel_can_only_stop(view):
+    """A viewer's panel has Stop and no Start/Calibrate/Reset (the roles of issue 9)."""
+    from server.auth import Role
+
+    handle, _, commands = view
+    panel = handle.attach_panel(handle.server.gui, Role.VIEWER)
+    assert sorted(panel.buttons) == ["stop"]
+    panel.buttons["stop"].value = True
+    assert commands.calls == ["stop"]
 
 
 def test_stop_frees_port():

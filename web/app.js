@@ -29,6 +29,7 @@ $("token-form").addEventListener("submit", (ev) => {
   ev.preventDefault();
   localStorage.setItem(TOKEN_KEY, ui.token.value.trim());
   telemetry.reconnectNow();
+  if (viserUrl) ui.viser.src = viserUrl = view3d.url();
   loadGains(); loadRuns();
 });
 
@@ -421,7 +422,7 @@ let viserUrl = null;
 async function loadConfig() {
   const r = await api("GET", "/config");
   if (!r.ok) { setTimeout(loadConfig, 3000); return; }
-  viserUrl = `http://${location.hostname}:${r.data.viser_port}/`;
+  viserUrl = view3d.url();  // web/view.js: /view/ of this server, scene only
   ui.viser.src = viserUrl;
   buildGainsEditor(r.data);
   loadGains();
