@@ -154,8 +154,8 @@ class ViewHandle:
             entry.panel.set_status(self.status_text)
             if self._plot_columns is not None:
                 entry.panel.set_plots(self._plot_columns)
-        # else the dashboard's iframe: scene only, the dashboard has the buttons and plots
-        # (viser hides its control panel when a client has no GUI elements)
+        else:  # the dashboard's iframe: scene only, the dashboard has the buttons and plots;
+            client.gui.main_panel.minimize()  # viser's own tools (scene tree, ...) folded away
         with self._clients_lock:
             self.clients[client.client_id] = entry
 

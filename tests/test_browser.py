@@ -92,7 +92,7 @@ def _wait(page, expression: str, timeout_s: float, arg=None) -> None:
 
 
 def test_dashboard_start_view_stop(serve, browser):
-    api_port, viser_port = serve
+    api_port, _ = serve
     page = browser.new_page(viewport={"width": 1400, "height": 1000})
     page.set_default_timeout(60_000)  # software WebGL on a busy 2-core box is slow to settle
     errors: list[str] = []
@@ -113,12 +113,12 @@ def test_dashboard_start_view_stop(serve, browser):
     phase_js = "names => names.includes(document.getElementById('phase').textContent)"
     _wait(page, phase_js, 120, arg=sorted(PAST_APPROACH))
 
-    # the 3D view: the iframe points at the viser port, its canvas is not blank
-    assert page.locator("#viser").get_attribute("src") == f"http://127.0.0.1:{viser_port}/"
+    # the 3D view: the iframe shows /view/embed/<key>/ of the API server, its canvas not blank
+    assert (page.locator("#viser").get_attribute("src") or "").startswith("/view/embed/")
     frame = page.frame_locator("#viser")
     canvas = frame.locator("canvas").first
     canvas.wait_for(state="visible", timeout=30_000)
-    viser_frame = next(f for f in page.frames if f.url.startswith(f"http://127.0.0.1:{viser_port}"))
+    viser_frame = next(f for f in page.frames if "/view/embed/" in f.url)
     viser_frame.wait_for_function(
         "() => window.__viserMutable && window.__viserMutable.nodeRefFromName"
         " && Object.keys(window.__viserMutable.nodeRefFromName).some(n => n.startsWith('/robot/'))",
@@ -140,14 +140,14 @@ def test_dashboard_start_view_stop(serve, browser):
 def test_gains_editor_is_built_from_config(serve, browser):
     """Axis names, fields and bounds come from GET /config: a value out of bounds is refused in
     the page with the bound's words, a good one is applied."""
-    api_port, viser_port = serve
+    api_port, _ = serve
     base = f"http://127.0.0.1:{api_port}/api/v1"
     with urllib.request.urlopen(f"{base}/config", timeout=5) as r:
         cfg = json.load(r)
     page = browser.new_page(viewport={"width": 1400, "height": 1000})
     page.set_default_timeout(60_000)  # a busy 2-core box
     # no 3D view here: its software WebGL would only slow the page down
-    page.route(f"http://127.0.0.1:{viser_port}/**", lambda route: route.abort())
+    page.route(f"http://127.0.0.1:{api_port}/view/**", lambda route: route.abort())
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
     page.goto(f"http://127.0.0.1:{api_port}/")

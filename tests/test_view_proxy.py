@@ -193,6 +193,13 @@ def decode(frame: bytes) -> list[dict]:
     return msgspec.msgpack.decode(raw)["messages"]
 
 
+PANEL_BUTTONS = ("STOP", "Start", "Calibrate", "Reset")
+
+
+def buttons(seen: list[dict]) -> list[str]:
+    return [m["props"]["label"] for m in seen if m["type"] == "GuiButtonMessage"]
+
+
 def ws_url(served, path: str, token: str | None = TOKEN) -> str:
     return f"ws://127.0.0.1:{served.port}{path}" + (f"?token={token}" if token else "")
 
@@ -238,11 +245,8 @@ def test_round_trip_kinds_and_close(served):
         ) as ws:
             assert ws.subprotocol == PROTOCOL  # echoed through the proxy
             await ws.send(msgspec.msgpack.encode(CAMERA))  # a browser's first message
-            seen = await _messages_until(
-                ws, lambda ms: any(m["type"] == "GuiButtonMessage" for m in ms)
-            )
-            buttons = [m["props"]["label"] for m in seen if m["type"] == "GuiButtonMessage"]
-            assert "STOP" in buttons and "Start" in buttons  # standalone: its own panel
+            # standalone: its own panel, with every button (an engineer's token)
+            await _messages_until(ws, lambda ms: set(PANEL_BUTTONS) <= set(buttons(ms)))
             assert wait_for(lambda: len(view.client_list()) == 1)
             (entry,) = view.client_list()
             assert entry.ticket.kind == "standalone" and entry.ticket.role == Role.ENGINEER

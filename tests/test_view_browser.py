@@ -1,0 +1,115 @@
+"""The 3D view in headless Chromium through `pipebolt serve`'s /view/: the dashboard's embedded
+view has no panel (no viser buttons), the standalone /view/ has its panel, and the dashboard's
+camera buttons move the embedded view's camera (three.js camera fov and target).
+
+Needs Debian's chromium at /usr/bin/chromium (never `playwright install`); skipped without it
+unless CI is set.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+from helpers import CHROMIUM, Served, launch_chromium
+
+from server.view_camera import CLOSE_UP_FOV_DEG, OVERVIEW_FOV_DEG
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+TOKEN = "view-browser-token-0123456789"
+CONNECTED = (
+    "() => window.__viserMutable && window.__viserMutable.nodeRefFromName"
+    " && Object.keys(window.__viserMutable.nodeRefFromName).some(n => n.startsWith('/robot/'))"
+)
+FOV = "() => window.__viserMutable.camera && window.__viserMutable.camera.fov"
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    if not Path(CHROMIUM).exists():
+        msg = f"{CHROMIUM} missing: apt-get install -y chromium"
+        if os.environ.get("CI", "").strip().lower() not in ("", "0", "false", "no"):
+            pytest.fail(msg + " (CI is set, so this is a failure)")
+        pytest.skip(msg)
+    try:
+        s = Served(
+            tmp_path_factory.mktemp("view-browser"),
+            TOKEN,
+            ready_paths=("/api/v1/config",),
+            timeout=180,
+        )
+    except (RuntimeError, TimeoutError) as exc:
+        pytest.fail(str(exc))
+    yield s
+    s.close()
+
+
+@pytest.fixture(scope="module")
+def browser(served):
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = launch_chromium(p)
+        yield b
+        b.close()
+
+
+def viser_buttons(frame) -> list[str]:
+    return [t.strip() for t in frame.locator("button").all_inner_texts() if t.strip()]
+
+
+def test_embedded_view_has_no_panel_and_takes_camera_presets(served, browser):
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    page.set_default_timeout(120_000)  # software WebGL on a loaded 2-core box
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(served.url + "/")
+    page.fill("#token", TOKEN)
+    page.click("#token-form button[type=submit]")
+    page.wait_for_function(
+        "() => (document.getElementById('viser').getAttribute('src') || '')"
+        ".includes('/view/embed/')"
+    )
+    src = page.locator("#viser").get_attribute("src") or ""
+    assert src.startswith("/view/embed/") and "token=" in src
+    frame = page.frame_locator("#viser")
+    frame.locator("canvas").first.wait_for(state="visible")
+    embedded = next(f for f in page.frames if "/view/embed/" in f.url)
+    assert "token=" not in embedded.url  # the token became a cookie, the address is clean
+    embedded.wait_for_function(CONNECTED)
+    embedded.wait_for_function(f"() => Math.abs(({FOV})() - {OVERVIEW_FOV_DEG}) < 0.5")
+    labels = viser_buttons(embedded)
+    for name in ("STOP", "Start", "Calibrate", "Reset", "Overview", "Close-up"):
+        assert name not in labels, labels  # no panel: the dashboard has these
+
+    # the dashboard's Close-up button moves this iframe's camera
+    page.evaluate("document.querySelector('[data-camera=close_up]').click()")
+    page.wait_for_function(
+        "() => document.getElementById('view-camera-msg').textContent === 'camera: close-up'"
+    )
+    embedded.wait_for_function(f"() => Math.abs(({FOV})() - {CLOSE_UP_FOV_DEG}) < 0.5")
+    page.evaluate("document.querySelector('[data-camera=overview]').click()")
+    embedded.wait_for_function(f"() => Math.abs(({FOV})() - {OVERVIEW_FOV_DEG}) < 0.5")
+    assert not errors, errors
+
+
+def test_standalone_view_keeps_its_panel(served, browser):
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page.set_default_timeout(120_000)  # software WebGL on a loaded 2-core box
+    page.goto(f"{served.url}/view/?token={TOKEN}")
+    assert page.url == f"{served.url}/view/"
+    page.wait_for_function(CONNECTED)
+    page.get_by_role("button", name="STOP").wait_for()
+    labels = viser_buttons(page)
+    for name in ("STOP", "Start", "Calibrate", "Reset", "Overview", "Close-up"):
+        assert name in labels, labels
+    page.get_by_role("button", name="Close-up").dispatch_event("click")
+    page.wait_for_function(f"() => Math.abs(({FOV})() - {CLOSE_UP_FOV_DEG}) < 0.5")
+
+
+def test_view_without_credential_is_refused(served, browser):
+    page = browser.new_page()
+    response = page.goto(f"{served.url}/view/")
+    assert response is not None and response.status == 401
