@@ -7,12 +7,19 @@ planned spiral (the travelled path grows), with a live wrench, so paths, plots, 
 arm all change. Also prints the size of one telemetry message as JSON and what the dashboard's
 WS /api/v1/telemetry?rate_hz=30 costs at that size.
 
-Run: python bench/bench_view.py [seconds]. Prints medians over 1 s windows; asserts nothing.
+Then the cost of the API server's /view/ proxy (server/view_proxy.py): the same stream read
+through ws://.../view and directly from viser's port, one after the other (bytes/s, median of
+1 s windows, and the ratio), and the latency of a marker pose from the server's assignment
+to its arrival at the client, through the proxy and direct (median over samples, and the
+ratio), and of GET of the page.
+
+Run: python bench/bench_view.py [seconds] [--quick]. Prints medians; asserts nothing.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 import sys
@@ -84,12 +91,12 @@ def feed(callbacks: list, stop: threading.Event) -> None:
         stop.wait(max(0.0, next_t - time.monotonic()))
 
 
-async def count_bytes(port: int, seconds: float) -> tuple[list[int], int]:
+async def count_bytes(url: str, seconds: float) -> tuple[list[int], int]:
     """Bytes received per 1 s window, after the initial scene (first 2 s) is excluded."""
     windows: list[int] = []
     initial = 0
     async with websockets.connect(
-        f"ws://127.0.0.1:{port}", max_size=None, subprotocols=[f"viser-v{viser.__version__}"]
+        url, max_size=None, subprotocols=[f"viser-v{viser.__version__}"]
     ) as ws:
         t0 = time.monotonic()
         current, start = 0, t0 + 2.0
@@ -116,19 +123,147 @@ def rate_windows(times: np.ndarray) -> list[int]:
     return counts[1:-1].tolist()  # drop the partial first and last windows
 
 
+PROXY_TOKEN = "bench-view-token-0123456789"
+
+
+def decode(frame: bytes) -> list[dict]:
+    import msgspec
+    import zstandard
+
+    n, c = int.from_bytes(frame[:8], "little"), int.from_bytes(frame[8:16], "little")
+    raw = zstandard.ZstdDecompressor().decompress(frame[16 : 16 + c], max_output_size=n)
+    return msgspec.msgpack.decode(raw)["messages"]
+
+
+async def marker_latency(url: str, handle, samples: int) -> list[float]:
+    """Server assigns a marker frame's position (and flushes); seconds until the client has it."""
+    marker = handle.server.scene.add_frame("/bench/marker", show_axes=False)
+    out: list[float] = []
+    async with websockets.connect(
+        url, max_size=None, subprotocols=[f"viser-v{viser.__version__}"]
+    ) as ws:
+        await asyncio.sleep(1.0)
+        with contextlib.suppress(TimeoutError):
+            while True:  # the initial scene
+                await asyncio.wait_for(ws.recv(), timeout=0.5)
+        for i in range(samples):
+            x = 10.0 + i
+            t0 = time.perf_counter()
+            marker.position = (x, 0.0, 0.0)
+            handle.server.flush()
+            while True:
+                frame = await asyncio.wait_for(ws.recv(), timeout=60.0)
+                if any(
+                    m.get("type") == "SetPositionMessage"
+                    and m.get("name") == "/bench/marker"
+                    and abs(m["position"][0] - x) < 1e-9
+                    for m in decode(frame)
+                ):
+                    out.append(time.perf_counter() - t0)
+                    break
+            await asyncio.sleep(0.05)
+    marker.remove()
+    return out
+
+
+def proxy_cost(handle, seconds: float, samples: int) -> None:
+    """The same view through an API server on a free port (uvicorn in a thread)."""
+    import httpx
+    import uvicorn
+
+    from pipebolt.serve_cmd import free_port
+    from server.app import create_app
+    from server.settings import ServerSettings
+
+    class QuietLink:
+        connected, last_error = False, None
+
+        async def connect(self):
+            self.connected = True
+
+        async def close(self):
+            self.connected = False
+
+        async def next_message(self):
+            await asyncio.Event().wait()
+
+    settings = ServerSettings(token=PROXY_TOKEN, viser_port=0)
+    app = create_app(settings, link=QuietLink(), start_view=lambda *a: _Borrowed(handle))
+    port = free_port()
+    server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    while not server.started:
+        time.sleep(0.05)
+    proxied = f"ws://127.0.0.1:{port}/view?token={PROXY_TOKEN}"
+    direct = f"ws://127.0.0.1:{handle.port}"
+    try:
+        via, _ = asyncio.run(count_bytes(proxied, seconds))
+        raw, _ = asyncio.run(count_bytes(direct, seconds))
+        lat_raw = asyncio.run(marker_latency(direct, handle, samples))
+        lat_via = asyncio.run(marker_latency(proxied, handle, samples))
+        get_via, get_raw = [], []
+        with httpx.Client() as c:
+            for _ in range(samples):
+                for url, out, hdr in (
+                    (
+                        f"http://127.0.0.1:{port}/view/",
+                        get_via,
+                        {"Authorization": f"Bearer {PROXY_TOKEN}"},
+                    ),
+                    (f"http://127.0.0.1:{handle.port}/", get_raw, {}),
+                ):
+                    t0 = time.perf_counter()
+                    c.get(url, headers={**hdr, "Accept-Encoding": "gzip"}).raise_for_status()
+                    out.append(time.perf_counter() - t0)
+    finally:
+        server.should_exit = True
+        thread.join(10)
+    bv, br = np.median(via), np.median(raw)
+    lv, lr = np.median(lat_via) * 1e3, np.median(lat_raw) * 1e3
+    gv, gr = np.median(get_via) * 1e3, np.median(get_raw) * 1e3
+    print(
+        f"proxy /view/ vs direct: bytes/s median {bv / 1e3:.1f} vs {br / 1e3:.1f} kB/s (ratio {bv / br:.2f})"
+    )
+    print(
+        f"proxy /view/ vs direct: marker latency median {lv:.2f} vs {lr:.2f} ms (ratio {lv / lr:.2f}, "
+        f"p90 {np.percentile(lat_via, 90) * 1e3:.2f} vs {np.percentile(lat_raw, 90) * 1e3:.2f} ms, {samples} samples)"
+    )
+    print(
+        f"proxy /view/ vs direct: GET page (gzip) median {gv:.2f} vs {gr:.2f} ms (ratio {gv / gr:.2f})"
+    )
+
+
+class _Borrowed:
+    """The bench's running view, lent to create_app's lifespan (which stops what it starts)."""
+
+    def __init__(self, handle) -> None:
+        self.handle = handle
+        self.port, self.tickets = handle.port, handle.tickets
+
+    def __getattr__(self, name):
+        return getattr(self.handle, name)
+
+    def stop(self) -> None:
+        pass
+
+
 def main() -> None:
-    seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 10.0
+    args = [a for a in sys.argv[1:] if a != "--quick"]
+    quick = "--quick" in sys.argv
+    seconds = float(args[0]) if args else (3.0 if quick else 10.0)
     callbacks: list = []
     stop = threading.Event()
     handle = start_view("127.0.0.1", 0, callbacks.append, NoCommands())
     feeder = threading.Thread(target=feed, args=(callbacks, stop), daemon=True)
     feeder.start()
     try:
-        windows, initial = asyncio.run(count_bytes(handle.port, seconds))
+        windows, initial = asyncio.run(count_bytes(f"ws://127.0.0.1:{handle.port}", seconds))
+        times = np.array(handle.update_times)
+        proxy_cost(handle, seconds, 10 if quick else 100)
     finally:
         stop.set()
         feeder.join()
-        times = np.array(handle.update_times)
         handle.stop()
     rates = rate_windows(times[times > times[-1] - seconds])
     msg = json.dumps(
