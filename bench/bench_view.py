@@ -96,7 +96,7 @@ async def count_bytes(url: str, seconds: float) -> tuple[list[int], int]:
     windows: list[int] = []
     initial = 0
     async with websockets.connect(
-        url, max_size=None, subprotocols=[f"viser-v{viser.__version__}"]
+        url, max_size=None, open_timeout=60, subprotocols=[f"viser-v{viser.__version__}"]
     ) as ws:
         t0 = time.monotonic()
         current, start = 0, t0 + 2.0
@@ -140,7 +140,7 @@ async def marker_latency(url: str, handle, samples: int) -> list[float]:
     marker = handle.server.scene.add_frame("/bench/marker", show_axes=False)
     out: list[float] = []
     async with websockets.connect(
-        url, max_size=None, subprotocols=[f"viser-v{viser.__version__}"]
+        url, max_size=None, open_timeout=60, subprotocols=[f"viser-v{viser.__version__}"]
     ) as ws:
         await asyncio.sleep(1.0)
         with contextlib.suppress(TimeoutError):
