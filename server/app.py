@@ -24,6 +24,7 @@ from fastapi.staticfiles import StaticFiles
 
 from pipebolt.jsonsafe import json_safe
 from pipebolt.tokens_file import TokensFile
+from server import view_proxy
 from server.audit import AuditLog
 from server.audit_middleware import AuditMiddleware
 from server.auth import ForbiddenError, document_roles
@@ -33,6 +34,7 @@ from server.hub import TelemetryHub
 from server.routes import audit as audit_route
 from server.routes import config, control, gains, runs, session, status, telemetry
 from server.settings import API_VERSION, ServerSettings
+from server.tls import TlsFiles
 
 log = logging.getLogger("pipebolt.server")
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
@@ -72,9 +74,10 @@ def create_app(
         view = None
         if start_view is not None:
             view_commands = ViewCommands(commands, asyncio.get_running_loop())
-            view = await asyncio.to_thread(
-                start_view, host, settings.viser_port, hub.subscribe, view_commands
+            view = await asyncio.to_thread(  # loopback only: browsers come through /view/
+                start_view, "127.0.0.1", settings.viser_port, hub.subscribe, view_commands
             )
+        app.state.view = view
         try:
             yield
         finally:
@@ -85,6 +88,7 @@ def create_app(
                     await t
             with contextlib.suppress(Exception):
                 await the_link.close()
+            await view_proxy.close(app)
             if view is not None:
                 await asyncio.to_thread(view.stop)
             opener.close()
@@ -101,6 +105,8 @@ def create_app(
     app.state.credentials, app.state.audit = credentials, audit
     for module in (status, control, gains, runs, telemetry, config, session, audit_route):
         app.include_router(module.router, prefix=PREFIX)
+    app.include_router(view_proxy.router, prefix=PREFIX)
+    app.include_router(view_proxy.pages)
     document_roles(app)
     app.add_middleware(AuditMiddleware)
     app.add_exception_handler(ForbiddenError, _forbidden)
@@ -198,10 +204,13 @@ def run_server(
     token: str | None = None,
     *,
     protect_reads: bool | None = None,
+    tls: TlsFiles | None = None,
 ) -> None:
-    """Serve the API on host:api_port and the 3D view on host:viser_port until interrupted.
-    Arguments given here override the PIPEBOLT_* environment; without a token and without
-    tokens in <data_dir>/tokens.json, one is generated and printed."""
+    """Serve the API, the dashboard and the 3D view (/view/) on host:api_port until interrupted;
+    viser itself listens on 127.0.0.1:viser_port (0: any free port). With `tls` (checked
+    before, server/tls.py) uvicorn serves HTTPS/WSS. Arguments given here override the
+    PIPEBOLT_* environment; without a token and without tokens in <data_dir>/tokens.json, one
+    is generated and printed."""
     import uvicorn
 
     overrides: dict[str, Any] = {"viser_port": viser_port}
@@ -219,5 +228,9 @@ def run_server(
     if importlib.util.find_spec("server.viser_view") is not None:
         from server.viser_view import start_view
     app = create_app(settings, start_view=start_view, host=host)
-    print(f"pipebolt API on http://{host}:{api_port}{PREFIX} (docs /docs)", flush=True)
-    uvicorn.run(app, host=host, port=api_port, log_level="warning")
+    scheme = "https" if tls is not None else "http"
+    base = f"{scheme}://{host}:{api_port}"
+    print(f"pipebolt API on {base}{PREFIX} (docs /docs)", flush=True)
+    print(f"pipebolt dashboard on {base}/, 3D view on {base}/view/", flush=True)
+    ssl = {} if tls is None else {"ssl_certfile": str(tls.cert), "ssl_keyfile": str(tls.key)}
+    uvicorn.run(app, host=host, port=api_port, log_level="warning", **ssl)

@@ -62,6 +62,7 @@ async function login() {
   }
   document.dispatchEvent(new CustomEvent("pipebolt:login", { detail: whoami }));
   telemetry.reconnectNow();
+  if (viserUrl) ui.viser.src = viserUrl = view3d.url();  // the cookie changed: reload the view
   if (!gainSpec) loadConfig(); else loadGains();
   loadRuns();
 }
@@ -457,7 +458,7 @@ async function loadConfig() {
   clearTimeout(configRetry);
   const r = await api("GET", "/config");
   if (!r.ok) { configRetry = setTimeout(loadConfig, 3000); return; }
-  viserUrl = `http://${location.hostname}:${r.data.viser_port}/`;
+  viserUrl = view3d.url();  // web/view.js: /view/ of this server, scene only
   ui.viser.src = viserUrl;
   buildGainsEditor(r.data);
   loadGains();
