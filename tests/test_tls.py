@@ -80,7 +80,9 @@ class TlsServed(Served):
             if self.proc.poll() is not None:
                 raise RuntimeError(f"serve exited with {self.proc.returncode}:\n{self.output()}")
             try:
-                if httpx.get(self.url + "/api/v1/config", verify=self.ca, timeout=2).is_success:
+                auth = {"Authorization": f"Bearer {TOKEN}"}  # reads need a token
+                url = self.url + "/api/v1/config"
+                if httpx.get(url, headers=auth, verify=self.ca, timeout=2).is_success:
                     return
             except httpx.HTTPError:
                 pass
