@@ -307,6 +307,28 @@ class SafetyConfig(Strict):
     )
 
 
+class OperatorLinkConfig(Strict):
+    """The operator-link watchdog (pipebolt/lease.py, docs/link-protocol.md): while a run moves
+    the arm, the operator's clients must renew a lease; when nobody has for link_timeout_s the
+    session takes on_link_loss. Only a session with an operator link (`pipebolt serve`) arms
+    it; a headless demo has no operator link and no lease."""
+
+    link_timeout_s: float = Field(
+        1.0,
+        ge=0.1,
+        le=60.0,
+        allow_inf_nan=False,
+        description="no renewal for this long while a run moves the arm: link lost [s] "
+        "(>= 0.1 s: shorter trips on ordinary network jitter; <= 60 s: longer is no watchdog)",
+    )
+    on_link_loss: Literal["hold", "retract", "continue"] = Field(
+        "hold",
+        description="hold: keep the compliant hold and pause the task until POST /resume "
+        "(or stop); retract: end the run with link_lost through the safe retract; "
+        "continue: only record the event",
+    )
+
+
 class CalibrationRoutineConfig(Strict):
     joint_speed_rad_s: Positive = Field(2.0, description="speed between calibration poses")
     settle_s: Positive = Field(0.25, description="wait after arriving [s]")
@@ -333,6 +355,7 @@ class ControllerConfig(Strict):
     screw: ScrewConfig = ScrewConfig()
     retract: RetractConfig = RetractConfig()
     safety: SafetyConfig = SafetyConfig()
+    operator_link: OperatorLinkConfig = OperatorLinkConfig()
     calibration: CalibrationRoutineConfig = CalibrationRoutineConfig()
     ik: IKConfig = IKConfig()
     telemetry_decimation: int = Field(10, ge=1, description="record every n-th cycle")

@@ -3,7 +3,12 @@
 Pure plumbing around the rules (like ros2_controllers' admittance controller): it takes a
 Measurement and returns the joint command. It never raises in `update`: a violation becomes an
 abort (safe retract) or a hold, with the reason kept in `fault`. `stop()` wins over everything:
-the next `update` holds the last command, whatever else happens.
+the next `update` holds the last command, whatever else happens, a pause included.
+
+`pause()` / `resume()` (the operator link was lost): an assembly keeps its compliant hold
+(controller/assembly/pause.py) with the safety checks running; a calibration holds its last
+command and its clock stands still. `abort_link_lost()`: the run ends with `link_lost`, an
+assembly through the safe retract (backing out of the thread first).
 """
 
 from __future__ import annotations
@@ -76,6 +81,8 @@ class ControlCycle:
         self._phase: Phase | None = None
         self.q_cmd: np.ndarray = np.zeros(kin.nq)  # set from the first measurement
         self._started = False
+        self._cal_shift = 0.0  # time the calibration spent paused [s]
+        self._cal_paused_at: float | None = None  # robot time its pause began; None: running
         self.wrench_tool = np.zeros(6)  # compensated, filtered, tool frame, applied convention
         self.wrench_raw_tool = np.zeros(6)  # compensated, unfiltered
         self.wrench_desired = np.zeros(6)
@@ -97,6 +104,42 @@ class ControlCycle:
     def stop(self) -> None:
         """Hold the arm where it is commanded now, from the next cycle on."""
         self._stop = True
+
+    @property
+    def paused(self) -> bool:
+        if self.mode == Mode.ASSEMBLE:
+            return self.sm.paused
+        return self.mode == Mode.CALIBRATE and self._cal_paused_at is not None
+
+    def pause(self) -> bool:
+        """Hold where the arm is, compliant, from the next cycle on (between cycles); False
+        when nothing moves or it is paused already."""
+        if self.mode == Mode.ASSEMBLE:
+            return self.sm.pause(self.t, self.wrench_tool)
+        if self.mode == Mode.CALIBRATE and self._cal_paused_at is None:
+            self._cal_paused_at = self.t
+            return True
+        return False
+
+    def resume(self) -> bool:
+        """Go on where the pause began (between cycles); False when not paused."""
+        if self.mode == Mode.ASSEMBLE:
+            return self.sm.resume(self.t)
+        if self.mode == Mode.CALIBRATE and self._cal_paused_at is not None:
+            self._cal_shift += self.t - self._cal_paused_at
+            self._cal_paused_at = None
+            return True
+        return False
+
+    def abort_link_lost(self, reason: str) -> None:
+        """End the run with link_lost (between cycles): an assembly retracts (backing out of
+        the thread first), a calibration (in free space) holds where it is."""
+        if self.mode == Mode.ASSEMBLE:
+            self.sm.abort(self.t, Result.LINK_LOST, reason, self.oMcmd)
+        elif self.mode == Mode.CALIBRATE:
+            self.fault = reason
+            self._cal_paused_at = None
+            self.mode = Mode.HOLD
 
     def set_payload(self, payload: PayloadParams) -> None:
         self.payload = payload
@@ -152,6 +195,7 @@ class ControlCycle:
                 self.sm.stop(m.t, self.oMcmd)
             elif self.mode == Mode.CALIBRATE:
                 self.fault = "calibration stopped by the operator"
+            self._cal_paused_at = None
             self.mode = Mode.HOLD
             return self.q_cmd
         if self._pending is not None:
@@ -205,6 +249,7 @@ class ControlCycle:
             # it ends at home, so that every assembly after it starts there, wherever the arm
             # was (a hardware cell keeps the pose a faulted or stopped run left it in)
             self.calibration.start(m.t, m.q, self.kin.q_home)
+            self._cal_shift, self._cal_paused_at = 0.0, None
         self.mode = mode
 
     def _hold(self, reason: str, result: Result) -> np.ndarray:
@@ -218,7 +263,10 @@ class ControlCycle:
     def _calibrate(self, m: Measurement, oMsensor: pin.SE3) -> np.ndarray:
         cal = self.calibration
         assert cal is not None  # _begin made it
-        q_cmd = cal.update(m.t, m.q, m.wrench_raw, oMsensor.rotation, m.wrench_fresh)
+        if self._cal_paused_at is not None:  # paused: hold the last command, the clock stops
+            return self.q_cmd
+        t = m.t - self._cal_shift  # the calibration's clock: robot time minus its pauses
+        q_cmd = cal.update(t, m.q, m.wrench_raw, oMsensor.rotation, m.wrench_fresh)
         self.q_cmd = q_cmd
         if cal.finished:
             if cal.result is not None:

@@ -53,6 +53,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     p.add_argument("--telemetry-hz", type=float, default=DEFAULT_TELEMETRY_HZ)
     p.add_argument(
+        "--operator-link",
+        action="store_true",
+        help="operators reach it over a network (pipebolt serve): arm the link watchdog "
+        "(controller.operator_link: link_timeout_s, on_link_loss) while a run moves the arm",
+    )
+    p.add_argument(
         "--exit-with-parent",
         action="store_true",
         help="stop and exit (as on SIGTERM) when the parent process dies (pipebolt serve)",
@@ -101,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
             telemetry_hz=args.telemetry_hz,
             backend=args.backend,
             backend_opts=backend_options(args),
+            operator_link=args.operator_link,
         )
     except (PipeboltError, ValueError, OSError) as exc:
         log.error("%s", exc)

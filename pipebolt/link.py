@@ -3,7 +3,8 @@ process (client side). Protocol: docs/link-protocol.md.
 
 `LinkServer` runs in the controller process on its asyncio loop; every command but `stop` runs
 in its own task (the slow ones in a worker thread), so nothing waits behind a start. `stop` is
-handled as soon as its message is read: `session.stop()` is called right there.
+handled as soon as its message is read: `session.stop()` is called right there; so is `renew`
+(the operator-link lease, fire-and-forget: no reply).
 `LinkClient` runs on the caller's event loop: `connect()` (one attempt) or `start()` (keep
 reconnecting), `request()` with ids and a timeout, `next_message()` / `on_message` for the
 unsolicited telemetry and events, `connected` and `last_error`.
@@ -29,6 +30,7 @@ from .link_protocol import (
     COMMANDS,
     DEFAULT_TELEMETRY_HZ,
     MAX_TELEMETRY_HZ,
+    RENEW,
     Message,
     error_reply,
     reply,
@@ -92,6 +94,10 @@ class LinkServer:
                 except (ValueError, AttributeError):
                     await ws.send(_dumps(error_reply(None, ValueError("not a JSON object"))))
                     continue
+                if cmd == RENEW:  # the operator-link lease: at once, no reply
+                    who = args.get("who") if isinstance(args, dict) else None
+                    self.session.renew(str(who or ""))
+                    continue
                 if cmd == "stop":  # at once, before anything else this connection asked
                     token = self.session.stop()
                     coro = self._stop_reply(ws, msg_id, token)
@@ -136,6 +142,8 @@ class LinkServer:
             return await asyncio.to_thread(s.calibrate)
         if cmd == "reset":
             return await asyncio.to_thread(s.reset)
+        if cmd == "resume":
+            return await asyncio.to_thread(s.resume)
         if cmd == "set_gains":
             return await asyncio.to_thread(s.set_gains, args)
         if cmd == "telemetry_rate":
@@ -280,6 +288,17 @@ class LinkClient:
             raise TimeoutError(f"no reply to {cmd!r} within {timeout:g} s") from None
         finally:
             self._pending.pop(msg_id, None)
+
+    async def notify(self, cmd: str, args: dict | None = None) -> bool:
+        """Send a message that has no reply (`renew`); False when not connected."""
+        ws = self._ws
+        if ws is None:
+            return False
+        try:
+            await ws.send(_dumps({"cmd": cmd, "args": args or {}}))
+        except ConnectionClosed:
+            return False
+        return True
 
     async def next_message(self) -> Message:
         """The next telemetry or event message."""

@@ -13,11 +13,13 @@ COMMANDS = (
     "stop",
     "calibrate",
     "reset",
+    "resume",
     "get_gains",
     "set_gains",
     "telemetry_rate",
     "telemetry",
 )
+RENEW = "renew"  # the operator-link lease: fire-and-forget, no id, no reply
 DEFAULT_TELEMETRY_HZ = 50.0
 MAX_TELEMETRY_HZ = 200.0
 Message = dict[str, Any]

@@ -16,7 +16,7 @@ import queue
 import tempfile
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from .demo import RunOutcome, summarize
@@ -39,6 +39,7 @@ class FinishedRun:
     calibration: dict | None
     seed: int | None  # None on hardware
     loop: dict  # the loop statistics at the end
+    link_events: list[dict] = field(default_factory=list)  # the operator link's (lease.py)
 
 
 class RunWriter:
@@ -115,6 +116,8 @@ class RunWriter:
         summary.update(run_id=job.run_id, state=job.state, seed=job.seed, loop=job.loop)
         summary["result"] = job.result
         summary["success"] = job.state == "finished" and job.result == "ok"
+        if job.link_events:  # link_lost, link_restored, resumed (pipebolt/lease.py)
+            summary["link_events"] = job.link_events
         csv = _csv_bytes(job.outcome.recorder, self.tmp_dir)
         self.store.finish_run(
             job.run_id, job.state, job.result, summary["success"], json_safe(summary), csv

@@ -47,6 +47,8 @@ class ActiveRun:
         self.stage = "calibrate"
         self.tail_until = math.inf
         self.calibration: dict | None = None
+        self.link_events: list[dict] = []  # the operator link's events (session._link_event)
+        self.link_lost = False  # ended by a lost link (on_link_loss = "retract")
 
     def begin_assembly(self) -> None:
         self.rig.cycle.start_assembly()
@@ -56,6 +58,9 @@ class ActiveRun:
         cyc = self.rig.cycle
         if self.stage == "calibrate" and cyc.mode != Mode.CALIBRATE:
             cal = cyc.calibration
+            if self.link_lost:  # ended in free space, holding: not a calibration failure
+                self.calibration = {"error": cyc.fault}
+                return Transition(finish=("finished", "link_lost"), state="idle")
             if cal is None or cal.result is None:
                 failed = cyc.fault or "calibration failed"
                 self.calibration = {"error": failed}  # the record names the cause, as the demo's
@@ -88,6 +93,7 @@ class ActiveRun:
             calibration=self.calibration,
             seed=self.seed,
             loop=loop,
+            link_events=self.link_events,
         )
 
 

@@ -94,6 +94,7 @@ class ControllerProcess:
             str(config),
             *backend_argv(backend, backend_opts or {}),
             "--exit-with-parent",  # never an orphan holding the arm after we die
+            "--operator-link",  # the operators' clients reach it over the network: watch them
             "--log-level",
             current_level(),  # what `pipebolt --log-level` configured in this process
         ]

@@ -10,9 +10,23 @@ Threads:
   gets a fresh cell (arm at home, new hole from a new seed); a hardware backend is made once.
 - the **writer thread** (`RunWriter`) summarises finished runs and stores them (`RunStore`).
 
-States: idle -> (start) calibrating -> running -> idle; (calibrate) calibrating -> idle;
-stop: stopping -> stopped (any state but fault); fault -> (reset) idle. A run is one start():
-it calibrates the fresh cell first (as `pipebolt demo` does), then assembles.
+States:
+    idle/stopped --start--> calibrating --> running --> idle      (a run: calibrate, assemble)
+    idle/stopped --calibrate--> calibrating --> idle
+    calibrating/running --link lost, hold--> paused --resume--> calibrating/running
+    any but fault --stop--> stopping --> stopped                   (stop wins, paused included)
+    fault --reset--> idle
+A run is one start(): it calibrates the fresh cell first (as `pipebolt demo` does), then
+assembles.
+
+The operator-link watchdog (`operator_link=True`: the controller process of `pipebolt serve`;
+pipebolt/lease.py): while a run moves the arm (calibrating, running) the operator's clients
+must renew the lease (`renew()`, the link's `renew` message); when nobody has for
+`controller.operator_link.link_timeout_s` the loop thread takes `on_link_loss`: hold (pause
+the run in its compliant hold, state paused, until `resume()` or stop), retract (end the run
+with link_lost through the safe retract) or continue (record only). Each loss is an event
+(`link_lost`), in the status (`lease`) and in the run's record (`link_events`). A headless
+demo or a Session made without an operator link has no lease.
 """
 
 from __future__ import annotations
@@ -30,6 +44,7 @@ from controller.errors import ConfigError
 
 from .backend_factory import PER_RUN, make_backend, release
 from .gains_file import GainsFile
+from .lease import DISABLED_VIEW, Lease
 from .mailbox import Mailbox
 from .pacing import Deadlines, LoopStats, raise_priority
 from .publisher import Publisher
@@ -53,6 +68,10 @@ class State(enum.StrEnum):
     STOPPING = "stopping"
     STOPPED = "stopped"
     FAULT = "fault"
+    PAUSED = "paused"  # the operator link was lost (on_link_loss = "hold"): resume or stop
+
+
+MOVING = (State.CALIBRATING, State.RUNNING)  # a run moves the arm: the lease is armed
 
 
 IDLE_STATES = (State.IDLE, State.STOPPED)  # nothing running: a backend fault enters fault
@@ -63,7 +82,9 @@ class Session(GainsCommands):
 
     app: configuration; data_dir: holds gains.json and runs.sqlite; telemetry_hz: rate of the
     telemetry snapshot; calibrate_first: each run identifies the payload first; backend,
-    backend_opts: what it drives (backend_factory.make_backend's kind and opts).
+    backend_opts: what it drives (backend_factory.make_backend's kind and opts);
+    operator_link: an operator's clients reach it over a network (pipebolt serve): watch
+    their lease (app.controller.operator_link).
     """
 
     def __init__(
@@ -77,6 +98,7 @@ class Session(GainsCommands):
         priority: bool = True,
         backend: str = "sim",
         backend_opts: dict | None = None,
+        operator_link: bool = False,
     ):
         self.data_dir = Path(data_dir)
         self.data_dir.mkdir(parents=True, exist_ok=True)
@@ -108,6 +130,9 @@ class Session(GainsCommands):
         self._start_lock = threading.Lock()
         self._q = self.rig.backend.read().q.copy()
         self._quit = False
+        link = app.controller.operator_link
+        self.lease = Lease(link.link_timeout_s, link.on_link_loss) if operator_link else None
+        self._resume_state = State.RUNNING  # the state a pause resumes to
 
     # ---- lifecycle -------------------------------------------------------------------------
     def open(self) -> Session:
@@ -186,6 +211,17 @@ class Session(GainsCommands):
         self._call(self._reset)
         return self.status()
 
+    def renew(self, who: str = "") -> None:
+        """An operator's client is there (any thread; the link's `renew`)."""
+        if self.lease is not None:
+            self.lease.renew(time.monotonic(), who)
+
+    def resume(self) -> dict:
+        """Go on with a run paused by a lost operator link, where it stopped. Conflict unless
+        paused."""
+        self._call(self._resume)
+        return self.status()
+
     def set_telemetry_rate(self, hz: float) -> None:
         self.publisher.set_rate(hz)
 
@@ -207,6 +243,8 @@ class Session(GainsCommands):
             stats=self.stats,
             fault=self._fault,
         )
+        lease = self.lease
+        view["lease"] = DISABLED_VIEW if lease is None else lease.view(time.monotonic())
         bus_stats = getattr(self.rig.backend, "bus_stats", None)  # a fieldbus backend's
         if bus_stats is not None:
             view["bus"] = bus_stats()
@@ -260,6 +298,8 @@ class Session(GainsCommands):
                 self._track_run(self.runs.active)
             elif self._state == State.CALIBRATING and self.rig.cycle.mode != Mode.CALIBRATE:
                 self._end_calibration()
+            if self.lease is not None:
+                self._watch_link(self.lease)
             mail.drain()
         if self.stats.cycles % self.publisher.every == 0:
             self._publish_snapshot()
@@ -278,7 +318,7 @@ class Session(GainsCommands):
 
     def _refuse_start(self) -> None:
         s, what = self._state, "run" if self.runs.active else "calibration"
-        if s in (State.RUNNING, State.CALIBRATING):
+        if s in (State.RUNNING, State.CALIBRATING, State.PAUSED):
             raise Conflict(f"a {what} is in progress ({s.value})")
         if s == State.FAULT:
             raise Conflict(f"in fault ({(self._fault or {}).get('reason', '')}); reset first")
@@ -336,7 +376,7 @@ class Session(GainsCommands):
             self._state = State.IDLE
 
     def _reset(self) -> None:
-        if self._state in (State.RUNNING, State.CALIBRATING, State.STOPPING):
+        if self._state in (State.RUNNING, State.CALIBRATING, State.STOPPING, State.PAUSED):
             raise Conflict(f"cannot reset while {self._state.value}; stop first")
         if self.rig.backend.state == BackendState.FAULT:
             self.rig.backend.activate()
@@ -352,6 +392,68 @@ class Session(GainsCommands):
         self._state = State.FAULT
         self._fault = {"reason": reason, "t": self.rig.cycle.t}
         self._emit("fault", reason=reason, t=self.rig.cycle.t)
+
+    # ---- the operator-link watchdog (loop thread) -------------------------------------------
+    def _watch_link(self, lease: Lease) -> None:
+        run = self.runs.active
+        if self._state == State.PAUSED and not self.rig.cycle.paused:
+            self._state = self._resume_state  # a safety abort ended the hold: it retracts
+        if run is None or self._state not in MOVING or run.link_lost:
+            if lease.armed:
+                lease.disarm()
+            return
+        now = time.monotonic()
+        if not lease.armed:
+            lease.arm(now)  # a full timeout of grace from here
+        elif lease.restored():
+            self._link_event(run, "link_restored", outage_s=round(now - lease.renewed_at, 4))
+        if lease.expired(now):
+            self._link_lost(run, lease, now)
+
+    def _link_lost(self, run: ActiveRun, lease: Lease, now: float) -> None:
+        cyc = self.rig.cycle
+        age = now - lease.renewed_at
+        event = self._link_event(
+            run,
+            "link_lost",
+            action=lease.action,
+            age_s=round(age, 4),
+            timeout_s=lease.timeout_s,
+            state=self._state.value,
+            last_renewal_monotonic=lease.renewed_at,
+            detected_monotonic=now,
+        )
+        lease.trip(now, event)
+        if lease.action == "hold" and cyc.pause():
+            self._resume_state, self._state = self._state, State.PAUSED
+        elif lease.action == "retract":
+            run.link_lost = True
+            cyc.abort_link_lost(
+                f"operator link lost: no renewal for {age:.3f} s "
+                f"(link_timeout_s = {lease.timeout_s:g} s)"
+            )
+
+    def _resume(self) -> None:
+        if self._state != State.PAUSED:
+            raise Conflict(f"nothing to resume: the session is {self._state.value}, not paused")
+        run = self.runs.active
+        assert run is not None  # paused is a run's state
+        self.rig.cycle.resume()
+        self._state = self._resume_state
+        pauses = self.rig.cycle.sm.pauses
+        paused_s = None
+        if pauses and pauses[-1]["t_end"] is not None:
+            paused_s = round(pauses[-1]["t_end"] - pauses[-1]["t_start"], 4)
+        self._link_event(run, "resumed", paused_s=paused_s)
+
+    def _link_event(self, run: ActiveRun, kind: str, **fields: Any) -> dict:
+        """An event of the operator link: in the run's record and to every link client."""
+        cyc = self.rig.cycle
+        phase = "calibrate" if cyc.mode == Mode.CALIBRATE else cyc.sm.phase.value
+        event = {"run_id": run.id, "t": cyc.t, "phase": phase, "time": time.time(), **fields}
+        run.link_events.append({"kind": kind, **event})
+        self._emit(kind, **event)
+        return event
 
     def _publish_snapshot(self) -> None:
         run, state, q = self.runs.current_id, self._state.value, self._q

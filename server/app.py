@@ -25,7 +25,8 @@ from fastapi.staticfiles import StaticFiles
 from pipebolt.jsonsafe import json_safe
 from server.commands import Commands, ControllerRefused, ControllerUnreachable, ViewCommands
 from server.hub import TelemetryHub
-from server.routes import config, control, gains, runs, status, telemetry
+from server.lease import LeaseForwarder, audit_link_event
+from server.routes import config, control, gains, lease, runs, status, telemetry
 from server.settings import API_VERSION, ServerSettings
 
 log = logging.getLogger("pipebolt.server")
@@ -55,8 +56,9 @@ def create_app(
         hub = TelemetryHub()
         commands = Commands(the_link, settings.request_timeout_s, settings.stop_timeout_s)
         app.state.link, app.state.hub, app.state.commands = the_link, hub, commands
+        app.state.renew_lease.bind(asyncio.get_running_loop(), the_link)
         tasks = [asyncio.create_task(_keep_connected(the_link, settings.reconnect_s, hub))]
-        tasks += [asyncio.create_task(_feed(the_link, hub))]
+        tasks += [asyncio.create_task(_feed(the_link, hub, app.state))]
         view = None
         if start_view is not None:
             view_commands = ViewCommands(commands, asyncio.get_running_loop())
@@ -71,6 +73,7 @@ def create_app(
             for t in tasks:
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await t
+            app.state.renew_lease.bind(None, None)
             with contextlib.suppress(Exception):
                 await the_link.close()
             if view is not None:
@@ -85,7 +88,8 @@ def create_app(
     )
     app.state.settings = settings
     app.state.open_runstore = opener
-    for module in (status, control, gains, runs, telemetry, config):
+    app.state.renew_lease = LeaseForwarder()  # the operator-link lease (server/lease.py)
+    for module in (status, control, lease, gains, runs, telemetry, config):
         app.include_router(module.router, prefix=PREFIX)
     app.add_exception_handler(ControllerUnreachable, _unreachable)
     app.add_exception_handler(ControllerRefused, _refused)
@@ -137,10 +141,14 @@ async def _keep_connected(link: Any, retry_s: float, hub: TelemetryHub) -> None:
         await asyncio.sleep(retry_s)
 
 
-async def _feed(link: Any, hub: TelemetryHub) -> None:
-    """Move every message the link receives (telemetry, events) into the hub."""
+async def _feed(link: Any, hub: TelemetryHub, state: Any = None) -> None:
+    """Move every message the link receives (telemetry, events) into the hub; the operator
+    link's events also into the audit log (when the app has one)."""
     while True:
-        hub.publish(await link.next_message())
+        msg = await link.next_message()
+        hub.publish(msg)
+        if msg.get("type") == "event":
+            audit_link_event(state, msg)
 
 
 async def _unreachable(request: Request, exc: Exception) -> JSONResponse:

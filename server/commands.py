@@ -96,6 +96,9 @@ class Commands:
     async def reset(self) -> dict[str, Any]:
         return await self._ok("reset")
 
+    async def resume(self) -> dict[str, Any]:
+        return await self._ok("resume")
+
     async def stop(self) -> dict[str, Any]:
         """Always accepted while the controller is reachable; the reply's data is returned."""
         reply = await self.call("stop", timeout=self.stop_timeout_s)

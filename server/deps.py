@@ -12,6 +12,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from server.commands import Commands
 from server.hub import TelemetryHub
+from server.lease import renew
 from server.schemas import Detail
 from server.settings import ServerSettings
 
@@ -49,20 +50,25 @@ def token_ok(settings: ServerSettings, token: str | None) -> bool:
     return bool(expected and token) and secrets.compare_digest(token.encode(), expected.encode())
 
 
-def require_token(settings: SettingsDep, credentials: Credentials) -> None:
-    """401 unless `Authorization: Bearer <token>` carries the server's token."""
+def require_token(conn: HTTPConnection, settings: SettingsDep, credentials: Credentials) -> None:
+    """401 unless `Authorization: Bearer <token>` carries the server's token. An authenticated
+    request renews the operator-link lease (app.state.renew_lease)."""
     if credentials is None or not token_ok(settings, credentials.credentials):
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
             detail="missing or wrong bearer token" if credentials else "missing bearer token",
             headers={"WWW-Authenticate": "Bearer"},
         )
+    renew(conn.app.state, "token")
 
 
-def require_read(settings: SettingsDep, credentials: Credentials) -> None:
-    """Reads are open unless settings.protect_reads."""
+def require_read(conn: HTTPConnection, settings: SettingsDep, credentials: Credentials) -> None:
+    """Reads are open unless settings.protect_reads; a read with the token is authenticated
+    and renews the lease."""
     if settings.protect_reads:
-        require_token(settings, credentials)
+        require_token(conn, settings, credentials)
+    elif credentials is not None and token_ok(settings, credentials.credentials):
+        renew(conn.app.state, "token")
 
 
 Authorized = [Depends(require_token)]

@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, create_model
 from controller.axes import AXES
 from controller.config import GainsConfig
 
-State = Literal["idle", "calibrating", "running", "stopping", "stopped", "fault"]
+State = Literal["idle", "calibrating", "running", "paused", "stopping", "stopped", "fault"]
 
 
 def _gain_fields(optional: bool) -> dict[str, Any]:
@@ -67,6 +67,19 @@ class Fault(BaseModel):
     reason: str = Field(description="why the controller faulted, in words")
 
 
+class LeaseView(BaseModel):
+    """The operator-link lease (docs/link-protocol.md): renewed by every authenticated request,
+    POST /heartbeat and each frame a telemetry websocket client sends."""
+
+    model_config = ConfigDict(extra="allow")
+    enabled: bool = Field(description="false: no operator link is watched (headless)")
+    armed: bool | None = Field(None, description="a run moves the arm: the lease is watched")
+    age_s: float | None = Field(None, description="since the last renewal [s]")
+    timeout_s: float | None = Field(None, description="link_timeout_s [s]")
+    on_link_loss: str | None = Field(None, description="hold, retract or continue")
+    last_loss: dict[str, Any] | None = Field(None, description="the last link_lost event")
+
+
 class Status(BaseModel):
     """The controller's state. Unknown keys the controller adds are passed through."""
 
@@ -77,6 +90,7 @@ class Status(BaseModel):
     backend: str | None = Field(None, description="backend the controller drives (sim, ...)")
     loop: LoopStats | None = None
     fault: Fault | None = Field(None, description="last fault, if any")
+    lease: LeaseView | None = Field(None, description="the operator-link watchdog")
 
 
 class Accepted(BaseModel):

@@ -272,7 +272,7 @@ def test_a_scripted_assembly_goes_through_every_phase_in_order():
 def test_no_phase_adds_an_attribute_to_the_machine():
     sm = make()
     before = set(vars(sm))
-    assert len(before) <= 15
+    assert len(before) <= 16  # 15 and the pause clock
     assert sm.end_reason == "" and sm.turned == 0.0  # readable before any run
     d = Driver(sm)
     scripted(d, until=lambda: sm.finished)

@@ -42,6 +42,7 @@ class Result(enum.StrEnum):
     SENSOR_FAULT = "sensor_fault"
     TRACKING_ERROR = "tracking_error"
     STOPPED = "stopped"
+    LINK_LOST = "link_lost"  # the operator link was lost and on_link_loss = "retract"
 
 
 class Next(NamedTuple):

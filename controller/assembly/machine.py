@@ -1,5 +1,11 @@
 """AssemblyStateMachine: runs the phase table (table.py) and keeps what outlives a phase: the
-result, the history, the metrics, the task frame, the contact's z gain scale and the thread."""
+result, the history, the metrics, the task frame, the contact's z gain scale and the thread.
+
+Pause and resume (the operator link was lost): `pause` makes the phase hold (its table entry's
+`pause`, pause.py) and stops calling its update; `resume` gives it back its own output. The
+phases run on a *phase clock*, robot time minus the time spent paused, so their clocks (the
+phase's start and timeout, the spiral's time, the held conditions) stand still during a pause
+and go on from where they stopped. History, results and the returned times are robot time."""
 
 from __future__ import annotations
 
@@ -13,6 +19,7 @@ import pinocchio as pin
 from ..config import ControllerConfig
 from .codes import THREADED, TURNING, Abort, Phase, Result, Step
 from .output import PhaseOutput
+from .pause import PauseClock
 from .reading import Reading
 from .search import make_spiral
 from .table import PHASES, PhaseSpec
@@ -60,6 +67,7 @@ class AssemblyStateMachine:
         self._task: TaskFrame | None = None  # frozen at contact
         self._active = ActivePhase(PHASES[Phase.IDLE], None, 0.0, None)
         self._reading = Reading()  # refilled every cycle
+        self._pause = PauseClock()  # the phase clock: robot time minus the pauses
 
     # ---- public ----------------------------------------------------------------------------
     @property
@@ -80,9 +88,19 @@ class AssemblyStateMachine:
         """Why screwing ended well ("target_turns", "wrist_limit"); "" before that."""
         return self.thread.end_reason
 
+    @property
+    def paused(self) -> bool:
+        return self._pause.since is not None
+
+    @property
+    def pauses(self) -> list[dict]:
+        """The pauses of this run: {"phase", "t_start", "t_end"} (robot time [s])."""
+        return self._pause.records
+
     def start(self, t: float, oMtool: pin.SE3) -> None:
         self.result, self.reason = Result.NONE, ""
         self.history.clear()
+        self._pause = PauseClock()
         self.metrics = {
             "search_time_s": float("nan"),
             "turns": 0.0,
@@ -114,6 +132,25 @@ class AssemblyStateMachine:
         if self.phase not in (Phase.DONE, Phase.IDLE):
             self.result, self.reason = Result.STOPPED, "stopped by the operator"
             self._enter(Phase.DONE, t, oMcmd)
+
+    def pause(self, t: float, wrench: np.ndarray) -> bool:
+        """Hold in place, compliant, from the next update on (pause.py); wrench: this cycle's
+        measured one (tool frame, applied convention), which the force axes keep. False when
+        the phase cannot be paused (idle, done) or the machine is paused already."""
+        hold = self._active.spec.pause
+        if hold is None or self.paused:
+            return False
+        self._pause.begin(t, self.phase.value, self.out)
+        self.out = hold(self, self.out, wrench)
+        return True
+
+    def resume(self, t: float) -> bool:
+        """Go on where the pause began: the phase's own output again, its clocks shifted by the
+        pause. False when not paused."""
+        if not self.paused:
+            return False
+        self.out = self._pause.end(t)
+        return True
 
     @property
     def oMtask(self) -> pin.SE3 | None:
@@ -160,14 +197,17 @@ class AssemblyStateMachine:
         filtered one is used when not given)."""
         if self.phase in TURNING and self.thread.turn(oMtool, self.cfg.dt):
             self.metrics["turns"] = self.thread.turned / TWO_PI
+        if self._pause.since is not None:  # holding (pause.py): the phase clock stands still
+            return self.out
         a = self._active
-        elapsed = t - a.t0
+        clock = t - self._pause.paused_s  # the phase clock
+        elapsed = clock - a.t0
         if a.timeout_s is not None and elapsed > a.timeout_s:
             reason = f"{self.phase.value} took longer than {a.timeout_s:g} s"
             self.abort(t, Result.TIMEOUT, reason, oMcmd)
             return self.out
         r = self._reading
-        r.t, r.elapsed, r.oMtool, r.oMcmd, r.q = t, elapsed, oMtool, oMcmd, q
+        r.t, r.elapsed, r.oMtool, r.oMcmd, r.q = clock, elapsed, oMtool, oMcmd, q
         r.wrench = wrench.tolist()
         r.wrench_raw = wrench if wrench_raw is None else wrench_raw
         step = a.spec.update(self, a.state, r)
@@ -194,6 +234,8 @@ class AssemblyStateMachine:
         return True
 
     def _enter(self, phase: Phase, t: float, oMcmd: pin.SE3) -> None:
+        if self._pause.since is not None:  # a failure or a stop ends the pause
+            self._pause.end(t)
         if self.history and self.history[-1].t_end is None:
             self.history[-1].t_end = t
         self.history.append(PhaseRecord(phase.value, t))
@@ -202,4 +244,5 @@ class AssemblyStateMachine:
         self.thread.tool_prev = None  # the rotation is counted from the phase's first cycle
         self.out = PhaseOutput(oMcmd.copy())
         timeout = None if spec.timeout is None else spec.timeout(self.cfg.timeouts)
-        self._active = ActivePhase(spec, spec.enter(self, t, oMcmd), t, timeout)
+        clock = t - self._pause.paused_s  # the phases see the phase clock
+        self._active = ActivePhase(spec, spec.enter(self, clock, oMcmd), clock, timeout)

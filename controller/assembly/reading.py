@@ -11,7 +11,7 @@ import pinocchio as pin
 
 @dataclass(slots=True)
 class Reading:
-    t: float = 0.0  # [s]
+    t: float = 0.0  # the phase clock: robot time minus the time spent paused [s]
     elapsed: float = 0.0  # since the phase began [s]
     oMtool: pin.SE3 = field(default_factory=pin.SE3.Identity)  # measured tool pose
     oMcmd: pin.SE3 = field(default_factory=pin.SE3.Identity)  # last cycle's commanded pose

@@ -6,7 +6,10 @@ time limit from the configuration. The machine dispatches through this table onl
 - update(machine, state, reading) -> Step: one cycle; returns Next(phase) or Abort(result,
   reason) to leave the phase, None to stay;
 - timeout(config.timeouts) -> seconds: the phase aborts with `timeout` beyond it; None: no
-  limit (idle and done).
+  limit (idle and done);
+- pause(machine, output, wrench) -> output: what the phase holds while the run is paused (the
+  operator link was lost, pause.py); None: the phase cannot be paused (idle and done: nothing
+  moves).
 """
 
 from __future__ import annotations
@@ -21,7 +24,8 @@ from ..config import PhaseTimeouts
 from .codes import Phase, Result, Step
 from .contact import enter_contact, update_contact
 from .moves import enter_approach, enter_retract, update_approach, update_retract
-from .output import ALL_POSITION
+from .output import ALL_POSITION, PhaseOutput
+from .pause import hold_still, hold_thread
 from .reading import Reading
 from .screwing import (
     enter_end_of_screwing,
@@ -39,6 +43,7 @@ if TYPE_CHECKING:
 Enter = Callable[["AssemblyStateMachine", float, pin.SE3], Any]
 Update = Callable[["AssemblyStateMachine", Any, Reading], Step]
 Timeout = Callable[[PhaseTimeouts], float]
+Pause = Callable[["AssemblyStateMachine", PhaseOutput, Any], PhaseOutput]
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,6 +51,7 @@ class PhaseSpec:
     enter: Enter
     update: Update
     timeout: Timeout | None
+    pause: Pause | None = None
 
 
 def _no_state(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> None:
@@ -58,8 +64,8 @@ def _update_idle(sm: AssemblyStateMachine, st: None, r: Reading) -> Step:
 
 
 def _enter_done(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> None:
-    """Close the record; a run that did not fail succeeded."""
-    sm.history[-1].t_end = t
+    """Close the record (done ends where it begins); a run that did not fail succeeded."""
+    sm.history[-1].t_end = sm.history[-1].t_start  # robot time (t is the phase clock)
     if sm.result == Result.NONE:
         sm.result = Result.OK
 
@@ -71,15 +77,26 @@ def _update_done(sm: AssemblyStateMachine, st: None, r: Reading) -> Step:
 
 PHASES: dict[Phase, PhaseSpec] = {
     Phase.IDLE: PhaseSpec(_no_state, _update_idle, None),
-    Phase.APPROACH: PhaseSpec(enter_approach, update_approach, lambda to: to.approach_s),
-    Phase.CONTACT: PhaseSpec(enter_contact, update_contact, lambda to: to.contact_s),
-    Phase.SEARCH: PhaseSpec(enter_search, update_search, lambda to: to.search_s),
-    Phase.HOLE_FOUND: PhaseSpec(enter_hole_found, update_hole_found, lambda to: to.hole_found_s),
-    Phase.SCREW_IN: PhaseSpec(enter_screw_in, update_screw_in, lambda to: to.screw_in_s),
-    Phase.END_OF_SCREWING: PhaseSpec(
-        enter_end_of_screwing, update_end_of_screwing, lambda to: to.end_of_screwing_s
+    Phase.APPROACH: PhaseSpec(
+        enter_approach, update_approach, lambda to: to.approach_s, hold_still
     ),
-    Phase.SCREW_OUT: PhaseSpec(enter_screw_out, update_screw_out, lambda to: to.screw_out_s),
-    Phase.RETRACT: PhaseSpec(enter_retract, update_retract, lambda to: to.retract_s),
+    Phase.CONTACT: PhaseSpec(enter_contact, update_contact, lambda to: to.contact_s, hold_still),
+    Phase.SEARCH: PhaseSpec(enter_search, update_search, lambda to: to.search_s, hold_still),
+    Phase.HOLE_FOUND: PhaseSpec(
+        enter_hole_found, update_hole_found, lambda to: to.hole_found_s, hold_still
+    ),
+    Phase.SCREW_IN: PhaseSpec(
+        enter_screw_in, update_screw_in, lambda to: to.screw_in_s, hold_thread
+    ),
+    Phase.END_OF_SCREWING: PhaseSpec(
+        enter_end_of_screwing,
+        update_end_of_screwing,
+        lambda to: to.end_of_screwing_s,
+        hold_thread,
+    ),
+    Phase.SCREW_OUT: PhaseSpec(
+        enter_screw_out, update_screw_out, lambda to: to.screw_out_s, hold_thread
+    ),
+    Phase.RETRACT: PhaseSpec(enter_retract, update_retract, lambda to: to.retract_s, hold_still),
     Phase.DONE: PhaseSpec(_enter_done, _update_done, None),
 }

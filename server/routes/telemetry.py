@@ -6,6 +6,11 @@ really gives 30 Hz; a message that would go over the client's byte budget pushes
 back by size/budget instead, which lowers the rate. When the client reads slowly it gets the
 newest message when it is ready, never a backlog. Events are sent as they come.
 The first message is `{"type": "stream", "rate_hz", "budget_bytes_per_s"}`.
+
+The operator-link lease: every frame an authenticated client sends renews it (any frame; the
+dashboard sends `{"type": "heartbeat"}` every 250 ms). A client that only listens does not:
+an open TCP connection survives a radio outage for minutes, so it proves nothing. A client
+that must keep a run going sends something at least every link_timeout_s / 4.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect, WebSocketE
 
 from server.deps import HubDep, SettingsDep, token_ok
 from server.hub import Reader, TelemetryHub
+from server.lease import renew
 from server.settings import MAX_TELEMETRY_RATE_HZ
 
 router = APIRouter(tags=["telemetry"])
@@ -32,7 +38,8 @@ async def telemetry(
     rate_hz: Annotated[float | None, Query(gt=0, le=MAX_TELEMETRY_RATE_HZ)] = None,
     token: Annotated[str | None, Query()] = None,
 ) -> None:
-    if settings.protect_reads and not token_ok(settings, token):
+    authenticated = token_ok(settings, token)
+    if settings.protect_reads and not authenticated:
         raise WebSocketException(status.WS_1008_POLICY_VIOLATION, "missing or wrong token")
     rate = rate_hz or settings.telemetry_rate_hz
     budget = float(settings.client_budget_bytes_per_s)
@@ -40,7 +47,7 @@ async def telemetry(
     reader = hub.add_reader()
     try:
         await ws.send_json({"type": "stream", "rate_hz": rate, "budget_bytes_per_s": budget})
-        await _until_either(_pump(ws, hub, reader, rate, budget), _drain(ws))
+        await _until_either(_pump(ws, hub, reader, rate, budget), _drain(ws, authenticated))
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:
@@ -71,12 +78,15 @@ async def _pump(ws: WebSocket, hub: TelemetryHub, reader: Reader, rate: float, b
         await reader.wait(max(due - now, 0.0) if fresh else 1.0)
 
 
-async def _drain(ws: WebSocket) -> None:
-    """Read (and ignore) what the client sends; returns when it disconnects."""
+async def _drain(ws: WebSocket, authenticated: bool) -> None:
+    """Read what the client sends: each frame of an authenticated client renews the lease;
+    returns when it disconnects."""
     while True:
         message = await ws.receive()
         if message["type"] == "websocket.disconnect":
             return
+        if authenticated:
+            renew(ws.app.state, "token")
 
 
 async def _until_either(*coros) -> None:
