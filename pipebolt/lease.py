@@ -29,22 +29,25 @@ class Lease:
         self.action = action
         self.renewed_at = -math.inf  # the last renewal [s, the session's clock]
         self.renewed_by = ""
+        self.renewed_robot_t: float | None = None  # robot time of the last renewal [s]
         self.renewals = 0
         self.armed = False
         self.tripped_at: float | None = None  # expired and not renewed since
         self.last_loss: dict[str, Any] | None = None  # the last link_lost event
 
-    def renew(self, now: float, who: str = "") -> None:
-        """A client showed it is there (any thread)."""
+    def renew(self, now: float, who: str = "", robot_t: float | None = None) -> None:
+        """A client showed it is there (any thread); robot_t: the robot time then [s]."""
         self.renewed_at = now
+        self.renewed_robot_t = robot_t
         self.renewed_by = who
         self.renewals += 1
 
-    def arm(self, now: float) -> None:
+    def arm(self, now: float, robot_t: float | None = None) -> None:
         """A run begins to move the arm: watch from now on, with a full timeout of grace."""
         self.armed = True
         self.tripped_at = None
-        self.renewed_at = max(self.renewed_at, now)
+        if now >= self.renewed_at:
+            self.renewed_at, self.renewed_robot_t = now, robot_t
 
     def disarm(self) -> None:
         self.armed = False

@@ -214,7 +214,7 @@ class Session(GainsCommands):
     def renew(self, who: str = "") -> None:
         """An operator's client is there (any thread; the link's `renew`)."""
         if self.lease is not None:
-            self.lease.renew(time.monotonic(), who)
+            self.lease.renew(time.monotonic(), who, self.rig.cycle.t)
 
     def resume(self) -> dict:
         """Go on with a run paused by a lost operator link, where it stopped. Conflict unless
@@ -404,7 +404,7 @@ class Session(GainsCommands):
             return
         now = time.monotonic()
         if not lease.armed:
-            lease.arm(now)  # a full timeout of grace from here
+            lease.arm(now, self.rig.cycle.t)  # a full timeout of grace from here
         elif lease.restored():
             self._link_event(run, "link_restored", outage_s=round(now - lease.renewed_at, 4))
         if lease.expired(now):
@@ -413,11 +413,13 @@ class Session(GainsCommands):
     def _link_lost(self, run: ActiveRun, lease: Lease, now: float) -> None:
         cyc = self.rig.cycle
         age = now - lease.renewed_at
+        robot_t = lease.renewed_robot_t
         event = self._link_event(
             run,
             "link_lost",
             action=lease.action,
             age_s=round(age, 4),
+            robot_age_s=None if robot_t is None else round(cyc.t - robot_t, 4),
             timeout_s=lease.timeout_s,
             state=self._state.value,
             last_renewal_monotonic=lease.renewed_at,
