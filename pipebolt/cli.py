@@ -17,6 +17,7 @@ SUBCOMMANDS = [
     "pipebolt.bench_cmd",
     "pipebolt.ethercat_cmd",
     "pipebolt.vbus_cmd",
+    "pipebolt.linkem_cmd",
 ]
 
 
