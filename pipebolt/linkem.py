@@ -34,6 +34,7 @@ import json
 import logging
 import math
 import random
+import socket
 from dataclasses import dataclass, field
 
 log = logging.getLogger("pipebolt.linkem")
@@ -301,3 +302,11 @@ async def control(addr: tuple[str, int], command: str, timeout: float = 2.0) -> 
         return json.loads(await asyncio.wait_for(reader.readline(), timeout))
     finally:
         writer.close()
+
+
+def control_sync(addr: tuple[str, int], command: str, timeout: float = 2.0) -> dict:
+    """control() for a caller without an event loop of its own (a plain socket)."""
+    with socket.create_connection(addr, timeout) as sock:
+        sock.sendall((command + "\n").encode())
+        with sock.makefile("rb") as answers:
+            return json.loads(answers.readline())

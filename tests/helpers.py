@@ -16,6 +16,7 @@ import shlex
 import signal
 import subprocess
 import sys
+import threading
 import time
 import urllib.error
 import urllib.request
@@ -72,9 +73,11 @@ def api_json(
         return e.code, json.loads(e.read() or b"{}")
 
 
-def http_status(url: str, token: str | None = None, timeout: float = 1.0) -> int | None:
-    """The HTTP status of GET url, or None when nothing answers."""
-    req = urllib.request.Request(url)
+def http_status(
+    url: str, token: str | None = None, timeout: float = 1.0, method: str = "GET"
+) -> int | None:
+    """The HTTP status of `method` url (GET), or None when nothing answers."""
+    req = urllib.request.Request(url, method=method)
     if token is not None:
         req.add_header("Authorization", f"Bearer {token}")
     try:
@@ -96,7 +99,10 @@ class Served:
     """`pipebolt serve` as a subprocess in its own process group, on two free ports, its output
     in data_dir/serve.log. `template` replaces the command (placeholders {python}, {api_port},
     {viser_port}, {data_dir}, {token}); the token and the data dir are also in the environment
-    (PIPEBOLT_TOKEN, PIPEBOLT_DATA_DIR). Ready once every path in `ready_paths` answers 200."""
+    (PIPEBOLT_TOKEN, PIPEBOLT_DATA_DIR). Ready once every path in `ready_paths` answers 200.
+    heartbeat: renew the operator-link lease every 250 ms (POST /heartbeat from a thread), as
+    an operator's open dashboard does, so that a test that polls slowly or not at all does not
+    trip the link watchdog (docs/link-protocol.md); False for the tests of the watchdog."""
 
     def __init__(
         self,
@@ -106,6 +112,7 @@ class Served:
         template: str = SERVE,
         ready_paths: tuple[str, ...] = ("/api/v1/status",),
         timeout: float = 60.0,
+        heartbeat: bool = True,
     ) -> None:
         self.api_port, self.viser_port = free_port(), free_port()
         self.url = f"http://127.0.0.1:{self.api_port}"
@@ -122,11 +129,21 @@ class Served:
             cmd, cwd=REPO, env=env, stdout=self._out, stderr=subprocess.STDOUT,
             start_new_session=True,
         )  # fmt: skip
+        self._beating = threading.Event()
+        self._beater: threading.Thread | None = None
         try:
             self._wait_ready(ready_paths, timeout)
         except BaseException:
             Served.close(self)  # not a subclass's close: its own parts do not exist yet
             raise
+        if heartbeat:
+            self._beater = threading.Thread(target=self._beat, name="heartbeat", daemon=True)
+            self._beater.start()
+
+    def _beat(self) -> None:
+        while not self._beating.wait(0.25):
+            with contextlib.suppress(OSError):
+                http_status(self.api + "/heartbeat", self.token, method="POST")
 
     def _wait_ready(self, paths: tuple[str, ...], timeout: float) -> None:
         end = time.monotonic() + timeout
@@ -154,6 +171,9 @@ class Served:
 
     def close(self) -> None:
         """SIGINT to serve (it stops the controller, then exits); SIGKILL whatever is left."""
+        self._beating.set()
+        if self._beater is not None:
+            self._beater.join(2.0)
         pid = self.controller_pid
         if self.proc.poll() is None:
             os.killpg(self.proc.pid, signal.SIGINT)

@@ -112,6 +112,7 @@ function showState(s) {
       alarms.set("fault", `FAULT${reason ? ": " + reason : ""}`);
     } else alarms.clear("fault");
   }
+  if (typeof leaseShowState === "function") leaseShowState(s);  // web/lease.js
   if (s.phase !== undefined) ui.phase.textContent = s.phase || "-";
   if (s.result !== undefined) {
     ui.result.textContent = s.result || "-";
@@ -189,6 +190,7 @@ function onMessage(msg) {
 
 function onEvent(ev) {
   const kind = ev.event || ev.name || ev.kind || "";
+  if (typeof leaseOnEvent === "function") leaseOnEvent(ev);  // web/lease.js
   if (kind === "link_down") alarms.set("unreachable", `controller unreachable: ${ev.reason || "link down"}`);
   if (kind === "link_up") alarms.clear("unreachable");
   if (/fault/i.test(kind)) alarms.set("fault", `FAULT: ${ev.reason || ev.message || kind}`);
