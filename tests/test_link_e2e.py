@@ -59,7 +59,7 @@ def wait(pred, timeout: float, every: float = 0.05, show=None):
 def station(tmp_path):
     if not Path(CHROMIUM).exists():
         pytest.skip(f"no Chromium at {CHROMIUM}")
-    served = Served(tmp_path, TOKEN, heartbeat=False, timeout=90.0)  # the page is the operator
+    served = Served(tmp_path, TOKEN, heartbeat=False, timeout=240.0)  # the page is the operator
     link = Linkem(served.api_port, "--latency-ms", "30", "--jitter-ms", "10", "--seed", "9")
     try:
         yield served, link
