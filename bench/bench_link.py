@@ -175,7 +175,7 @@ def main() -> int:
     seconds = 30.0 if args.quick else args.minutes * 60.0
     with tempfile.TemporaryDirectory(prefix="bench-link-") as tmp:
         served = Served(Path(tmp), TOKEN, heartbeat=False, timeout=120.0)
-        cmd = [sys.executable, "-m", "pipebolt.cli", "linkem", "--listen", "127.0.0.1:0"]
+        cmd = [sys.executable, "-m", "pipebolt.linkem_cmd", "--listen", "127.0.0.1:0"]
         cmd += ["--target", f"127.0.0.1:{served.api_port}", "--control", "127.0.0.1:0"]
         cmd += ["--latency-ms", str(args.latency_ms), "--jitter-ms", str(args.jitter_ms)]
         cmd += ["--loss", str(args.loss), "--rto-ms", str(args.rto_ms), "--seed", str(args.seed)]

@@ -35,6 +35,11 @@ def register(sub) -> None:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    add_arguments(p)
+    p.set_defaults(func=run)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", type=_addr, required=True, help="HOST:PORT the clients connect to")
     p.add_argument("--target", type=_addr, required=True, help="HOST:PORT of the server")
     p.add_argument("--latency-ms", type=float, default=0.0, help="one-way delay [ms]")
@@ -51,7 +56,6 @@ def register(sub) -> None:
     p.add_argument("--outage-for-s", type=float, default=0.0, help="length of each outage [s]")
     p.add_argument("--seed", type=int, default=None, help="reproducible loss and jitter")
     p.add_argument("--control", type=_addr, default=None, help="HOST:PORT of the control socket")
-    p.set_defaults(func=run)
 
 
 def run(args) -> int:
@@ -87,3 +91,14 @@ async def _serve(proxy: Linkem) -> int:
     await proxy.close()
     print(json.dumps({"event": "exit", **proxy.summary()}), flush=True)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m pipebolt.linkem_cmd ...`: the same without the rest of the CLI's imports."""
+    p = argparse.ArgumentParser(prog="python -m pipebolt.linkem_cmd", description=__doc__)
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

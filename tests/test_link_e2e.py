@@ -13,7 +13,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from helpers import CHROMIUM, REPO, Served, launch_chromium
+from helpers import CHROMIUM, REPO, SERVE, Served, launch_chromium
 
 from pipebolt.linkem import control_sync
 
@@ -21,15 +21,17 @@ pytestmark = pytest.mark.slow
 
 TOKEN = "link-e2e-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
-TIMEOUT_S = 1.0  # the default link_timeout_s
-OUTAGE_S = 2.5
+# 2 s, not the 1 s default: the test shares a small machine with other jobs, and a browser
+# starved of CPU for a second is not what it tests (bench/bench_link.py soaks the default)
+TIMEOUT_S = 2.0
+OUTAGE_S = 3.5
 
 
 class Linkem:
     """`pipebolt linkem` as a subprocess in front of `target_port`."""
 
     def __init__(self, target_port: int, *options: str):
-        cmd = [sys.executable, "-m", "pipebolt.cli", "linkem", "--listen", "127.0.0.1:0"]
+        cmd = [sys.executable, "-m", "pipebolt.linkem_cmd", "--listen", "127.0.0.1:0"]
         cmd += ["--target", f"127.0.0.1:{target_port}", "--control", "127.0.0.1:0", *options]
         self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True)
         ready = json.loads(self.proc.stdout.readline())  # type: ignore[union-attr]
@@ -41,7 +43,11 @@ class Linkem:
 
     def close(self) -> None:
         self.proc.terminate()
-        self.proc.wait(10)
+        try:
+            self.proc.wait(20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
 
 
 def wait(pred, timeout: float, every: float = 0.05, show=None):
@@ -59,7 +65,14 @@ def wait(pred, timeout: float, every: float = 0.05, show=None):
 def station(tmp_path):
     if not Path(CHROMIUM).exists():
         pytest.skip(f"no Chromium at {CHROMIUM}")
-    served = Served(tmp_path, TOKEN, heartbeat=False, timeout=240.0)  # the page is the operator
+    config = tmp_path / "pipebolt.toml"
+    config.write_text(
+        (REPO / "config" / "pipebolt.toml").read_text()
+        + f"\n[controller.operator_link]\nlink_timeout_s = {TIMEOUT_S}\n"
+    )
+    template = SERVE + f" --config {config}"
+    # heartbeat=False: the page is the only operator
+    served = Served(tmp_path, TOKEN, template=template, heartbeat=False, timeout=240.0)
     link = Linkem(served.api_port, "--latency-ms", "30", "--jitter-ms", "10", "--seed", "9")
     try:
         yield served, link
@@ -93,7 +106,7 @@ def test_an_outage_holds_the_run_and_resume_on_the_dashboard_finishes_it(station
 
         outage = link.command(f"outage {OUTAGE_S}")
         assert outage["ok"]
-        st = wait(lambda: (s := status())["state"] == "paused" and s, 3.0, 0.01)
+        st = wait(lambda: (s := status())["state"] == "paused" and s, TIMEOUT_S + 2.0, 0.01)
         loss = st["lease"]["last_loss"]
         assert loss["action"] == "hold" and st["lease"]["armed"] is False
         detection = loss["detected_monotonic"] - loss["last_renewal_monotonic"]
