@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import os
 import random
 import statistics
 import subprocess
@@ -114,8 +115,14 @@ async def soak(served: Served, link_port: int, ctl: tuple[str, int], seconds: fl
     next_outage = time.monotonic() + (10.0 if seconds <= 60 else rng.uniform(20, 40))
     armed_s, last_poll = 0.0, time.monotonic()
     while time.monotonic() < end:
-        st = (await direct.get("/status")).json()
+        try:
+            st = (await direct.get("/status")).json()
+        except httpx.HTTPError:
+            st = {}
         now = time.monotonic()
+        if "state" not in st:  # 503 (the controller link is down) or no answer: look again
+            await asyncio.sleep(0.1)
+            continue
         if st["state"] in ("calibrating", "running"):
             armed_s += now - last_poll
         last_poll = now
@@ -135,17 +142,15 @@ async def soak(served: Served, link_port: int, ctl: tuple[str, int], seconds: fl
     for t in tasks:
         t.cancel()
     stats = await control(ctl, "stats")
+    await direct.post("/stop", headers=AUTH)  # end the last run so that its record is stored
     events = []
     for run_id in sorted(run_ids):
-        for _ in range(50):  # the last run's record
+        for _ in range(100):
             run = (await direct.get(f"/runs/{run_id}")).json()
             if run.get("state") != "running":
                 break
-            if (await direct.get("/status")).json()["state"] not in ("running", "paused"):
-                await asyncio.sleep(0.2)
-            else:
-                await station.command("stop")
-        events += [e for e in run.get("summary", {}).get("link_events", [])]
+            await asyncio.sleep(0.2)
+        events += list((run.get("summary") or {}).get("link_events", []))
     await direct.aclose()
     return station, outages, events, stats, armed_s, len(run_ids)
 
@@ -174,7 +179,8 @@ def main() -> int:
     args = p.parse_args()
     seconds = 30.0 if args.quick else args.minutes * 60.0
     with tempfile.TemporaryDirectory(prefix="bench-link-") as tmp:
-        served = Served(Path(tmp), TOKEN, heartbeat=False, timeout=120.0)
+        load0 = os.getloadavg()
+        served = Served(Path(tmp), TOKEN, heartbeat=False, timeout=300.0)
         cmd = [sys.executable, "-m", "pipebolt.linkem_cmd", "--listen", "127.0.0.1:0"]
         cmd += ["--target", f"127.0.0.1:{served.api_port}", "--control", "127.0.0.1:0"]
         cmd += ["--latency-ms", str(args.latency_ms), "--jitter-ms", str(args.jitter_ms)]
@@ -189,6 +195,8 @@ def main() -> int:
             proxy.wait(10)
             served.close()
     station, outages, events, stats, armed_s, runs = result
+    load = ", ".join(f"{a:.1f}/{b:.1f}" for a, b in zip(load0, os.getloadavg(), strict=True))
+    print(f"machine: {os.cpu_count()} cores, load average (1, 5, 15 min) start/end: {load}")
     injected, false = classify(outages, events)
     print(
         f"link: {args.latency_ms:g} ms latency, +-{args.jitter_ms:g} ms jitter, "

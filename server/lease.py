@@ -25,8 +25,11 @@ LINK_EVENTS = ("link_lost", "link_restored", "resumed")  # audited (who="control
 
 
 class LeaseForwarder:
-    def __init__(self, min_interval_s: float = MIN_INTERVAL_S):
+    """min_interval_s: at most one renew message per this [s]; clock: CLOCK_MONOTONIC [s]."""
+
+    def __init__(self, min_interval_s: float = MIN_INTERVAL_S, clock=time.monotonic):
         self.min_interval_s = min_interval_s
+        self.clock = clock
         self._loop: asyncio.AbstractEventLoop | None = None
         self._link: Any = None
         self._lock = threading.Lock()
@@ -42,7 +45,7 @@ class LeaseForwarder:
         loop, link = self._loop, self._link
         if loop is None or link is None:
             return
-        now = time.monotonic()
+        now = self.clock()
         with self._lock:
             if now - self._last < self.min_interval_s:
                 return

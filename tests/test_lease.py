@@ -77,19 +77,31 @@ class FakeLink:
 
 
 def test_the_server_forwards_at_most_one_renewal_per_interval():
+    now = [0.0]
+
+    async def settle():
+        for _ in range(5):  # the forwarder's callbacks and sends run on the loop
+            await asyncio.sleep(0)
+
     async def main():
         link = FakeLink()
-        fwd = LeaseForwarder(min_interval_s=0.05)
+        fwd = LeaseForwarder(min_interval_s=0.05, clock=lambda: now[0])
         fwd("before binding")  # dropped: no link yet
         fwd.bind(asyncio.get_running_loop(), link)
-        for _ in range(100):  # a burst: one goes out
+        for k in range(100):  # a burst within 50 ms: one goes out
+            now[0] = 1.0 + k * 0.0004
             fwd(type("Identity", (), {"name": "alice"})())
-        await asyncio.sleep(0.01)
+        await settle()
         assert link.sent == [("renew", {"who": "alice"})]
-        await asyncio.sleep(0.05)
+        now[0] = 1.05
         await asyncio.to_thread(fwd, "bob")  # from another thread, like a sync dependency
-        await asyncio.sleep(0.01)
+        await settle()
         assert link.sent[-1] == ("renew", {"who": "bob"}) and len(link.sent) == 2
+        link.connected = False
+        now[0] = 2.0
+        fwd("carol")  # the link is down: nothing to send on
+        await settle()
+        assert len(link.sent) == 2
 
     asyncio.run(main())
 
