@@ -220,7 +220,9 @@ class Linkem:
             self._spawn(self._pump(c_reader, s_writer, up)),
             self._spawn(self._pump(s_reader, c_writer, down)),
         ]
-        with contextlib.suppress(Exception):
+        # closing cancels the pumps: end this handler normally (asyncio's stream callback
+        # would report a cancelled handler as an error)
+        with contextlib.suppress(Exception, asyncio.CancelledError):
             await asyncio.gather(*pumps)
         for w in (c_writer, s_writer):
             w.close()

@@ -138,8 +138,8 @@ def test_a_round_trip_takes_at_least_twice_the_latency():
 
 def test_an_outage_on_demand_holds_everything_until_it_ends():
     async def body(reader, writer, ctl, proxy):
+        t0 = time.monotonic()  # before: the outage begins after this, and lasts 0.4 s
         answer = await control(ctl, "outage 0.4")
-        t0 = time.monotonic()
         writer.write(b"during")
         await writer.drain()
         got = await asyncio.wait_for(reader.readexactly(6), 5.0)
@@ -150,6 +150,6 @@ def test_an_outage_on_demand_holds_everything_until_it_ends():
 
     answer, got, waited, bad, unknown = asyncio.run(through(LinkModel(), body))
     assert answer["ok"] and answer["outage_s"] == 0.4
-    assert got == b"during" and waited >= 0.39
+    assert got == b"during" and waited >= 0.4
     assert not bad["ok"] and "seconds must be > 0" in bad["error"]
     assert not unknown["ok"] and "commands:" in unknown["error"]
