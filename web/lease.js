@@ -68,9 +68,12 @@ const lease = {
   async beatHttp() {
     if (this.httpBusy || !token()) return;  // one at a time: never a queue of them
     this.httpBusy = true;
+    const abort = new AbortController();  // a request stuck on a dead connection must not
+    const timer = setTimeout(() => abort.abort(), 2000);  // stop the heartbeats for good
     try {
-      await fetch(`${API}/heartbeat`, { method: "POST", headers: { Authorization: `Bearer ${token()}` } });
+      await fetch(`${API}/heartbeat`, { method: "POST", headers: { Authorization: `Bearer ${token()}` }, signal: abort.signal });
     } catch { /* the next one will tell */ }
+    clearTimeout(timer);
     this.httpBusy = false;
   },
 };
