@@ -32,7 +32,8 @@ from server.commands import Commands, ControllerRefused, ControllerUnreachable, 
 from server.credentials import Credentials
 from server.hub import TelemetryHub
 from server.routes import audit as audit_route
-from server.routes import config, control, gains, runs, session, status, telemetry
+from server.lease import LeaseForwarder, audit_link_event
+from server.routes import config, control, gains, lease, runs, session, status, telemetry
 from server.settings import API_VERSION, ServerSettings
 from server.tls import TlsFiles
 
@@ -69,8 +70,9 @@ def create_app(
         hub = TelemetryHub()
         commands = Commands(the_link, settings.request_timeout_s, settings.stop_timeout_s)
         app.state.link, app.state.hub, app.state.commands = the_link, hub, commands
+        app.state.renew_lease.bind(asyncio.get_running_loop(), the_link)
         tasks = [asyncio.create_task(_keep_connected(the_link, settings.reconnect_s, hub))]
-        tasks += [asyncio.create_task(_feed(the_link, hub))]
+        tasks += [asyncio.create_task(_feed(the_link, hub, app.state))]
         view = None
         if start_view is not None:
             view_commands = ViewCommands(commands, asyncio.get_running_loop())
@@ -86,6 +88,7 @@ def create_app(
             for t in tasks:
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await t
+            app.state.renew_lease.bind(None, None)
             with contextlib.suppress(Exception):
                 await the_link.close()
             await view_proxy.close(app)
@@ -103,7 +106,9 @@ def create_app(
     app.state.settings = settings
     app.state.open_runstore = opener
     app.state.credentials, app.state.audit = credentials, audit
-    for module in (status, control, gains, runs, telemetry, config, session, audit_route):
+    app.state.renew_lease = LeaseForwarder()  # the operator-link lease (server/lease.py)
+    routers = (status, control, lease, gains, runs, telemetry, config, session, audit_route)
+    for module in routers:
         app.include_router(module.router, prefix=PREFIX)
     app.include_router(view_proxy.router, prefix=PREFIX)
     app.include_router(view_proxy.pages)
@@ -160,10 +165,14 @@ async def _keep_connected(link: Any, retry_s: float, hub: TelemetryHub) -> None:
         await asyncio.sleep(retry_s)
 
 
-async def _feed(link: Any, hub: TelemetryHub) -> None:
-    """Move every message the link receives (telemetry, events) into the hub."""
+async def _feed(link: Any, hub: TelemetryHub, state: Any = None) -> None:
+    """Move every message the link receives (telemetry, events) into the hub; the operator
+    link's events also into the audit log (when the app has one)."""
     while True:
-        hub.publish(await link.next_message())
+        msg = await link.next_message()
+        hub.publish(msg)
+        if msg.get("type") == "event":
+            audit_link_event(state, msg)
 
 
 async def _forbidden(request: Request, exc: Exception) -> JSONResponse:

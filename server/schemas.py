@@ -13,7 +13,7 @@ from pydantic import BaseModel, ConfigDict, Field, create_model
 from controller.axes import AXES
 from controller.config import GainsConfig
 
-State = Literal["idle", "calibrating", "running", "stopping", "stopped", "fault"]
+State = Literal["idle", "calibrating", "running", "paused", "stopping", "stopped", "fault"]
 
 
 def _gain_fields(optional: bool) -> dict[str, Any]:
@@ -74,6 +74,19 @@ class AuditHealth(BaseModel):
     dropped: int = Field(0, description="entries dropped while waiting (queue full)")
 
 
+class LeaseView(BaseModel):
+    """The operator-link lease (docs/link-protocol.md): renewed by every authenticated request,
+    POST /heartbeat and each frame a telemetry websocket client sends."""
+
+    model_config = ConfigDict(extra="allow")
+    enabled: bool = Field(description="false: no operator link is watched (headless)")
+    armed: bool | None = Field(None, description="a run moves the arm: the lease is watched")
+    age_s: float | None = Field(None, description="since the last renewal [s]")
+    timeout_s: float | None = Field(None, description="link_timeout_s [s]")
+    on_link_loss: str | None = Field(None, description="hold, retract or continue")
+    last_loss: dict[str, Any] | None = Field(None, description="the last link_lost event")
+
+
 class Status(BaseModel):
     """The controller's state. Unknown keys the controller adds are passed through."""
 
@@ -88,6 +101,7 @@ class Status(BaseModel):
     credentials_problem: str | None = Field(
         None, description="tokens.json turned invalid while running (the last good one is used)"
     )
+    lease: LeaseView | None = Field(None, description="the operator-link watchdog")
 
 
 class Accepted(BaseModel):

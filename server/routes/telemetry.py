@@ -8,6 +8,11 @@ newest message when it is ready, never a backlog. Events are sent as they come.
 The first message is `{"type": "stream", "rate_hz", "budget_bytes_per_s"}`.
 Authentication (server.auth, Viewer): the Bearer header, `?token=` or the `pipebolt_token`
 cookie; refused with close code 1008 before the handshake completes.
+
+The operator-link lease: every frame an authenticated client sends renews it (any frame; the
+dashboard sends `{"type": "heartbeat"}` every 250 ms). A client that only listens does not:
+an open TCP connection survives a radio outage for minutes, so it proves nothing. A client
+that must keep a run going sends something at least every link_timeout_s / 4.
 """
 
 from __future__ import annotations
@@ -19,9 +24,10 @@ from typing import Annotated
 
 from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 
-from server.auth import Viewer
+from server.auth import SCOPE_IDENTITY, Viewer
 from server.deps import HubDep, SettingsDep
 from server.hub import Reader, TelemetryHub
+from server.lease import renew
 from server.settings import MAX_TELEMETRY_RATE_HZ
 
 router = APIRouter(tags=["telemetry"])
@@ -34,13 +40,14 @@ async def telemetry(
     settings: SettingsDep,
     rate_hz: Annotated[float | None, Query(gt=0, le=MAX_TELEMETRY_RATE_HZ)] = None,
 ) -> None:
+    authenticated = ws.scope.get(SCOPE_IDENTITY) is not None  # Viewer let it in
     rate = rate_hz or settings.telemetry_rate_hz
     budget = float(settings.client_budget_bytes_per_s)
     await ws.accept()
     reader = hub.add_reader()
     try:
         await ws.send_json({"type": "stream", "rate_hz": rate, "budget_bytes_per_s": budget})
-        await _until_either(_pump(ws, hub, reader, rate, budget), _drain(ws))
+        await _until_either(_pump(ws, hub, reader, rate, budget), _drain(ws, authenticated))
     except (WebSocketDisconnect, RuntimeError):
         pass
     finally:
@@ -71,12 +78,15 @@ async def _pump(ws: WebSocket, hub: TelemetryHub, reader: Reader, rate: float, b
         await reader.wait(max(due - now, 0.0) if fresh else 1.0)
 
 
-async def _drain(ws: WebSocket) -> None:
-    """Read (and ignore) what the client sends; returns when it disconnects."""
+async def _drain(ws: WebSocket, authenticated: bool) -> None:
+    """Read what the client sends: each frame of an authenticated client renews the lease;
+    returns when it disconnects."""
     while True:
         message = await ws.receive()
         if message["type"] == "websocket.disconnect":
             return
+        if authenticated:
+            renew(ws.app.state, "token")
 
 
 async def _until_either(*coros) -> None:
