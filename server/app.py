@@ -31,8 +31,8 @@ from server.auth import ForbiddenError, document_roles
 from server.commands import Commands, ControllerRefused, ControllerUnreachable, ViewCommands
 from server.credentials import Credentials
 from server.hub import TelemetryHub
-from server.routes import audit as audit_route
 from server.lease import LeaseForwarder, audit_link_event
+from server.routes import audit as audit_route
 from server.routes import config, control, gains, lease, runs, session, status, telemetry
 from server.settings import API_VERSION, ServerSettings
 from server.tls import TlsFiles
@@ -70,7 +70,7 @@ def create_app(
         hub = TelemetryHub()
         commands = Commands(the_link, settings.request_timeout_s, settings.stop_timeout_s)
         app.state.link, app.state.hub, app.state.commands = the_link, hub, commands
-        app.state.renew_lease.bind(asyncio.get_running_loop(), the_link)
+        forwarder.bind(asyncio.get_running_loop(), the_link)
         tasks = [asyncio.create_task(_keep_connected(the_link, settings.reconnect_s, hub))]
         tasks += [asyncio.create_task(_feed(the_link, hub, app.state))]
         view = None
@@ -88,7 +88,7 @@ def create_app(
             for t in tasks:
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await t
-            app.state.renew_lease.bind(None, None)
+            forwarder.bind(None, None)
             with contextlib.suppress(Exception):
                 await the_link.close()
             await view_proxy.close(app)
@@ -106,7 +106,8 @@ def create_app(
     app.state.settings = settings
     app.state.open_runstore = opener
     app.state.credentials, app.state.audit = credentials, audit
-    app.state.renew_lease = LeaseForwarder()  # the operator-link lease (server/lease.py)
+    forwarder = LeaseForwarder()  # the operator-link lease (server/lease.py)
+    app.state.renew_lease = forwarder  # tests may replace the hook
     routers = (status, control, lease, gains, runs, telemetry, config, session, audit_route)
     for module in routers:
         app.include_router(module.router, prefix=PREFIX)

@@ -37,6 +37,8 @@ EXPECTED_ROLES = {
     ("GET", "/whoami"): "viewer",
     ("POST", "/session"): "viewer",
     ("POST", "/stop"): "viewer",
+    ("POST", "/heartbeat"): "viewer",
+    ("POST", "/resume"): "operator",
     ("POST", "/start"): "operator",
     ("POST", "/calibrate"): "operator",
     ("POST", "/reset"): "operator",
@@ -146,7 +148,8 @@ def test_role_matrix(client, link, method, path) -> None:
             }
         else:
             assert status not in (401, 403), (caller, method, path, status, body)
-            assert status in (101, 200, 404), (caller, method, path, status, body)
+            let_through = (101, 200, 204, 404) + ((409,) if path == "/resume" else ())  # idle
+            assert status in let_through, (caller, method, path, status, body)
 
 
 def test_401_carries_www_authenticate(client) -> None:

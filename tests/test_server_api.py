@@ -102,6 +102,12 @@ class FakeLink:
         self.state = "running"
         return self._ok({"state": "running"})
 
+    def _resume(self, args: dict) -> dict:
+        if self.state != "paused":
+            return self._no(409, f"nothing to resume ({self.state}): only a paused run resumes")
+        self.state = "running"
+        return self._ok({"state": "running"})
+
     def _stop(self, args: dict) -> dict:
         if self.state not in ("running", "calibrating"):
             return self._no(409, f"nothing to stop ({self.state})")

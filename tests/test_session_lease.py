@@ -88,7 +88,7 @@ def test_hold_pauses_the_search_and_resume_finishes_the_run(app, tmp_path):
         assert loss["action"] == "hold" and loss["phase"] == "search"
         detection = loss["detected_monotonic"] - last
         assert TIMEOUT_S - 0.005 < detection <= TARGET_S, detection
-        assert TIMEOUT_S < loss["age_s"] <= TARGET_S
+        assert TIMEOUT_S <= loss["age_s"] <= TARGET_S  # age_s is rounded to 1 ms
         # paused: robot time goes on, the phase and the spiral do not
         sm = s.rig.cycle.sm
         t0, radius0 = s.rig.cycle.t, sm.metrics["spiral_radius_m"]
@@ -182,7 +182,7 @@ def test_real_time_detection_in_robot_time(app, tmp_path):
         assert wait_for(lambda: s.state == State.PAUSED, timeout=2.0)
         loss = s.status()["lease"]["last_loss"]
         s.wait_stop_applied(s.stop(), 1.0)
-    assert TIMEOUT_S < loss["age_s"] <= TARGET_S
+    assert TIMEOUT_S <= loss["age_s"] <= TARGET_S  # age_s is rounded to 1 ms
     assert TIMEOUT_S - 0.01 < loss["robot_age_s"] <= TARGET_S
 
 
