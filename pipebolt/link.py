@@ -93,8 +93,9 @@ class LinkServer:
                     await ws.send(_dumps(error_reply(None, ValueError("not a JSON object"))))
                     continue
                 if cmd == "stop":  # at once, before anything else this connection asked
+                    received = time.monotonic()
                     token = self.session.stop()
-                    coro = self._stop_reply(ws, msg_id, token)
+                    coro = self._stop_reply(ws, msg_id, token, received)
                 else:
                     coro = self._dispatch(ws, msg_id, cmd, args)
                 task = asyncio.create_task(coro)
@@ -106,9 +107,11 @@ class LinkServer:
             sender.cancel()
             self._rates.pop(ws, None)
 
-    async def _stop_reply(self, ws: ServerConnection, msg_id: Any, token: int) -> None:
+    async def _stop_reply(
+        self, ws: ServerConnection, msg_id: Any, token: int, received: float
+    ) -> None:
         info = await asyncio.to_thread(self.session.wait_stop_applied, token, 1.0)
-        await _send(ws, reply(msg_id, info))
+        await _send(ws, reply(msg_id, {**info, "received_monotonic": received}))
 
     async def _dispatch(self, ws: ServerConnection, msg_id: Any, cmd: Any, args: dict) -> None:
         try:

@@ -11,6 +11,7 @@ import asyncio
 import contextlib
 import importlib.util
 import logging
+import sys
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -24,6 +25,7 @@ from fastapi.staticfiles import StaticFiles
 
 from pipebolt.jsonsafe import json_safe
 from server.commands import Commands, ControllerRefused, ControllerUnreachable, ViewCommands
+from server.fast_stop import FastStop
 from server.hub import TelemetryHub
 from server.routes import config, control, gains, runs, status, telemetry
 from server.settings import API_VERSION, ServerSettings
@@ -32,6 +34,7 @@ log = logging.getLogger("pipebolt.server")
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 PREFIX = "/api/v1"
 StartView = Callable[..., Any]
+SWITCH_INTERVAL_S = 5e-4
 
 
 def create_app(
@@ -90,6 +93,7 @@ def create_app(
     app.add_exception_handler(ControllerUnreachable, _unreachable)
     app.add_exception_handler(ControllerRefused, _refused)
     app.add_exception_handler(RequestValidationError, _invalid)
+    app.add_middleware(FastStop, path=f"{PREFIX}/stop")  # before routing and dependencies
     if WEB_DIR.is_dir():
         app.mount("/", StaticFiles(directory=WEB_DIR, html=True), name="web")
     return app
@@ -180,6 +184,9 @@ def run_server(
     and printed."""
     import uvicorn
 
+    # the event loop must get the GIL back from the viz and viser threads within 0.5 ms, not
+    # the default 5 ms: a stop request waits for it (bench/bench_stop_latency.py)
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     overrides: dict[str, Any] = {"viser_port": viser_port}
     for key, value in (("link_url", link_url), ("data_dir", data_dir), ("token", token)):
         if value is not None:

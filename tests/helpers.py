@@ -96,7 +96,8 @@ class Served:
     """`pipebolt serve` as a subprocess in its own process group, on two free ports, its output
     in data_dir/serve.log. `template` replaces the command (placeholders {python}, {api_port},
     {viser_port}, {data_dir}, {token}); the token and the data dir are also in the environment
-    (PIPEBOLT_TOKEN, PIPEBOLT_DATA_DIR). Ready once every path in `ready_paths` answers 200."""
+    (PIPEBOLT_TOKEN, PIPEBOLT_DATA_DIR); `cwd`: the checkout it runs from. Ready once every
+    path in `ready_paths` answers 200."""
 
     def __init__(
         self,
@@ -106,6 +107,7 @@ class Served:
         template: str = SERVE,
         ready_paths: tuple[str, ...] = ("/api/v1/status",),
         timeout: float = 60.0,
+        cwd: Path = REPO,
     ) -> None:
         self.api_port, self.viser_port = free_port(), free_port()
         self.url = f"http://127.0.0.1:{self.api_port}"
@@ -119,7 +121,7 @@ class Served:
         self.log = data_dir / "serve.log"
         self._out = self.log.open("w")
         self.proc = subprocess.Popen(
-            cmd, cwd=REPO, env=env, stdout=self._out, stderr=subprocess.STDOUT,
+            cmd, cwd=cwd, env=env, stdout=self._out, stderr=subprocess.STDOUT,
             start_new_session=True,
         )  # fmt: skip
         try:

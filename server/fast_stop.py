@@ -1,0 +1,83 @@
+"""POST /api/v1/stop before the routing: an ASGI middleware that authenticates the request and
+forwards the stop on the controller link first, then answers as the FastAPI route would.
+
+Why: FastAPI's routing (every route, the static mount), its dependency resolution and the
+request's body cost a few milliseconds on a busy server (bench/bench_stop_latency.py measures
+it stage by stage); a stop must not wait behind them. What it keeps:
+- the same authentication as the other mutating routes: one call, `identify(conn)`, which
+  returns who is calling or None (401 with `WWW-Authenticate: Bearer`);
+- the same answers as the route in server/routes/control.py: 200 `Accepted`, 503 when the
+  controller is unreachable, 500 when the controller failed (server.commands.Commands.stop);
+- the route stays, for the OpenAPI document and for an app without this middleware.
+The body is read (and ignored, as the route ignores it) after the stop went out.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from starlette.requests import HTTPConnection
+from starlette.responses import JSONResponse, Response
+
+from server.commands import ControllerRefused, ControllerUnreachable
+from server.deps import token_ok
+from server.schemas import Accepted
+
+ASGIApp = Any
+
+
+def bearer(conn: HTTPConnection) -> str | None:
+    """The token of `Authorization: Bearer <token>`, or None (as fastapi's HTTPBearer)."""
+    scheme, _, value = conn.headers.get("authorization", "").partition(" ")
+    return (value.strip() or None) if scheme.lower() == "bearer" else None
+
+
+async def identify(conn: HTTPConnection) -> str | None:
+    """Who sends this stop: today the server's bearer token ('token'), or None. Stop is
+    accepted from every authenticated caller. Renews the operator-link lease (app.state
+    .renew_lease) as every authenticated request does."""
+    if not token_ok(conn.app.state.settings, bearer(conn)):
+        return None
+    renew = getattr(conn.app.state, "renew_lease", None)
+    if renew is not None:
+        renew("token")
+    return "token"
+
+
+class FastStop:
+    """ASGI middleware: POST `path` is handled here, everything else goes on to `app`."""
+
+    def __init__(self, app: ASGIApp, path: str) -> None:
+        self.app = app
+        self.path = path
+
+    async def __call__(self, scope: dict, receive: Any, send: Any) -> None:
+        if scope["type"] != "http" or scope["path"] != self.path or scope["method"] != "POST":
+            await self.app(scope, receive, send)
+            return
+        conn = HTTPConnection(scope)
+        response = await stop_response(conn)
+        await _drain(receive)
+        await response(scope, receive, send)
+
+
+async def stop_response(conn: HTTPConnection) -> Response:
+    """Authenticate, forward the stop, and the response the client gets."""
+    if await identify(conn) is None:
+        detail = "missing or wrong bearer token" if bearer(conn) else "missing bearer token"
+        return JSONResponse({"detail": detail}, 401, headers={"WWW-Authenticate": "Bearer"})
+    try:
+        data = await conn.app.state.commands.stop()
+    except ControllerUnreachable as exc:
+        return JSONResponse({"detail": f"controller unreachable: {exc.reason}"}, 503)
+    except ControllerRefused as exc:
+        return JSONResponse({"detail": exc.error}, exc.status)
+    return JSONResponse(Accepted(command="stop", data=data).model_dump(mode="json"))
+
+
+async def _drain(receive: Any) -> None:
+    """Read the request's body to its end (the stop takes no body)."""
+    while True:
+        message = await receive()
+        if message["type"] != "http.request" or not message.get("more_body", False):
+            return
