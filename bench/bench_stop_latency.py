@@ -9,12 +9,15 @@ it (`applied_monotonic`). Scenarios, in the same run: no clients; the console wi
 Chromium on the dashboard (3D view embedded: the telemetry websocket, viser, the viz thread).
 Baseline measured in the same run: the round trip of GET /api/v1/status.
 
-    python bench/bench_stop_latency.py [--stops 300] [--quick] [--repo DIR] [--link]
+    python bench/bench_stop_latency.py [--stops 300] [--quick] [--before DIR] [--link]
 
---repo DIR: the checkout whose `pipebolt serve` is measured (default: this one; e.g. an export
-of main for the figures before a change). --link: also the link alone (a LinkClient straight to
-the controller process, no web server) and the loop's overrun fraction while idle, calibrating
-and assembling. Prints figures; asserts nothing. Needs /usr/bin/chromium for the browser.
+--before DIR: also serve that checkout (e.g. `git archive main` unpacked) side by side, measured
+in alternating blocks, so that both see the same machine load; the ratio after / before is
+printed. --old-path: also this checkout with the server's path as it was (STOP_TRACE_OLD=1:
+the FastAPI route, the default switch interval). --link: also the link alone (a LinkClient
+straight to the controller process, no web server) and the loop's overrun fraction while idle,
+calibrating and assembling. Prints figures; asserts nothing. Needs /usr/bin/chromium for the
+browser.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import tempfile
 import time
 import urllib.error
 import urllib.request
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -39,6 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))  # hel
 from helpers import CHROMIUM, SERVE, Served, launch_chromium, start_controller
 
 from pipebolt.link import LinkClient
+from pipebolt.pacing import raise_thread_nice
 
 BENCH = Path(__file__).resolve().parent
 TOKEN = "bench-stop-token-0123"
@@ -81,6 +86,13 @@ def post(url: str, method: str = "POST") -> tuple[int, dict, dict]:
 
 
 def stops(api: str, n: int, rng: random.Random, running: bool = False) -> dict:
+    """`_stops` on a thread at the raised priority of the stop path (the client stands for the
+    operator's station, not for the robot computer's load; Chromium stays at normal)."""
+    with ThreadPoolExecutor(1, initializer=raise_thread_nice) as pool:
+        return pool.submit(_stops, api, n, rng, running).result()
+
+
+def _stops(api: str, n: int, rng: random.Random, running: bool = False) -> dict:
     """n stops (each after a status GET, the baseline) at random phases; running: each one
     ~0.1-0.3 s into a fresh run (reset, start; the arm moving through the calibration)."""
     traces, status_ms = [], []
@@ -119,38 +131,81 @@ def stage_table(name: str, r: dict) -> list[str]:
     return lines
 
 
-def rest_bench(repo: Path, n: int, n_running: int, browser: bool, old: bool) -> list[str]:
-    data = Path(tempfile.mkdtemp(prefix="pipebolt-stopbench-"))
-    template = SERVE.replace("-m pipebolt.cli", str(BENCH / "stop_trace.py"))
-    os.environ["STOP_TRACE_OLD"] = "1" if old else "0"
-    served = Served(data, TOKEN, template=template, timeout=120.0, cwd=repo)
-    rng = random.Random(9)
-    path = "old path (FastAPI route, 5 ms switch interval)" if old else "as committed"
-    out: list[str] = [f"== pipebolt serve from {repo}, {path}"]
-    try:
-        api = served.api
-        post(f"{api}/stop")  # warm up: connections, first stop
-        out += stage_table("no clients, idle", stops(api, n, rng))
-        if n_running:
-            out += stage_table("no clients, running", stops(api, n_running, rng, running=True))
-        if browser and Path(CHROMIUM).exists():
-            from playwright.sync_api import sync_playwright
+class Variant:
+    """One `pipebolt serve` under bench/stop_trace.py: from checkout `repo`; old: the server's
+    path as before server/fast_stop.py (STOP_TRACE_OLD)."""
 
-            with sync_playwright() as p:
-                chromium = launch_chromium(p)
-                page = chromium.new_page()
-                page.goto(f"{served.url}/")
-                page.wait_for_timeout(4000)  # telemetry websocket and the 3D view up
-                out += stage_table("console + one Chromium, idle", stops(api, n, rng))
-                if n_running:
-                    r = stops(api, n_running, rng, running=True)
-                    out += stage_table("console + one Chromium, running", r)
-                chromium.close()
-        elif browser:
-            out.append(f"console + one browser: skipped, {CHROMIUM} not found")
+    def __init__(self, name: str, repo: Path, old: bool = False) -> None:
+        self.name, self.repo = name, repo
+        self.data = Path(tempfile.mkdtemp(prefix="pipebolt-stopbench-"))
+        template = SERVE.replace("-m pipebolt.cli", str(BENCH / "stop_trace.py"))
+        os.environ["STOP_TRACE_OLD"] = "1" if old else "0"
+        self.served = Served(self.data, TOKEN, template=template, timeout=180.0, cwd=repo)
+        self.results: dict[str, dict] = {}
+        post(f"{self.served.api}/stop")  # warm up: the first stop
+
+    def add(self, scenario: str, r: dict) -> None:
+        acc = self.results.setdefault(scenario, {"traces": [], "status_ms": []})
+        for k in acc:
+            acc[k] += r[k]
+
+    def close(self) -> None:
+        self.served.close()
+        shutil.rmtree(self.data, ignore_errors=True)
+
+
+def rest_bench(variants: list[tuple[str, Path, bool]], n: int, n_running: int, block: int,
+               browser: bool) -> list[str]:  # fmt: skip
+    """All variants served side by side (the same machine load for each), measured in
+    alternating blocks of `block` stops; with the browser, one Chromium has a tab on each
+    variant's dashboard (3D view embedded): each server has one browser attached, and the
+    machine carries one tab per variant."""
+    rng = random.Random(9)
+    scenarios = [("no clients, idle", False, False)]
+    if n_running:
+        scenarios.append(("no clients, running", False, True))
+    if browser and Path(CHROMIUM).exists():
+        scenarios.append(("console + one Chromium, idle", True, False))
+        if n_running:
+            scenarios.append(("console + one Chromium, running", True, True))
+    served: list[Variant] = []
+    try:
+        for name, repo, old in variants:
+            served.append(Variant(name, repo, old))
+        pw = chromium = None
+        for scenario, with_browser, running in scenarios:
+            if with_browser and chromium is None:  # one tab on each variant's dashboard
+                from playwright.sync_api import sync_playwright
+
+                pw = sync_playwright().start()
+                chromium = launch_chromium(pw)
+                for v in served:
+                    page = chromium.new_page()
+                    page.goto(f"{v.served.url}/", wait_until="domcontentloaded", timeout=120e3)
+                page.wait_for_timeout(4000)  # telemetry websockets and 3D views up
+            total = n_running if running else n
+            size = max(1, block // 5) if running else block
+            for _ in range(max(1, round(total / size))):
+                for v in served:
+                    v.add(scenario, stops(v.served.api, size, rng, running))
+        if chromium is not None:
+            chromium.close()
+            pw.stop()
     finally:
-        served.close()
-        shutil.rmtree(data, ignore_errors=True)
+        for v in served:
+            v.close()
+    out: list[str] = []
+    for scenario, _, _ in scenarios:
+        for v in served:
+            out += stage_table(f"{scenario} -- {v.name} ({v.repo})", v.results[scenario])
+        if len(served) > 1:
+            first, last = served[0].results[scenario], served[-1].results[scenario]
+            a = [1e3 * (t["applied_monotonic"] - t["c0"]) for t in first["traces"]]
+            b = [1e3 * (t["applied_monotonic"] - t["c0"]) for t in last["traces"]]
+            out.append(
+                f"  {served[-1].name} / {served[0].name}: total p50 x{statistics.median(b) / statistics.median(a):.2f}, "
+                f"p99 x{pct(b, 99) / pct(a, 99):.2f}"
+            )
     return out
 
 
@@ -249,13 +304,21 @@ def main() -> int:
     ap.add_argument("--repo", type=Path, default=BENCH.parent, help="checkout to measure")
     ap.add_argument("--link", action="store_true", help="also the link alone")
     ap.add_argument(
-        "--compare", action="store_true", help="first the old path (STOP_TRACE_OLD), same run"
+        "--before", type=Path, help="also serve this checkout (e.g. an export of main), same run"
     )
+    ap.add_argument(
+        "--old-path", action="store_true", help="also this checkout with STOP_TRACE_OLD=1"
+    )
+    ap.add_argument("--block", type=int, default=50, help="stops per alternating block")
     args = ap.parse_args()
     n, n_run = (60, 10) if args.quick else (args.stops, args.running)
-    for old in (True, False) if args.compare else (False,):
-        for line in rest_bench(args.repo.resolve(), n, n_run, not args.no_browser, old):
-            print(line, flush=True)
+    variants = [("before", args.before.resolve(), False)] if args.before else []
+    if args.old_path:
+        variants.append(("old path", args.repo.resolve(), True))
+    variants.append(("after", args.repo.resolve(), False))
+    block = min(args.block, n)
+    for line in rest_bench(variants, n, n_run, block, not args.no_browser):
+        print(line, flush=True)
     if args.link:
         for line in link_bench(n):
             print(line, flush=True)

@@ -96,8 +96,8 @@ def _patch_link() -> None:
 
 
 def _select_path() -> None:
-    """STOP_TRACE_OLD=1: the server as before server.fast_stop (the FastAPI route alone, the
-    default 5 ms switch interval), for the same-run comparison of the bench."""
+    """STOP_TRACE_OLD=1: the web server as before server.fast_stop (the FastAPI route alone,
+    the default 5 ms switch interval, normal priority; the controller is as committed)."""
     if os.environ.get("STOP_TRACE_OLD") != "1":
         return
     import server.app
@@ -111,6 +111,7 @@ def _select_path() -> None:
 
     server.app.FastStop = Passthrough
     server.app.SWITCH_INTERVAL_S = sys.getswitchinterval()
+    server.app.raise_thread_nice = lambda: "normal"  # the controller's link thread keeps it
 
 
 def install() -> None:

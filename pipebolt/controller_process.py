@@ -25,6 +25,7 @@ from controller.errors import PipeboltError
 from .backend_factory import add_backend_options, backend_options
 from .link import DEFAULT_TELEMETRY_HZ, LinkServer
 from .logs import add_log_level_option, configure
+from .pacing import raise_thread_nice
 from .session import Session
 from .settings import DEFAULT_CONFIG, AppConfig, load_config
 
@@ -74,6 +75,7 @@ async def watch_parent(done: asyncio.Event, period_s: float = 0.5) -> None:
 async def serve(
     session: Session, host: str, port: int, telemetry_hz: float, exit_with_parent: bool = False
 ) -> None:
+    log.debug("link thread: %s", raise_thread_nice())  # it reads the stop frames
     link = LinkServer(session, host, port, telemetry_hz)
     port = await link.start()
     print(json.dumps({"event": "ready", "link_port": port, "pid": os.getpid()}), flush=True)

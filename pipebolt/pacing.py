@@ -4,6 +4,7 @@ request for a real-time scheduling class."""
 from __future__ import annotations
 
 import os
+import threading
 import time
 from typing import Any
 
@@ -93,3 +94,19 @@ def raise_priority(want: bool = True) -> str:
         return "SCHED_FIFO 50"
     except (OSError, PermissionError):
         return "normal (SCHED_FIFO not permitted)"
+
+
+STOP_PATH_NICE = -10  # the threads a stop passes through: the server's loop, the link reader
+
+
+def raise_thread_nice(nice: int = STOP_PATH_NICE) -> str:
+    """Give the calling thread (Linux: nice is per thread) nice value `nice`, so that the CPU
+    goes to it before the normal-priority work of a busy machine (a 3D view, a browser, other
+    jobs) when it wakes up; threads it starts afterwards inherit it. Returns what it runs at."""
+    if not hasattr(os, "setpriority"):
+        return "normal"
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+        return f"nice {nice}"
+    except (OSError, PermissionError):
+        return "normal (nice not permitted)"

@@ -24,6 +24,7 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from pipebolt.jsonsafe import json_safe
+from pipebolt.pacing import raise_thread_nice
 from server.commands import Commands, ControllerRefused, ControllerUnreachable, ViewCommands
 from server.fast_stop import FastStop
 from server.hub import TelemetryHub
@@ -184,9 +185,12 @@ def run_server(
     and printed."""
     import uvicorn
 
-    # the event loop must get the GIL back from the viz and viser threads within 0.5 ms, not
-    # the default 5 ms: a stop request waits for it (bench/bench_stop_latency.py)
+    # A stop request waits for the event loop: it must get the GIL back from the viz and viser
+    # threads within 0.5 ms, not the default 5 ms, and the CPU before the rest of a busy machine.
+    # All the server's threads get the same priority (they inherit it): a GIL held by a thread
+    # of lower priority would wait for a CPU itself. bench/bench_stop_latency.py measures both.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
+    log.debug("web server threads: %s", raise_thread_nice())
     overrides: dict[str, Any] = {"viser_port": viser_port}
     for key, value in (("link_url", link_url), ("data_dir", data_dir), ("token", token)):
         if value is not None:
