@@ -140,7 +140,14 @@ class Variant:
         self.data = Path(tempfile.mkdtemp(prefix="pipebolt-stopbench-"))
         template = SERVE.replace("-m pipebolt.cli", str(BENCH / "stop_trace.py"))
         os.environ["STOP_TRACE_OLD"] = "1" if old else "0"
-        self.served = Served(self.data, TOKEN, template=template, timeout=180.0, cwd=repo)
+        for attempt in range(3):  # a loaded machine may start the controller too slowly
+            try:
+                self.served = Served(self.data, TOKEN, template=template, timeout=180, cwd=repo)
+                break
+            except RuntimeError as exc:
+                if attempt == 2:
+                    raise
+                print(f"  {name}: serve failed to start, again: {str(exc)[-200:]}", file=sys.stderr)
         self.results: dict[str, dict] = {}
         post(f"{self.served.api}/stop")  # warm up: the first stop
 
@@ -155,7 +162,7 @@ class Variant:
 
 
 def rest_bench(variants: list[tuple[str, Path, bool]], n: int, n_running: int, block: int,
-               browser: bool) -> list[str]:  # fmt: skip
+               browser: bool) -> None:  # fmt: skip
     """All variants served side by side (the same machine load for each), measured in
     alternating blocks of `block` stops; with the browser, one Chromium has a tab on each
     variant's dashboard (3D view embedded): each server has one browser attached, and the
@@ -181,31 +188,35 @@ def rest_bench(variants: list[tuple[str, Path, bool]], n: int, n_running: int, b
                 chromium = launch_chromium(pw)
                 for v in served:
                     page = chromium.new_page()
-                    page.goto(f"{v.served.url}/", wait_until="domcontentloaded", timeout=120e3)
-                page.wait_for_timeout(4000)  # telemetry websockets and 3D views up
+                    page.goto(f"{v.served.url}/", wait_until="commit", timeout=120e3)
+                page.wait_for_timeout(8000)  # telemetry websockets and 3D views up
             total = n_running if running else n
             size = max(1, block // 5) if running else block
             for _ in range(max(1, round(total / size))):
                 for v in served:
                     v.add(scenario, stops(v.served.api, size, rng, running))
+            for line in report(scenario, served):  # as it comes: a later scenario may fail
+                print(line, flush=True)
         if chromium is not None:
             chromium.close()
             pw.stop()
     finally:
         for v in served:
             v.close()
+
+
+def report(scenario: str, served: list[Variant]) -> list[str]:
     out: list[str] = []
-    for scenario, _, _ in scenarios:
-        for v in served:
-            out += stage_table(f"{scenario} -- {v.name} ({v.repo})", v.results[scenario])
-        if len(served) > 1:
-            first, last = served[0].results[scenario], served[-1].results[scenario]
-            a = [1e3 * (t["applied_monotonic"] - t["c0"]) for t in first["traces"]]
-            b = [1e3 * (t["applied_monotonic"] - t["c0"]) for t in last["traces"]]
-            out.append(
-                f"  {served[-1].name} / {served[0].name}: total p50 x{statistics.median(b) / statistics.median(a):.2f}, "
-                f"p99 x{pct(b, 99) / pct(a, 99):.2f}"
-            )
+    for v in served:
+        out += stage_table(f"{scenario} -- {v.name} ({v.repo})", v.results[scenario])
+    if len(served) > 1:
+        first, last = served[0].results[scenario], served[-1].results[scenario]
+        a = [1e3 * (t["applied_monotonic"] - t["c0"]) for t in first["traces"]]
+        b = [1e3 * (t["applied_monotonic"] - t["c0"]) for t in last["traces"]]
+        out.append(
+            f"  {served[-1].name} / {served[0].name}: total p50 x{statistics.median(b) / statistics.median(a):.2f}, "
+            f"p99 x{pct(b, 99) / pct(a, 99):.2f}"
+        )
     return out
 
 
@@ -317,8 +328,7 @@ def main() -> int:
         variants.append(("old path", args.repo.resolve(), True))
     variants.append(("after", args.repo.resolve(), False))
     block = min(args.block, n)
-    for line in rest_bench(variants, n, n_run, block, not args.no_browser):
-        print(line, flush=True)
+    rest_bench(variants, n, n_run, block, not args.no_browser)
     if args.link:
         for line in link_bench(n):
             print(line, flush=True)
