@@ -11,6 +11,7 @@ import asyncio
 import contextlib
 import importlib.util
 import logging
+import sys
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -23,6 +24,7 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from pipebolt.jsonsafe import json_safe
+from pipebolt.pacing import raise_thread_nice
 from pipebolt.tokens_file import TokensFile
 from server import view_proxy
 from server.audit import AuditLog
@@ -30,6 +32,7 @@ from server.audit_middleware import AuditMiddleware
 from server.auth import ForbiddenError, document_roles
 from server.commands import Commands, ControllerRefused, ControllerUnreachable, ViewCommands
 from server.credentials import Credentials
+from server.fast_stop import FastStop
 from server.hub import TelemetryHub
 from server.lease import LeaseForwarder, audit_link_event
 from server.routes import audit as audit_route
@@ -41,6 +44,7 @@ log = logging.getLogger("pipebolt.server")
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 PREFIX = "/api/v1"
 StartView = Callable[..., Any]
+SWITCH_INTERVAL_S = 5e-4
 
 
 def create_app(
@@ -114,7 +118,8 @@ def create_app(
     app.include_router(view_proxy.router, prefix=PREFIX)
     app.include_router(view_proxy.pages)
     document_roles(app)
-    app.add_middleware(AuditMiddleware)
+    app.add_middleware(FastStop, path=f"{PREFIX}/stop")  # before routing and deps
+    app.add_middleware(AuditMiddleware)  # added last: outermost, it sees the fast stop too
     app.add_exception_handler(ForbiddenError, _forbidden)
     app.add_exception_handler(ControllerUnreachable, _unreachable)
     app.add_exception_handler(ControllerRefused, _refused)
@@ -223,6 +228,12 @@ def run_server(
     is generated and printed."""
     import uvicorn
 
+    # A stop request waits for the event loop: it must get the GIL back from the viz and viser
+    # threads within 0.5 ms, not the default 5 ms, and the CPU before the rest of a busy machine.
+    # All the server's threads get the same priority (they inherit it): a GIL held by a thread
+    # of lower priority would wait for a CPU itself. bench/bench_stop_latency.py measures both.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
+    log.debug("web server threads: %s", raise_thread_nice())
     overrides: dict[str, Any] = {"viser_port": viser_port}
     for key, value in (("link_url", link_url), ("data_dir", data_dir), ("token", token)):
         if value is not None:

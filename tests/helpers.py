@@ -99,7 +99,8 @@ class Served:
     """`pipebolt serve` as a subprocess in its own process group, on two free ports, its output
     in data_dir/serve.log. `template` replaces the command (placeholders {python}, {api_port},
     {viser_port}, {data_dir}, {token}); the token and the data dir are also in the environment
-    (PIPEBOLT_TOKEN, PIPEBOLT_DATA_DIR). Ready once every path in `ready_paths` answers 200.
+    (PIPEBOLT_TOKEN, PIPEBOLT_DATA_DIR); `cwd`: the checkout it runs from. Ready once every
+    path in `ready_paths` answers 200.
     heartbeat: renew the operator-link lease every 250 ms (POST /heartbeat from a thread), as
     an operator's open dashboard does, so that a test that polls slowly or not at all does not
     trip the link watchdog (docs/link-protocol.md); False for the tests of the watchdog."""
@@ -113,6 +114,7 @@ class Served:
         ready_paths: tuple[str, ...] = ("/api/v1/status",),
         timeout: float = 60.0,
         heartbeat: bool = True,
+        cwd: Path = REPO,
     ) -> None:
         self.api_port, self.viser_port = free_port(), free_port()
         self.url = f"http://127.0.0.1:{self.api_port}"
@@ -126,7 +128,7 @@ class Served:
         self.log = data_dir / "serve.log"
         self._out = self.log.open("w")
         self.proc = subprocess.Popen(
-            cmd, cwd=REPO, env=env, stdout=self._out, stderr=subprocess.STDOUT,
+            cmd, cwd=cwd, env=env, stdout=self._out, stderr=subprocess.STDOUT,
             start_new_session=True,
         )  # fmt: skip
         self._beating = threading.Event()
