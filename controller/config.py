@@ -305,6 +305,16 @@ class SafetyConfig(Strict):
     max_tracking_error_rad: Positive = Field(
         0.1, description="measured joints this far from the command: fault [rad]"
     )
+    max_tool_error_m: Positive = Field(
+        0.005,
+        description="the tool this far from the last commanded pose: a drive is not following: "
+        "hold, tracking_error [m]",
+    )
+    max_cycle_gap_s: Positive = Field(
+        0.02,
+        description="a cycle this long after the previous one: the loop stalled and the command "
+        "may have jumped: hold, loop_stall [s]",
+    )
 
 
 class CalibrationRoutineConfig(Strict):

@@ -82,6 +82,8 @@ class ControlCycle:
         self.oMtool = pin.SE3.Identity()
         self.oMcmd = pin.SE3.Identity()
         self.t = 0.0
+        self._t_prev = 0.0  # robot time of the previous cycle
+        self._wall_gap = 0.0  # the runner's wall-clock gap before this cycle (loop_gap)
 
     # ---- commands (called between cycles) --------------------------------------------------
     def start_assembly(self) -> None:
@@ -97,6 +99,11 @@ class ControlCycle:
     def stop(self) -> None:
         """Hold the arm where it is commanded now, from the next cycle on."""
         self._stop = True
+
+    def loop_gap(self, gap_s: float) -> None:
+        """The runner of a real-time backend measured gap_s [s] of wall time since the previous
+        cycle (its robot time counts cycles, not seconds): the next update judges it."""
+        self._wall_gap = max(self._wall_gap, gap_s)
 
     def set_payload(self, payload: PayloadParams) -> None:
         self.payload = payload
@@ -140,10 +147,16 @@ class ControlCycle:
             self._started = True
             self.q_cmd = q.copy()
             self.safety.reset(m.t)
+            self._t_prev = m.t
+        gap = max(m.t - self._t_prev, self._wall_gap)
+        self._t_prev, self._wall_gap = m.t, 0.0
         oMtool, oMsensor, J = self.kin.tool_state(q)
         self.oMtool, self._J = oMtool, J
-        self.wrench_raw_tool = self._compensate_to_tool(m.wrench_raw, oMsensor.rotation)
-        self.wrench_tool = self.filter(self.wrench_raw_tool)
+        raw_tool = self._compensate_to_tool(m.wrench_raw, oMsensor.rotation)
+        untrusted = self.safety.check_reading(raw_tool)
+        if untrusted is None:  # a non-finite sample never reaches the filter
+            self.wrench_raw_tool = raw_tool
+            self.wrench_tool = self.filter(raw_tool)
 
         if self._stop:
             self._stop = False
@@ -154,11 +167,17 @@ class ControlCycle:
                 self.fault = "calibration stopped by the operator"
             self.mode = Mode.HOLD
             return self.q_cmd
+        if gap > self.cfg.safety.max_cycle_gap_s and self.mode != Mode.HOLD:
+            stall = self.safety.check_gap(gap)
+            assert stall is not None
+            return self._hold(stall[1], stall[0])
         if self._pending is not None:
             self._begin(self._pending, m, oMtool)
             self._pending = None
         if not m.ok:
             return self._hold(f"backend fault: {m.fault}", Result.SENSOR_FAULT)
+        if untrusted is not None and self.mode != Mode.HOLD:
+            return self._hold(untrusted[1], untrusted[0])
         sensor = self.safety.check_sensor(m.t, m.wrench_fresh)
         if sensor is not None and self.mode != Mode.HOLD:
             return self._hold(sensor[1], sensor[0])
@@ -245,6 +264,7 @@ class ControlCycle:
         self.wrench_desired = out.wrench_desired
         err = out.wrench_desired - self.wrench_tool
         self.rule.step(err, self._selected)
+        oMcmd_prev = self.oMcmd  # where the tool was sent last cycle
         self.oMcmd = self.rule.command(out.oMref)
         ik = self.cfg.ik
         q_cmd = self.kin.ik_step_from(m.q, oMtool, self._J, self.oMcmd, ik.damping, ik.max_step_rad)
@@ -253,6 +273,7 @@ class ControlCycle:
             safety.check_wrench(self.wrench_raw_tool)
             or safety.check_joints(q_cmd, skip_last=self._phase in _WRIST_TURNS)
             or safety.check_tracking(m.q, self.q_cmd)
+            or safety.check_tool(oMtool.translation, oMcmd_prev.translation)
         )
         if violation is not None and sm.phase not in (Phase.DONE, Phase.IDLE):
             result, reason = violation

@@ -1,7 +1,9 @@
-"""Per-cycle watchdogs: force/torque caps, sensor staleness, joint limits, tracking error.
+"""Per-cycle watchdogs: force/torque caps, sensor staleness and trust, joint limits, tracking
+error (joints and tool), loop stalls.
 
-`check` returns the first violation as (result code, reason) or None. It never raises: the
-cycle turns a violation into an abort (safe retract) or a hold.
+Each `check_*` returns the violation as (result code, reason) or None. It never raises: the
+cycle turns a violation into an abort (safe retract: a real force above a cap) or a hold (the
+sensor, the drives or the loop cannot be trusted). docs/safety.md says which and why.
 """
 
 from __future__ import annotations
@@ -37,6 +39,34 @@ class SafetyMonitor:
                 f"(limit {self.cfg.sensor_timeout_s * 1e3:.0f} ms)"
             )
         return None
+
+    def check_reading(self, wrench: np.ndarray) -> tuple[Result, str] | None:
+        """A raw reading with a non-finite value: the sensor cannot be trusted (hold)."""
+        if math.isfinite(float(wrench.sum())):  # one reduction; any nan or inf propagates
+            return None
+        return Result.SENSOR_FAULT, f"F/T reading not finite: {np.round(wrench, 3).tolist()}"
+
+    def check_gap(self, gap_s: float) -> tuple[Result, str] | None:
+        """gap_s [s] since the previous cycle: longer than max_cycle_gap_s, the loop stalled."""
+        limit = self.cfg.max_cycle_gap_s
+        if gap_s <= limit:
+            return None
+        return Result.LOOP_STALL, (
+            f"control loop stalled: {gap_s * 1e3:.1f} ms since the previous cycle "
+            f"(limit {limit * 1e3:g} ms); the drives held the last command meanwhile"
+        )
+
+    def check_tool(self, p_tool: np.ndarray, p_cmd: np.ndarray) -> tuple[Result, str] | None:
+        """The tool at p_tool, commanded to p_cmd the cycle before (base frame [m])."""
+        d = p_tool - p_cmd
+        e = math.sqrt(float(d.dot(d)))
+        limit = self.cfg.max_tool_error_m
+        if e <= limit:
+            return None
+        return Result.TRACKING_ERROR, (
+            f"tool {e * 1e3:.1f} mm from its command (limit {limit * 1e3:g} mm): "
+            "a drive is not following"
+        )
 
     def check_wrench(self, wrench: np.ndarray) -> tuple[Result, str] | None:
         w0, w1, w2, w3, w4, w5 = wrench.tolist() if isinstance(wrench, np.ndarray) else wrench

@@ -46,6 +46,9 @@ class Rig:
     peak_torque_sq: float = 0.0
     track_peaks: bool = False
     deadlines: Deadlines | None = None  # headless pacing of a real-time backend
+    # the simulator's injected-fault trigger (SimBackend.note_phase), None when none is armed
+    note_phase: Callable[[str], None] | None = None
+    wall_prev: float = 0.0  # a real-time backend: perf_counter time of the previous step
 
     @property
     def peak_force(self) -> float:
@@ -88,15 +91,25 @@ def build_rig(
     poses = kin.calibration_poses if len(kin.calibration_poses) >= 3 else None
     cycle = ControlCycle(c, kin, nominal, oMhole, poses)
     recorder = Recorder(kin.nq, c.telemetry_decimation) if record else None
-    return Rig(app, kin, backend, cycle, oMhole, nominal, recorder)
+    rig = Rig(app, kin, backend, cycle, oMhole, nominal, recorder)
+    if isinstance(backend, SimBackend) and backend.injection is not None:
+        rig.note_phase = backend.note_phase
+    return rig
 
 
 def step(rig: Rig) -> Measurement:
     """One lockstep cycle: read, control, write, record. Returns this cycle's measurement."""
+    if rig.backend.realtime:  # the wall clock is the plant's: a late cycle is a loop stall
+        now = time.perf_counter()
+        if rig.wall_prev:
+            rig.cycle.loop_gap(now - rig.wall_prev)
+        rig.wall_prev = now
     m = rig.backend.read()
     q_cmd = rig.cycle.update(m)
     rig.backend.write(q_cmd)
     cyc = rig.cycle
+    if rig.note_phase is not None and cyc.mode == Mode.ASSEMBLE:
+        rig.note_phase(cyc.sm.phase.value)
     if rig.track_peaks:
         w0, w1, w2, w3, w4, w5 = cyc.wrench_tool.tolist()
         f = w0 * w0 + w1 * w1 + w2 * w2

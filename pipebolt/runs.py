@@ -28,7 +28,8 @@ from .start_args import parse_start_args, run_config
 from .telemetry import Recorder
 
 TAIL_S = 0.2  # recorded after the assembly ends, as the headless demo does
-HOLD_RESULTS = (Result.SENSOR_FAULT, Result.TRACKING_ERROR)  # the arm cannot be trusted: fault
+# the arm or its sensor cannot be trusted: the run holds and the session enters fault
+HOLD_RESULTS = (Result.SENSOR_FAULT, Result.TRACKING_ERROR, Result.LOOP_STALL)
 
 
 class Transition(NamedTuple):

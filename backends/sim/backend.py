@@ -19,6 +19,7 @@ from controller.kinematics import Kinematics
 
 from .config import SimConfig
 from .hole import HoleContact
+from .injection import FaultInjection, injected
 from .joints import ServoJoints
 from .plant import THETA, WRENCH, plant_step
 from .plant import initial_state as plant_initial_state
@@ -106,6 +107,8 @@ class SimBackend:
             self.dt,
         )
         self.sMt = k.sensor_M_tool()
+        f = cfg.faults  # injected sensor/drive/loop faults; None (no cost) when none is on
+        self.injection = FaultInjection(f, cfg.sensor, self.dt) if injected(f) else None
         # the plant kernel's arrays (backends/sim/plant.py)
         self._hMo = np.ascontiguousarray(self.hMo.homogeneous)
         self._sMt = np.ascontiguousarray(self.sMt.homogeneous)
@@ -135,19 +138,23 @@ class SimBackend:
             raise BackendError(
                 f"read() needs state active, not {self.state.value}; call activate()"
             )
-        return Measurement(
+        m = Measurement(
             t=self.t,
             q=self.joints.q,
             dq=self.joints.dq,
             wrench_raw=self.sensor.reading,
             wrench_fresh=self.sensor.fresh,
         )
+        return m if self.injection is None else self.injection.measure(m)
 
     def write(self, q_cmd: np.ndarray) -> None:
         if self.state != BackendState.ACTIVE:
             raise BackendError(
                 f"write() needs state active, not {self.state.value}; call activate()"
             )
+        extra = 0
+        if self.injection is not None and q_cmd.shape == self.joints.q.shape:
+            q_cmd, extra = self.injection.command(self.t, self.joints.q, q_cmd)
         if q_cmd.shape != self.joints.q.shape or not self.joints.step(q_cmd):
             self.state = BackendState.FAULT
             raise BackendError(
@@ -155,6 +162,16 @@ class SimBackend:
             )
         self.t += self.dt
         self._update_world()
+        for _ in range(extra):  # a loop stall: the drives hold the last command meanwhile
+            self.joints.step(q_cmd)
+            self.t += self.dt
+            self._update_world()
+
+    def note_phase(self, phase: str) -> None:
+        """The controller's assembly phase this cycle: the injected faults' trigger (a test
+        harness hook of the simulator, called by the rig only when a fault is armed)."""
+        if self.injection is not None:
+            self.injection.note_phase(phase, self.t)
 
     def _update_world(self) -> None:
         """The world after the joints moved: forward kinematics (Pinocchio, shared with the

@@ -97,6 +97,12 @@ class Uncertainty(Strict):
     max_tilt_deg: NonNegative = Field(1.0, description="random tilt uniform in [0, this]")
 
 
+# the assembly phases an injected fault can start from (controller.assembly.Phase values)
+INJECTION_PHASES = ("approach", "contact", "search", "hole_found", "screw_in", "end_of_screwing",
+                    "screw_out", "retract")  # fmt: skip
+FAULT_AT = ("start", *INJECTION_PHASES)
+
+
 class Faults(Strict):
     cross_thread: bool = Field(False, description="the thread starts in the wrong groove")
     jam: bool = Field(False, description="the thread seizes after jam_after_rad of rotation")
@@ -105,6 +111,26 @@ class Faults(Strict):
     no_hole: bool = Field(False, description="blind plate: there is no hole to find")
     cross_thread_lead_ratio: float = Field(0.15, gt=0, lt=1)
     cross_thread_torque_Nm_rad: Positive = Field(0.1, description="resisting torque growth")
+    # sensor, drive and loop faults (backends/sim/injection.py), all off by default
+    sensor_stale: bool = Field(False, description="the F/T sample stops updating")
+    sensor_nan: bool = Field(False, description="the F/T reading of fault_axis is NaN")
+    sensor_saturated: bool = Field(
+        False, description="fault_axis reads its range and the status flags it (range exceeded)"
+    )
+    sensor_spike: bool = Field(False, description="spike_samples samples carry spike_N more")
+    tracking_error: bool = Field(False, description="drive stuck_joint stops following")
+    loop_stall: bool = Field(False, description="the control loop misses stall_s of cycles")
+    fault_at: Literal[FAULT_AT] = Field(  # type: ignore[valid-type]
+        "search",
+        description="the injected faults start fault_delay_s after the assembly enters this "
+        "phase (start: after the cell is made, calibration included)",
+    )
+    fault_delay_s: NonNegative = Field(0.5, description="after entering fault_at [s]")
+    fault_axis: Literal["fx", "fy", "fz"] = Field("fz", description="the force axis affected")
+    spike_N: float = Field(300.0, ge=-1e4, le=1e4, description="added by a spike [N]")
+    spike_samples: int = Field(1, ge=1, le=1000, description="samples a spike lasts")
+    stuck_joint: int = Field(0, ge=0, le=5, description="the drive that stops following")
+    stall_s: float = Field(0.05, gt=0, le=5.0, description="length of the loop stall [s]")
 
 
 class SimConfig(Strict):
