@@ -306,7 +306,7 @@ class SafetyConfig(Strict):
         0.1, description="measured joints this far from the command: fault [rad]"
     )
     max_tool_error_m: Positive = Field(
-        0.005,
+        0.002,
         description="the tool this far from the last commanded pose: a drive is not following: "
         "hold, tracking_error [m]",
     )

@@ -1,6 +1,7 @@
-"""The command-line options that describe the simulated cell: seed, hole offset, tilt, fault.
+"""The command-line options that describe the simulated cell: seed, hole offset, tilt, fault
+(and when an injected sensor/drive/loop fault starts: --fault-at, --fault-delay).
 
-`pipebolt demo`, `pipebolt vbus up` and `python -m backends.vbus` take the same four; they
+`pipebolt demo`, `pipebolt vbus up` and `python -m backends.vbus` take the same options; they
 are declared here once.
 """
 
@@ -8,7 +9,10 @@ from __future__ import annotations
 
 import argparse
 
-FAULTS = ("cross_thread", "jam", "no_hole")
+from backends.sim.config import FAULT_AT
+from backends.sim.injection import INJECTED
+
+FAULTS = ("cross_thread", "jam", "no_hole", *INJECTED)
 
 # argparse dest -> flag
 SIM_OPTIONS = {
@@ -16,6 +20,8 @@ SIM_OPTIONS = {
     "hole_offset": "--hole-offset",
     "tilt_deg": "--tilt-deg",
     "fault": "--fault",
+    "fault_at": "--fault-at",
+    "fault_delay": "--fault-delay",
 }
 
 
@@ -41,3 +47,16 @@ def add_cell_options(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> No
     )
     p.add_argument("--tilt-deg", type=float, default=None, help="hole axis tilt [deg]")
     p.add_argument("--fault", choices=list(FAULTS), default=None, help="inject a simulator fault")
+    p.add_argument(
+        "--fault-at",
+        choices=list(FAULT_AT),
+        default=None,
+        help="an injected sensor/drive/loop fault starts in this assembly phase (default search)",
+    )
+    p.add_argument(
+        "--fault-delay",
+        type=float,
+        default=None,
+        metavar="S",
+        help="... this many seconds after the phase begins (default 0.5)",
+    )

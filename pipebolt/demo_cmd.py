@@ -54,8 +54,15 @@ def sim_overrides(args) -> dict:
         unc["tilt_deg"] = args.tilt_deg
     if unc:
         upd["uncertainty"] = unc
+    faults: dict = {}
     if getattr(args, "fault", None):
-        upd["faults"] = {args.fault: True}
+        faults[args.fault] = True
+    if getattr(args, "fault_at", None) is not None:
+        faults["fault_at"] = args.fault_at
+    if getattr(args, "fault_delay", None) is not None:
+        faults["fault_delay_s"] = args.fault_delay
+    if faults:
+        upd["faults"] = faults
     return upd
 
 

@@ -1,8 +1,8 @@
 """The arguments of `start` (the link's start command), validated, and the run configuration
 they make.
 
-All of them describe the simulated cell of the next run (its seed, hole and injected fault); a
-hardware backend's hole is where it is, so there they are refused. Every refusal is a
+All of them describe the simulated cell of the next run (its seed, hole, injected fault and
+when that fault starts); a hardware backend's hole is where it is, so there they are refused. Every refusal is a
 `Rejected` (HTTP 422) that names the argument and says what is allowed.
 """
 
@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, FiniteFloat, ValidationError, field_validator
 
-from backends.sim.config import Uncertainty
+from backends.sim.config import FAULT_AT, Faults, Uncertainty
 
 from .cell_options import FAULTS
 from .refusals import Rejected
@@ -41,6 +41,17 @@ class StartArgs(BaseModel):
     fault: Literal[FAULTS] | None = Field(  # type: ignore[valid-type]
         None, description=f"a simulator fault to inject, one of {', '.join(FAULTS)}"
     )
+
+    fault_at: Literal[FAULT_AT] | None = Field(  # type: ignore[valid-type]
+        None,
+        description="an injected sensor, drive or loop fault starts in this assembly phase "
+        f"(one of {', '.join(FAULT_AT)}; default {Faults.model_fields['fault_at'].default})",
+    )
+    fault_delay_s: Annotated[
+        float | None,
+        Faults.model_fields["fault_delay_s"],  # its bounds
+        Field(description="the injected fault starts this long after fault_at begins [s], >= 0"),
+    ] = None
 
     @field_validator("fault", mode="before")
     @classmethod
@@ -88,8 +99,13 @@ def run_config(
         upd["uncertainty"] = {"hole_offset_m": [x / 1e3, y / 1e3, 0.0]}
     if start.tilt_deg is not None:
         upd.setdefault("uncertainty", {})["tilt_deg"] = start.tilt_deg
-    if start.fault:
-        upd["faults"] = {start.fault: True}
+    faults: dict = {start.fault: True} if start.fault else {}
+    if start.fault_at is not None:
+        faults["fault_at"] = start.fault_at
+    if start.fault_delay_s is not None:
+        faults["fault_delay_s"] = start.fault_delay_s
+    if faults:
+        upd["faults"] = faults
     try:
         sim = with_updates(app.sim, upd)
     except ValidationError as exc:  # a bound of SimConfig that StartArgs does not repeat

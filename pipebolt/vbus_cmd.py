@@ -108,6 +108,15 @@ def _guard(fn):
 
 @_guard
 def _run_up(args) -> int:
+    from backends.sim.injection import INJECTED
+
+    if args.fault in INJECTED or args.fault_at is not None or args.fault_delay is not None:
+        raise VbusError(
+            f"--fault {args.fault} / --fault-at / --fault-delay: the simulator's injected sensor, "
+            "drive and loop faults follow the controller's phase, which the emulator cannot see; "
+            "on the bus inject them at run time with `pipebolt vbus fault KIND` "
+            "(sensor_stall, sensor_status, following_error, drive_fault, leave_op, drop_frames)"
+        )
     up(Pair(args.name), _emulator_args(args))
     return 0
 
