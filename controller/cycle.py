@@ -153,7 +153,7 @@ class ControlCycle:
         oMtool, oMsensor, J = self.kin.tool_state(q)
         self.oMtool, self._J = oMtool, J
         raw_tool = self._compensate_to_tool(m.wrench_raw, oMsensor.rotation)
-        untrusted = self.safety.check_reading(raw_tool)
+        untrusted = self.safety.check_reading(raw_tool, m.wrench_raw)
         if untrusted is None:  # a non-finite sample never reaches the filter
             self.wrench_raw_tool = raw_tool
             self.wrench_tool = self.filter(raw_tool)

@@ -40,11 +40,12 @@ class SafetyMonitor:
             )
         return None
 
-    def check_reading(self, wrench: np.ndarray) -> tuple[Result, str] | None:
-        """A raw reading with a non-finite value: the sensor cannot be trusted (hold)."""
-        if math.isfinite(float(wrench.sum())):  # one reduction; any nan or inf propagates
+    def check_reading(self, wrench: np.ndarray, raw: np.ndarray) -> tuple[Result, str] | None:
+        """`wrench` computed from the raw reading `raw` holds a non-finite value: the sensor
+        cannot be trusted (hold). One reduction: a nan or inf anywhere propagates to the sum."""
+        if math.isfinite(float(wrench.sum())):
             return None
-        return Result.SENSOR_FAULT, f"F/T reading not finite: {np.round(wrench, 3).tolist()}"
+        return Result.SENSOR_FAULT, f"F/T reading not finite: {np.round(raw, 3).tolist()}"
 
     def check_gap(self, gap_s: float) -> tuple[Result, str] | None:
         """gap_s [s] since the previous cycle: longer than max_cycle_gap_s, the loop stalled."""

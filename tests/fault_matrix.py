@@ -1,0 +1,269 @@
+"""The fault matrix of issue 9: its rows, how each is injected and measured.
+
+A row is a function registered in `ROWS` with `@row(...)`; it returns a `Figures`. The
+simulator rows step a headless Rig at full speed (every cycle seen: detection time, action,
+motion after detection) and, with record=True, run the same fault through an in-process
+Session to check its run record. The process rows start the controller process or
+`pipebolt serve`; the virtual-bus rows need root (tests/helpers.Bus).
+
+bench/bench_faults.py runs every row and writes docs/safety.md; tests/test_fault_matrix.py
+asserts on them. Another part (the operator-link watchdog) adds its row with
+`@row("operator link lost", ...)` in its own module and imports it before the bench runs.
+Harness code, like helpers.py: not in the pipebolt package.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from controller.assembly import Phase, Result
+from pipebolt.rig import Rig, build_rig, give_true_payload, step
+from pipebolt.runs import HOLD_RESULTS
+from pipebolt.settings import AppConfig, with_updates
+
+RETREAT = (Phase.SCREW_OUT, Phase.RETRACT)  # an abort backs out of the thread, then retracts
+
+
+@dataclass
+class Figures:
+    """One row's measurement. Times in ms, motion in mm and rad; None: not applicable."""
+
+    detected: bool
+    detection_ms: float | None = None  # injection -> the cycle that detects it
+    action: str = ""  # hold | abort-retract | stop | refuse to start | ...
+    result: str = ""  # the run's result code
+    reason: str = ""
+    motion_mm: float | None = None  # max tool displacement after detection
+    into_plate_mm: float | None = None  # ... of it towards the plate (along -hole normal)
+    joint_rad: float | None = None  # max joint motion after detection
+    record: str = ""  # what the run record holds
+    record_intact: bool | None = None
+    note: str = ""
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Row:
+    name: str
+    kind: str  # sim | process | vbus
+    injected: str  # how the fault is made
+    detection: str  # what detects it
+    safe_state: str  # the state the arm is brought to, and why
+    run: Callable[..., Figures]
+    pending: str = ""  # a row still to be filled by another part: who, and what
+
+
+ROWS: dict[str, Row] = {}
+
+
+def row(name: str, kind: str, *, injected: str, detection: str, safe_state: str, pending=""):
+    """Register a row function `fn(ctx) -> Figures` (ctx: a dict with app, kin, tmp, quick)."""
+
+    def register(fn: Callable[..., Figures]) -> Callable[..., Figures]:
+        ROWS[name] = Row(name, kind, injected, detection, safe_state, fn, pending)
+        return fn
+
+    return register
+
+
+# ---- the simulator rows -------------------------------------------------------------------------
+def fault_app(app: AppConfig, fault: str, **faults) -> AppConfig:
+    """`app` with the simulator fault `fault` on (and other sim.faults fields)."""
+    sim = with_updates(app.sim, {"faults": {fault: True, **faults}})
+    return app.model_copy(update={"sim": sim})
+
+
+def action_of(rig: Rig) -> str:
+    sm = rig.cycle.sm
+    if sm.result in HOLD_RESULTS:
+        return "hold"
+    if sm.phase in RETREAT or sm.result not in (Result.NONE, Result.OK):
+        return "abort-retract"
+    return "continue"
+
+
+def run_sim_row(
+    app: AppConfig, kin, fault: str, *, window_s: float = 0.5, limit_s: float = 20.0, **faults
+) -> Figures:
+    """Assemble on a fresh simulated cell (true payload given: no calibration) with `fault`
+    injected; detection = the first cycle with a cycle fault or a result; then `window_s` more
+    of stepping to measure the motion after it."""
+    rig = build_rig(fault_app(app, fault, **faults), record=False, kin=kin)
+    give_true_payload(rig)
+    rig.cycle.start_assembly()
+    inj = rig.backend.injection
+    cyc, sim = rig.cycle, rig.backend
+    n = np.asarray(app.controller.task.hole_normal_base, dtype=float)
+    n /= np.linalg.norm(n)
+    t_end = limit_s
+    det = None
+    while sim.t < t_end:
+        step(rig)
+        if det is None and (cyc.fault or cyc.sm.result != Result.NONE):
+            det = (cyc.t, cyc.oMtool.translation.copy(), sim.joints.q.copy())
+            t_end = cyc.t + window_s
+            step(rig)  # the action shows in the phase of the cycle after
+            action, result = action_of(rig), cyc.sm.result.value
+            reason = cyc.sm.reason or cyc.fault
+            moved, into, dq = 0.0, 0.0, 0.0
+        elif det is not None:
+            d = cyc.oMtool.translation - det[1]
+            moved = max(moved, float(np.linalg.norm(d)))
+            into = max(into, float(-d.dot(n)))
+            dq = max(dq, float(np.abs(sim.joints.q - det[2]).max()))
+    if det is None:
+        return Figures(False, result=cyc.sm.result.value, reason=cyc.sm.reason, note="missed")
+    return Figures(
+        True,
+        detection_ms=round((det[0] - inj.t_on) * 1e3, 3) + 0.0,  # t is a sum of dt: +-1e-10
+        action=action,
+        result=result,
+        reason=reason,
+        motion_mm=moved * 1e3,
+        into_plate_mm=into * 1e3,
+        joint_rad=dq,
+        extra={"t_on": inj.t_on, "t_detect": det[0]},
+    )
+
+
+def session_record(app: AppConfig, tmp: Path, start: dict, timeout_s: float = 120.0) -> dict:
+    """Run `start` through an in-process Session at full speed until the run is recorded;
+    returns the record, its telemetry rows and the session's final state."""
+    from pipebolt.session import Session
+
+    with Session(app, tmp, speed=None, priority=False) as s:
+        run_id = s.start(**start)["run_id"]
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            rec = s.store.get_run(run_id)
+            if rec is not None and rec["state"] != "running":
+                break
+            time.sleep(0.05)
+        status = s.status()
+        rec = s.store.get_run(run_id)
+        csv_bytes = s.store.telemetry_csv(run_id)
+    rows = list(csv.DictReader(io.StringIO(csv_bytes.decode()))) if csv_bytes else []
+    return {"record": rec, "rows": rows, "status": status}
+
+
+def judge_record(got: dict, result: str, gap_s: float = 0.0) -> tuple[bool, str]:
+    """Intact: the result code in the row and its summary, and telemetry rows up to the
+    event (the end of the assembly: phase `done` in the summary; one CSV row is 10 cycles;
+    gap_s: cycles that did not run just before it, a loop stall)."""
+    rec, rows = got["record"], got["rows"]
+    if rec is None:
+        return False, "no record"
+    summary = rec["summary"]
+    last_t = float(rows[-1]["t"]) if rows else math.nan
+    ok = rec["result"] == result and summary.get("result") == result and len(rows) > 0
+    done = [p["t_start"] for p in summary.get("phases", []) if p["name"] == "done"]
+    ok = ok and bool(done) and last_t >= done[0] - 0.011 - gap_s
+    text = (
+        f"{rec['state']}, result {rec['result']}, summary with {len(summary)} fields, "
+        f"{len(rows)} CSV rows to t = {last_t:.2f} s"
+    )
+    return ok, text
+
+
+def sim_row(fault: str, expect: str):
+    """The row function of a simulator fault (record: also through a Session)."""
+
+    def run(ctx) -> Figures:
+        fig = run_sim_row(ctx["app"], ctx["kin"], fault)
+        if ctx.get("record", True):
+            got = session_record(ctx["app"], ctx["tmp"] / fault, {"fault": fault})
+            gap = ctx["app"].sim.faults.stall_s if fault == "loop_stall" else 0.0
+            fig.record_intact, fig.record = judge_record(got, expect, gap)
+            fig.extra["status_state"] = got["status"]["state"]
+        return fig
+
+    return run
+
+
+SIM_ROWS = {
+    # name: (fault, expected result, injected, detection, safe state)
+    "sensor stale": (
+        "sensor_stale",
+        "sensor_fault",
+        "the F/T sample stops updating 0.5 s into the search",
+        "SafetyMonitor.check_sensor: no fresh sample for sensor_timeout_s (20 ms)",
+        "hold: the last command is kept; without a force reading neither the search nor a "
+        "force-controlled retract can be trusted",
+    ),
+    "sensor NaN": (
+        "sensor_nan",
+        "sensor_fault",
+        "fz reads NaN from 0.5 s into the search",
+        "SafetyMonitor.check_reading: a non-finite compensated reading, in the cycle it "
+        "arrives (it never reaches the filter)",
+        "hold: the sensor cannot be trusted (was: force_limit abort with a NaN-poisoned filter, "
+        "a NaN joint command and a backend fault)",
+    ),
+    "sensor saturated": (
+        "sensor_saturated",
+        "sensor_fault",
+        "fz reads its range (500 N, SI-500-20) and the status flags range exceeded",
+        "the backend's sensor status (Measurement.ok False; the Axia80's bit 30 on EtherCAT)",
+        "hold: a clipped reading says nothing about the real force",
+    ),
+    "sensor spike": (
+        "sensor_spike",
+        "force_limit",
+        "one sample of +300 N on fz 0.5 s into the search",
+        "SafetyMonitor.check_wrench on the unfiltered compensated reading: the first sample "
+        "above the 40 N cap",
+        "abort-retract: a cap violation is never debounced (docs/safety.md, 'spikes')",
+    ),
+    "joint tracking error": (
+        "tracking_error",
+        "tracking_error",
+        "drive 1 (base) stops following 0.5 s into the search",
+        "SafetyMonitor.check_tool: the tool more than max_tool_error_m (2 mm) from the last "
+        "commanded pose",
+        "hold: a drive that does not follow cannot carry out a retract either",
+    ),
+    "loop stall 50 ms": (
+        "loop_stall",
+        "loop_stall",
+        "the control loop misses 50 cycles 0.5 s into the search (the drives hold the last "
+        "command; the plant runs on)",
+        "ControlCycle: more than max_cycle_gap_s (20 ms) since the previous cycle (robot time; "
+        "on a real-time backend the wall time the rig measures)",
+        "hold: the command was computed for a world 50 ms older; report, operator resets",
+    ),
+}
+
+for _name, (_fault, _expect, _inj, _det, _safe) in SIM_ROWS.items():
+    row(_name, "sim", injected=_inj, detection=_det, safe_state=_safe)(sim_row(_fault, _expect))
+
+
+@row(
+    "operator link lost",
+    "process",
+    injected="the operator's clients stop renewing the lease",
+    detection="the lease watchdog (link_timeout_s)",
+    safe_state="on_link_loss (default hold)",
+    pending="lease helper: the link-loss trip and its measurement (bench_link_soak)",
+)
+def _link_lost(ctx) -> Figures:
+    return Figures(False, note="to be measured by the operator-link watchdog (lease branch)")
+
+
+@row(
+    "corrupt credentials file",
+    "process",
+    injected="the credentials file in the data dir is not valid at start",
+    detection="the server's credential loader",
+    safe_state="refuse to start with the file named",
+    pending="auth helper: the credentials file (after the auth merge)",
+)
+def _credentials(ctx) -> Figures:
+    return Figures(False, note="to be filled after the auth merge (server/auth.py)")

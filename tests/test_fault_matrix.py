@@ -1,0 +1,112 @@
+"""The fault matrix (issue 9 part 5, docs/safety.md): every row injected, detected and brought to
+its safe state, with its run record intact. The simulator rows run headless at full speed; the
+figures themselves are measured by bench/bench_faults.py."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from fault_matrix import ROWS, SIM_ROWS, fault_app, judge_record, run_sim_row, session_record
+
+from backends.sim.injection import INJECTED
+from pipebolt.rig import build_rig, give_true_payload, step
+from pipebolt.start_args import parse_start_args, run_config
+
+SAFE = {  # row -> (result code, action)
+    "sensor stale": ("sensor_fault", "hold"),
+    "sensor NaN": ("sensor_fault", "hold"),
+    "sensor saturated": ("sensor_fault", "hold"),
+    "sensor spike": ("force_limit", "abort-retract"),
+    "joint tracking error": ("tracking_error", "hold"),
+    "loop stall 50 ms": ("loop_stall", "hold"),
+}
+
+
+@pytest.mark.parametrize("name", list(SIM_ROWS))
+def test_sim_fault_is_detected_and_made_safe(app, kin, name):
+    fault = SIM_ROWS[name][0]
+    fig = run_sim_row(app, kin, fault, window_s=0.3)
+    result, action = SAFE[name]
+    assert fig.detected, fig
+    assert (fig.result, fig.action) == (result, action), fig.reason
+    assert 0.0 <= fig.detection_ms < 600.0
+    if action == "hold":  # the arm stays where it was (servo settling only)
+        assert fig.motion_mm < 0.05 and fig.joint_rad < 1e-3
+    else:  # the retract moves away from the plate, never into it
+        assert fig.into_plate_mm < 0.1 and fig.motion_mm > 1.0
+
+
+def test_detection_times_follow_the_limits(app, kin):
+    """Stale: after sensor_timeout_s; NaN, saturated, spike: in the cycle they arrive; the
+    loop stall: in the first cycle after it."""
+    s = app.controller.safety
+    assert run_sim_row(app, kin, "sensor_stale", window_s=0.0).detection_ms == pytest.approx(
+        s.sensor_timeout_s * 1e3, abs=1.5
+    )
+    for fault in ("sensor_nan", "sensor_saturated", "sensor_spike"):
+        assert run_sim_row(app, kin, fault, window_s=0.0).detection_ms == pytest.approx(0, abs=0.5)
+    stall = app.sim.faults.stall_s
+    fig = run_sim_row(app, kin, "loop_stall", window_s=0.0)
+    assert fig.detection_ms == pytest.approx(stall * 1e3, abs=1.5)
+
+
+def test_tracking_error_code_is_reached_by_a_stuck_drive(app, kin):
+    """The drive stops following: the joint check alone never sees it (the IK steps from the
+    measured joints, at most ik.max_step_rad a cycle); the tool check does."""
+    fig = run_sim_row(app, kin, "tracking_error", window_s=0.0)
+    assert fig.result == "tracking_error" and "a drive is not following" in fig.reason
+
+
+def test_nan_never_reaches_the_filter_or_the_command(app, kin):
+    rig = build_rig(fault_app(app, "sensor_nan", fault_at="contact", fault_delay_s=0.1), kin=kin)
+    give_true_payload(rig)
+    rig.cycle.start_assembly()
+    while rig.backend.t < 15 and not rig.cycle.sm.finished:
+        step(rig)
+    for _ in range(50):  # and it holds on
+        step(rig)
+    assert rig.cycle.sm.result.value == "sensor_fault"
+    assert np.isfinite(rig.cycle.wrench_tool).all() and np.isfinite(rig.cycle.q_cmd).all()
+
+
+def test_spike_below_the_cap_is_filtered_and_the_run_goes_on(app, kin):
+    fig = run_sim_row(app, kin, "sensor_spike", window_s=0.0, limit_s=8.0, spike_N=20.0)
+    assert not fig.detected  # 20 N on top of the 5 N contact force: under the 40 N cap
+
+
+def test_fault_off_by_default_and_trigger_phase(app, kin):
+    assert build_rig(app, record=False, kin=kin).backend.injection is None
+    rig = build_rig(fault_app(app, "sensor_stale", fault_at="contact"), record=False, kin=kin)
+    give_true_payload(rig)
+    rig.cycle.start_assembly()
+    inj = rig.backend.injection
+    while rig.cycle.sm.phase.value != "contact":
+        assert math.isinf(inj.t_on)
+        step(rig)
+    assert inj.t_on == pytest.approx(rig.backend.t + 0.5, abs=1.5e-3)  # the step that entered
+
+
+@pytest.mark.parametrize("fault", INJECTED)
+def test_start_argument_injects_it(app, fault):
+    start = parse_start_args({"fault": fault, "fault_at": "contact", "fault_delay_s": 0.2})
+    run_app, _ = run_config(app, start, backend="sim", next_seed=1)
+    f = run_app.sim.faults
+    assert getattr(f, fault) and f.fault_at == "contact" and f.fault_delay_s == 0.2
+
+
+def test_record_of_a_held_run_is_intact(app, tmp_path):
+    """Through the session: the run is filed as fault with its result, summary and
+    telemetry up to the event, and the session is in fault (reset needed)."""
+    got = session_record(app, tmp_path, {"fault": "sensor_nan"})
+    intact, text = judge_record(got, "sensor_fault")
+    assert intact, text
+    assert got["record"]["state"] == "fault" and got["status"]["state"] == "fault"
+    assert "not finite" in got["status"]["fault"]["reason"]
+
+
+def test_every_row_is_registered_with_its_text():
+    assert set(SIM_ROWS) <= set(ROWS)
+    for r in ROWS.values():
+        assert r.injected and r.detection and r.safe_state and r.kind in ("sim", "process", "vbus")
