@@ -2,8 +2,8 @@
 they make.
 
 All of them describe the simulated cell of the next run (its seed, hole, injected fault and
-when that fault starts); a hardware backend's hole is where it is, so there they are refused. Every refusal is a
-`Rejected` (HTTP 422) that names the argument and says what is allowed.
+when that fault starts); a hardware backend's hole is where it is, so there they are refused.
+Every refusal is a `Rejected` (HTTP 422) that names the argument and says what is allowed.
 """
 
 from __future__ import annotations

@@ -15,7 +15,9 @@ from pipebolt.start_args import START_ARGS, parse_start_args, run_config
         ({"speed": 3}, "speed", "unknown start argument 'speed'; allowed: seed, hole_offset_mm"),
         ({"seed": -1}, "seed", "greater than or equal to 0"),
         ({"seed": 2.5}, "seed", "valid integer"),
-        ({"fault": "melt"}, "fault", "'cross_thread', 'jam' or 'no_hole'"),
+        ({"fault": "melt"}, "fault", "'cross_thread', 'jam', 'no_hole', 'sensor_stale'"),
+        ({"fault_at": "later"}, "fault_at", "'start', 'approach', 'contact', 'search'"),
+        ({"fault_delay_s": -0.1}, "fault_delay_s", "greater than or equal to 0"),
         ({"hole_offset_mm": [1.0]}, "hole_offset_mm", "x, y [mm]"),
         ({"hole_offset_mm": [1.0, float("nan")]}, "hole_offset_mm", "finite"),
         ({"tilt_deg": 11}, "tilt_deg", "less than or equal to 10"),
@@ -45,9 +47,10 @@ def test_arguments_make_the_next_simulated_cell(app):
 
 @pytest.mark.parametrize("name", START_ARGS)
 def test_simulator_arguments_are_refused_on_hardware(app, name):
-    value = {"seed": 1, "hole_offset_mm": [1, 2], "tilt_deg": 1.0, "fault": "jam"}[name]
+    value = {"seed": 1, "hole_offset_mm": [1, 2], "tilt_deg": 1.0, "fault": "jam"}
+    value |= {"fault_at": "contact", "fault_delay_s": 0.1}
     with pytest.raises(Rejected) as exc:
-        run_config(app, parse_start_args({name: value}), backend="ethercat", next_seed=1)
+        run_config(app, parse_start_args({name: value[name]}), backend="ethercat", next_seed=1)
     assert exc.value.field == name and "argument of the simulator" in str(exc.value)
     run_app, seed = run_config(app, parse_start_args({}), backend="ethercat", next_seed=1)
     assert run_app is app and seed is None
