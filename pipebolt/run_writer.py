@@ -5,10 +5,18 @@ A finished run (its `RunOutcome`, captured on the loop thread) is summarised her
 in the RunStore with its telemetry CSV, and a `run_finished` event follows the stored record.
 Between jobs the thread appends the running run's new telemetry rows to its partial CSV
 (RunStore.partial_path), so a crash loses at most CHECKPOINT_S of it.
+
+When the store cannot be written (disk full, read-only, I/O error) the control loop is not
+affected: a checkpoint that fails is undone (the partial file cut back to its last whole row)
+and retried from the same row, a finished run that cannot be stored is kept in memory with its
+telemetry and retried every CHECKPOINT_S. `health()` (in GET /status `storage`) and the events
+`storage_error` / `storage_recovered` say so; the log says it once per new error. A run still
+unstored when the session closes is named in the log with what is lost.
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import logging
 import os
@@ -21,7 +29,7 @@ from pathlib import Path
 
 from .demo import RunOutcome, summarize
 from .jsonsafe import json_safe
-from .runstore import RunStore
+from .runstore import RunStore, now_iso
 from .telemetry import Recorder
 
 log = logging.getLogger("pipebolt.session")
@@ -59,6 +67,9 @@ class RunWriter:
         self._jobs: queue.Queue[FinishedRun | None] = queue.Queue()
         self._partial = (0, 0)  # (run id, telemetry rows already in its partial CSV)
         self._thread: threading.Thread | None = None
+        self._unstored: list[FinishedRun] = []  # finished runs the store refused, oldest first
+        self._errors: dict[str, str] = {}  # "checkpoint" | "store" -> its last error
+        self.error_since: str | None = None
 
     def open(self) -> None:
         self._thread = threading.Thread(target=self._loop, name="pipebolt-writer", daemon=True)
@@ -72,34 +83,87 @@ class RunWriter:
         if self._thread is not None and self._thread.is_alive():
             self._jobs.put(None)
             self._thread.join(timeout)
+        for job in self._unstored:
+            log.error(
+                "run %s (%s, %s) was never stored (%s): its summary and its %d telemetry rows "
+                "are lost; its record stays 'running' and the next start files it as "
+                "interrupted with the partial CSV checkpointed before the error",
+                job.run_id, job.state, job.result, self._errors.get("store"),
+                0 if job.outcome.recorder is None else len(job.outcome.recorder.array()),
+            )  # fmt: skip
+
+    @property
+    def error(self) -> str | None:
+        """The storage errors now, None when everything is written."""
+        return "; ".join(self._errors.values()) or None
+
+    def health(self) -> dict:
+        """The store as the writer sees it (GET /status `storage`)."""
+        return {
+            "ok": self.error is None,
+            "error": self.error,
+            "since": self.error_since,
+            "unstored_runs": [j.run_id for j in self._unstored],
+        }
 
     def _loop(self) -> None:
         while True:
             try:
                 job = self._jobs.get(timeout=CHECKPOINT_S)
             except queue.Empty:
+                self._retry()
                 self._checkpoint()
                 continue
             if job is None:
+                self._retry()
                 return
+            self._unstored.append(job)
+            self._retry()
+
+    def _retry(self) -> None:
+        """Store the finished runs still waiting, oldest first; stop at the first refusal."""
+        while self._unstored:
+            job = self._unstored[0]
             try:
                 self._write(job)
             except Exception as exc:  # keep the thread: the next run must still be recorded
-                log.error("could not record run %s: %s", job.run_id, exc)
+                self._failed("store", f"could not record run {job.run_id}: {exc}")
+                return
+            self._unstored.pop(0)
+            if self._errors.get("store"):
+                log.warning("run store: run %s recorded after all", job.run_id)
+        self._cleared("store")
+
+    def _failed(self, source: str, error: str) -> None:
+        if error != self._errors.get(source):
+            log.error("run store: %s", error)
+        if not self._errors:
+            self.error_since = now_iso()
+            self._emit("storage_error", error=error)
+        self._errors[source] = error
+
+    def _cleared(self, source: str) -> None:
+        if self._errors.pop(source, None) is not None and not self._errors:
+            log.warning("run store: writable again (errors since %s)", self.error_since)
+            self._emit("storage_recovered", since=self.error_since)
+            self.error_since = None
 
     def _checkpoint(self) -> None:
         running = self._running()
         if running is None or running[1] is None:
+            self._cleared("checkpoint")  # a finished run's record supersedes its checkpoints
             return
         run_id, rec = running
         done = self._partial[1] if self._partial[0] == run_id else 0
+        path = self.store.partial_path(run_id)
+        size = None
         try:
             rows, end = rec.rows_from(done)
             if not len(rows) and done:
                 return
-            path = self.store.partial_path(run_id)
             path.parent.mkdir(parents=True, exist_ok=True)
-            with open(path, "a", newline="") as fh:
+            size = path.stat().st_size if done and path.exists() else 0
+            with open(path, "a" if done else "w", newline="") as fh:
                 w = csv.writer(fh)
                 if done == 0:
                     w.writerow(rec.columns)
@@ -107,8 +171,13 @@ class RunWriter:
                 fh.flush()
                 os.fsync(fh.fileno())
             self._partial = (run_id, end)
-        except Exception as exc:  # never take the writer thread down
-            log.error("telemetry checkpoint failed: %s", exc)
+        except Exception as exc:  # never take the writer thread down; retried from `done`
+            if size is not None:
+                with contextlib.suppress(OSError):
+                    os.truncate(path, size)  # no half-written row left behind
+            self._failed("checkpoint", f"telemetry checkpoint of run {run_id} failed: {exc}")
+        else:
+            self._cleared("checkpoint")
 
     def _write(self, job: FinishedRun) -> None:
         summary = summarize(job.outcome, job.wall_s, job.calibration)

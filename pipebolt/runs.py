@@ -10,6 +10,7 @@ writer thread (RunWriter) with only cheap captures (the summary is made there).
 from __future__ import annotations
 
 import math
+import sqlite3
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -20,6 +21,7 @@ from controller.backend import Backend
 from controller.cycle import Mode
 
 from .demo import calibration_summary, capture
+from .refusals import Conflict
 from .rig import Rig, build_rig
 from .run_writer import FinishedRun, RunWriter
 from .runstore import RunStore
@@ -125,7 +127,13 @@ class Runs:
             app, parse_start_args(args), backend=backend, next_seed=next_seed
         )
         rig = build_rig(run_app, backend=reuse)
-        return rig, self.store.create_run({"seed": seed, "args": args}), seed
+        try:
+            run_id = self.store.create_run({"seed": seed, "args": args})
+        except sqlite3.Error as exc:
+            raise Conflict(
+                f"the run store cannot be written ({exc}): no run starts without its record"
+            ) from None
+        return rig, run_id, seed
 
     def finish(self, state: str, result: str | None, loop: dict) -> None:
         """Loop thread: the run in progress ends; the writer thread records it."""

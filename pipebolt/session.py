@@ -207,6 +207,7 @@ class Session(GainsCommands):
             stats=self.stats,
             fault=self._fault,
         )
+        view["storage"] = self.runs.writer.health()  # the run store: writable, unstored runs
         bus_stats = getattr(self.rig.backend, "bus_stats", None)  # a fieldbus backend's
         if bus_stats is not None:
             view["bus"] = bus_stats()

@@ -14,9 +14,11 @@ Harness code, like helpers.py: not in the pipebolt package.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
 import math
+import subprocess
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -267,3 +269,92 @@ def _link_lost(ctx) -> Figures:
 )
 def _credentials(ctx) -> Figures:
     return Figures(False, note="to be filled after the auth merge (server/auth.py)")
+
+
+# ---- the process rows ---------------------------------------------------------------------------
+@contextlib.contextmanager
+def small_disk(path: Path, size: str = "16m"):
+    """A tmpfs of `size` mounted on `path` (root only): a disk that can be filled."""
+    path.mkdir(parents=True, exist_ok=True)
+    subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], check=True)
+    try:
+        yield path
+    finally:
+        subprocess.run(["umount", "-l", str(path)], check=False)
+
+
+def fill(path: Path) -> Path:
+    """Fill the file system of `path` with one file until it is full (ENOSPC)."""
+    f = path / "filler"
+    chunk = b"\0" * (1 << 16)
+    with open(f, "wb") as fh:
+        try:
+            while True:
+                fh.write(chunk)
+                fh.flush()
+        except OSError:
+            pass
+    return f
+
+
+def wait_until(pred, timeout_s: float, period_s: float = 0.02):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        value = pred()
+        if value:
+            return value
+        time.sleep(period_s)
+    return pred()
+
+
+def store_unwritable(app: AppConfig, data: Path, complete: bool = True) -> Figures:
+    """A run through the Session whose store becomes unwritable right after it starts (the
+    disk fills up), then writable again once the run has ended (complete: it runs to its
+    end; else it is stopped once the error shows)."""
+    from pipebolt.session import Session
+
+    with small_disk(data), Session(app, data, speed=None, priority=False) as s:
+        run_id = s.start()["run_id"]
+        t0 = time.monotonic()
+        filler = fill(data)
+        seen = wait_until(lambda: not s.status()["storage"]["ok"], 30.0)
+        detect_ms = (time.monotonic() - t0) * 1e3
+        error = s.status()["storage"]["error"]
+        if not complete:
+            s.wait_stop_applied(s.stop(), 2.0)
+        wait_until(lambda: s.runs.active is None and s.state != "calibrating", 300.0)
+        wait_until(lambda: s.status()["storage"]["unstored_runs"], 5.0)
+        unstored = s.status()["storage"]["unstored_runs"]
+        state_during = s.state.value
+        filler.unlink()
+        t1 = time.monotonic()
+        wait_until(lambda: s.status()["storage"]["ok"], 30.0)
+        recover_ms = (time.monotonic() - t1) * 1e3
+        rec = s.store.get_run(run_id)
+        telemetry = s.store.telemetry_csv(run_id)
+        rows = list(csv.DictReader(io.StringIO(telemetry.decode()))) if telemetry else []
+    intact = rec is not None and rec["state"] != "running" and len(rows) > 10
+    return Figures(
+        bool(seen),
+        detection_ms=detect_ms,
+        action="continue (the run completes; its record waits in memory)",
+        result=rec["result"] if rec else "",
+        reason=error or "",
+        record=f"{rec['state'] if rec else 'none'}, {len(rows)} CSV rows, stored "
+        f"{recover_ms:.0f} ms after the disk came back (unstored meanwhile: {unstored})",
+        record_intact=intact,
+        extra={"state_during": state_during, "unstored": unstored, "recover_ms": recover_ms},
+    )
+
+
+@row(
+    "run store unwritable (disk full)",
+    "process",
+    injected="the data dir's file system (a 16 MB tmpfs) fills up right after the run starts",
+    detection="the writer thread: a failed checkpoint or store; GET /status `storage`, "
+    "the storage_error event, one log line per new error",
+    safe_state="the run goes on (the loop does no I/O); a finished run waits in memory and "
+    "is stored when the disk is back",
+)
+def _store_full(ctx) -> Figures:
+    return store_unwritable(ctx["app"], ctx["tmp"] / "full", complete=not ctx.get("quick"))

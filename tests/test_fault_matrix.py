@@ -5,10 +5,19 @@ figures themselves are measured by bench/bench_faults.py."""
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
-from fault_matrix import ROWS, SIM_ROWS, fault_app, judge_record, run_sim_row, session_record
+from fault_matrix import (
+    ROWS,
+    SIM_ROWS,
+    fault_app,
+    judge_record,
+    run_sim_row,
+    session_record,
+    store_unwritable,
+)
 
 from backends.sim.injection import INJECTED
 from pipebolt.rig import build_rig, give_true_payload, step
@@ -110,3 +119,14 @@ def test_every_row_is_registered_with_its_text():
     assert set(SIM_ROWS) <= set(ROWS)
     for r in ROWS.values():
         assert r.injected and r.detection and r.safe_state and r.kind in ("sim", "process", "vbus")
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="mounts a small tmpfs to fill (root only)")
+def test_full_disk_mid_run_loses_nothing(app, tmp_path, caplog):
+    """The disk fills right after a run starts: the loop runs on, status and the log say so,
+    and the record is stored once there is room again."""
+    fig = store_unwritable(app, tmp_path / "data", complete=False)
+    assert fig.detected and "No space left on device" in fig.reason
+    assert fig.extra["unstored"] == [1] and fig.extra["state_during"] == "stopped"
+    assert fig.record_intact, fig.record
+    assert "run store:" in caplog.text and "recorded after all" in caplog.text
