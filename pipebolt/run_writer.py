@@ -23,6 +23,7 @@ import os
 import queue
 import tempfile
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -107,10 +108,12 @@ class RunWriter:
         }
 
     def _loop(self) -> None:
+        due = time.monotonic() + CHECKPOINT_S  # absolute: a slow checkpoint does not delay the next
         while True:
             try:
-                job = self._jobs.get(timeout=CHECKPOINT_S)
+                job = self._jobs.get(timeout=max(0.0, due - time.monotonic()))
             except queue.Empty:
+                due = max(due + CHECKPOINT_S, time.monotonic() + 0.1 * CHECKPOINT_S)
                 self._retry()
                 self._checkpoint()
                 continue

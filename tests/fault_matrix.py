@@ -17,6 +17,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import json
 import math
 import subprocess
 import time
@@ -28,6 +29,7 @@ import numpy as np
 
 from controller.assembly import Phase, Result
 from pipebolt.rig import Rig, build_rig, give_true_payload, step
+from pipebolt.run_writer import CHECKPOINT_S
 from pipebolt.runs import HOLD_RESULTS
 from pipebolt.settings import AppConfig, with_updates
 
@@ -358,3 +360,204 @@ def store_unwritable(app: AppConfig, data: Path, complete: bool = True) -> Figur
 )
 def _store_full(ctx) -> Figures:
     return store_unwritable(ctx["app"], ctx["tmp"] / "full", complete=not ctx.get("quick"))
+
+
+def _csv_rows(data: bytes | None) -> list[dict]:
+    return list(csv.DictReader(io.StringIO(data.decode()))) if data else []
+
+
+def controller_killed(data: Path, speed: float = 2.0, kill_after_s: float = 3.5) -> Figures:
+    """kill -9 of the controller process mid-run, then a restart on the same data dir."""
+    from helpers import start_controller
+
+    from pipebolt.link import request_sync
+    from pipebolt.runstore import RunStore
+
+    args = ("--speed", str(speed), "--log-level", "warning")
+    proc, url = start_controller(data, *args)
+    try:
+        run_id = request_sync(url, "start", {}, timeout=10.0)["data"]["run_id"]
+        time.sleep(kill_after_s)
+        t_kill = request_sync(url, "telemetry", timeout=2.0)["data"]["t"]
+    finally:
+        proc.kill()  # SIGKILL: no handler, no record written
+        proc.wait()
+    with RunStore(data / "runs.sqlite") as store:  # a reader, as the server is
+        before = store.get_run(run_id)
+    partial = RunStore.partial_path(store, run_id)
+    partial_rows = len(_csv_rows(partial.read_bytes())) if partial.exists() else 0
+    t0 = time.monotonic()
+    proc, url = start_controller(data, *args)  # the restart files the run
+    filed_ms = (time.monotonic() - t0) * 1e3
+    proc.terminate()
+    proc.wait(20)
+    with RunStore(data / "runs.sqlite") as store:
+        rec = store.get_run(run_id)
+        rows = _csv_rows(store.telemetry_csv(run_id))
+    last_t = float(rows[-1]["t"]) if rows else math.nan
+    lost_s = t_kill - last_t
+    intact = (
+        before["state"] == "running"
+        and rec["state"] == "interrupted"
+        and rec["result"] == "interrupted"
+        and len(rows) == partial_rows > 0
+        and 0 <= lost_s <= (CHECKPOINT_S + 0.5) * speed  # + a loaded machine's delays
+        and not partial.exists()
+    )
+    return Figures(
+        True,
+        detection_ms=filed_ms,
+        action="none possible in the process (sim: the cell dies with it; EtherCAT: the "
+        "drives' SM watchdog, see the bus row)",
+        result=rec["result"],
+        record=f"{rec['state']}, {len(rows)} CSV rows to t = {last_t:.2f} s, killed at "
+        f"t = {t_kill:.2f} s (robot time at speed {speed:g}: {lost_s:.2f} s lost, the "
+        f"checkpoint period is {CHECKPOINT_S:g} s of wall time)",
+        record_intact=intact,
+        note="detection = the restart's start-up until the run is filed",
+        extra={"lost_s": lost_s, "rows": len(rows), "state_before": before["state"]},
+    )
+
+
+@row(
+    "controller killed (kill -9)",
+    "process",
+    injected="SIGKILL to the controller process 3.5 s into a run (speed 2), then a restart",
+    detection="the restarted controller (RunStore owner): rows left `running` are filed "
+    "`interrupted` with the partial CSV checkpointed every CHECKPOINT_S",
+    safe_state="no process left to act: on hardware the slaves' SM watchdog stops the drives "
+    "(the EtherCAT row 'controller killed on the bus')",
+)
+def _controller_killed(ctx) -> Figures:
+    return controller_killed(ctx["tmp"] / "kill9")
+
+
+def server_killed(data: Path, after_s: float = 4.0) -> Figures:
+    """kill -9 of `pipebolt serve` (the server process, the controller's parent) mid-run."""
+    import os
+    import signal
+
+    from helpers import Served, api_json
+
+    from pipebolt.runstore import RunStore
+
+    data.mkdir(parents=True, exist_ok=True)
+    srv = Served(data, "fault-matrix-token-0123", timeout=240.0)  # a loaded CI box
+    try:
+        ctl_pid = srv.controller_pid
+        status, body = api_json("POST", srv.api + "/start", srv.token, {})
+        assert status == 200, body
+        run_id = body["data"]["run_id"]
+        time.sleep(after_s)
+        t_kill = time.monotonic()
+        os.kill(srv.proc.pid, signal.SIGKILL)  # the server only: its child must notice
+        srv.proc.wait()
+        gone = wait_until(lambda: not _alive(ctl_pid), 20.0)
+        exit_ms = (time.monotonic() - t_kill) * 1e3
+    finally:
+        srv.close()
+    with RunStore(data / "runs.sqlite") as store:
+        rec = store.get_run(run_id)
+        rows = _csv_rows(store.telemetry_csv(run_id))
+    summary = rec["summary"]
+    last_t = float(rows[-1]["t"]) if rows else math.nan
+    wall_s = summary.get("wall_time_s") or math.nan  # start() -> the end of the run
+    stop_ms = (wall_s - after_s) * 1e3  # roughly: the start request took a little
+    intact = rec["state"] == "stopped" and len(rows) > 0 and summary.get("result") == "stopped"
+    return Figures(
+        bool(gone),
+        detection_ms=stop_ms,
+        action="stop (hold), record, exit",
+        result=rec["result"],
+        record=f"{rec['state']}, {len(rows)} CSV rows to t = {last_t:.2f} s; the controller "
+        f"exited {exit_ms:.0f} ms after the kill",
+        record_intact=intact,
+        note="detection = the run's end (summary wall time) - the kill, +- the start request",
+        extra={"exit_ms": exit_ms},
+    )
+
+
+def _alive(pid: int | None) -> bool:
+    import os
+
+    if pid is None:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with contextlib.suppress(OSError):  # a zombie is gone for us
+        if Path(f"/proc/{pid}/stat").read_text().split()[2] == "Z":
+            return False
+    return True
+
+
+@row(
+    "server killed (kill -9)",
+    "process",
+    injected="SIGKILL to `pipebolt serve` 4 s into a run; the controller is its child",
+    detection="the controller's parent watch (--exit-with-parent, every 0.5 s): re-parented",
+    safe_state="stop (hold), the run filed `stopped` with its telemetry, the controller exits "
+    "(nobody could stop it any more). A controller whose link client just goes away keeps "
+    "going: the lease watchdog's row ('operator link lost') covers that",
+)
+def _server_killed(ctx) -> Figures:
+    return server_killed(ctx["tmp"] / "serve")
+
+
+def gains_cases(app: AppConfig) -> dict[str, bytes]:
+    """Corrupt gains.json files: not JSON, cut short, one bad value, unstable, wrong shape."""
+    g = app.controller.gains.model_dump()
+    good = json.dumps(g)
+    return {
+        "garbage": b"\x00\xffnot json",
+        "truncated": good[: len(good) // 2].encode(),
+        "one bad value": json.dumps({**g, "mass": [2.0, 2.0, -1.0, 0.01, 0.01, 0.002]}).encode(),
+        "unstable": json.dumps({**g, "mass": [1e-6] * 6}).encode(),
+        "wrong shape": json.dumps({**g, "damping": [400.0] * 5}).encode(),
+    }
+
+
+def corrupt_gains(app: AppConfig, tmp: Path) -> Figures:
+    """The controller process started on a data dir with each corrupt gains.json."""
+    import subprocess
+    import sys
+
+    from helpers import REPO
+
+    out, ms = [], []
+    for name, data in gains_cases(app).items():
+        d = tmp / name.replace(" ", "_")
+        d.mkdir(parents=True, exist_ok=True)
+        (d / "gains.json").write_bytes(data)
+        t0 = time.monotonic()
+        cmd = [sys.executable, "-m", "pipebolt.controller_process", "--data-dir", str(d)]
+        r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
+        ms.append((time.monotonic() - t0) * 1e3)
+        err = r.stderr
+        named = "gains.json: saved gains are invalid" in err and "Nothing was applied" in err
+        out.append((name, r.returncode, named and '"ready"' not in r.stdout))
+    refused = all(code == 2 and ok for _, code, ok in out)
+    return Figures(
+        refused,
+        detection_ms=float(np.median(ms)),
+        action="refuse to start (exit 2), the file and the bad field named",
+        result="exit 2",
+        reason="; ".join(f"{n}: exit {c}" for n, c, _ in out),
+        record="no run: nothing started, nothing applied",
+        record_intact=refused,
+        note="detection = process start to exit (median of the cases, imports included)",
+    )
+
+
+@row(
+    "corrupt gains file at start",
+    "process",
+    injected="gains.json not JSON, cut short, with one bad value, unstable at dt, wrong shape",
+    detection="GainsFile.load at start: the whole set validated (GainsConfig) and checked for "
+    "stability before any of it is applied",
+    safe_state="refuse to start, naming the file and the field: never half a gain set, never a "
+    "silent fallback to the configured gains (an engineer chose these)",
+)
+def _corrupt_gains(ctx) -> Figures:
+    return corrupt_gains(ctx["app"], ctx["tmp"] / "gains")

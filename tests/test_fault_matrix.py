@@ -6,21 +6,28 @@ from __future__ import annotations
 
 import math
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 from fault_matrix import (
     ROWS,
     SIM_ROWS,
+    controller_killed,
     fault_app,
+    gains_cases,
     judge_record,
     run_sim_row,
+    server_killed,
     session_record,
     store_unwritable,
 )
 
 from backends.sim.injection import INJECTED
+from controller.errors import ConfigError
 from pipebolt.rig import build_rig, give_true_payload, step
+from pipebolt.session import Session
 from pipebolt.start_args import parse_start_args, run_config
 
 SAFE = {  # row -> (result code, action)
@@ -130,3 +137,47 @@ def test_full_disk_mid_run_loses_nothing(app, tmp_path, caplog):
     assert fig.extra["unstored"] == [1] and fig.extra["state_during"] == "stopped"
     assert fig.record_intact, fig.record
     assert "run store:" in caplog.text and "recorded after all" in caplog.text
+
+
+# ---- the process rows ---------------------------------------------------------------------------
+GAINS_CASES = ["garbage", "truncated", "one bad value", "unstable", "wrong shape"]
+
+
+@pytest.mark.parametrize("case", GAINS_CASES)
+def test_corrupt_gains_file_refuses_the_session_whole(app, tmp_path, case):
+    (tmp_path / "gains.json").write_bytes(gains_cases(app)[case])
+    with pytest.raises(ConfigError, match=r"gains\.json: saved gains are invalid: .*Nothing was"):
+        Session(app, tmp_path, speed=None, priority=False)
+    assert not (tmp_path / "runs.sqlite").exists()  # refused before anything else was made
+
+
+def test_corrupt_gains_file_stops_the_controller_process(app, tmp_path):
+    (tmp_path / "gains.json").write_bytes(gains_cases(app)["one bad value"])
+    cmd = [sys.executable, "-m", "pipebolt.controller_process", "--data-dir", str(tmp_path)]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and '"ready"' not in r.stdout
+    assert "mass[2] (z) = -1.0 kg: must be finite and > 0" in r.stderr
+
+
+def test_controller_kill9_mid_run_is_filed_interrupted(tmp_path):
+    fig = controller_killed(tmp_path / "data")
+    assert fig.extra["state_before"] == "running" and fig.result == "interrupted"
+    assert fig.record_intact, fig.record  # the partial CSV, at most a checkpoint short
+
+
+def test_server_kill9_mid_run_stops_and_records(tmp_path):
+    fig = server_killed(tmp_path / "data", after_s=3.0)
+    assert fig.detected and fig.result == "stopped"
+    assert fig.record_intact, fig.record
+
+
+@pytest.mark.skip(reason="slot: the corrupt credentials file row, after the auth merge")
+def test_corrupt_credentials_file_at_start():
+    """auth helper: a credentials file that cannot be read or parsed at start -> the server
+    refuses to start and names the file (fault_matrix ROWS['corrupt credentials file'])."""
+
+
+@pytest.mark.skip(reason="slot: the operator-link-lost row, filled by the lease watchdog")
+def test_operator_link_lost_holds():
+    """lease helper: no renewal for link_timeout_s -> on_link_loss (hold) within
+    link_timeout_s + 100 ms (fault_matrix ROWS['operator link lost'])."""
