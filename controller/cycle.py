@@ -84,6 +84,7 @@ class ControlCycle:
         self.t = 0.0
         self._t_prev = 0.0  # robot time of the previous cycle
         self._wall_gap = 0.0  # the runner's wall-clock gap before this cycle (loop_gap)
+        self._gap_limit = cfg.safety.max_cycle_gap_s
 
     # ---- commands (called between cycles) --------------------------------------------------
     def start_assembly(self) -> None:
@@ -100,10 +101,14 @@ class ControlCycle:
         """Hold the arm where it is commanded now, from the next cycle on."""
         self._stop = True
 
-    def loop_gap(self, gap_s: float) -> None:
+    def loop_gap(self, gap_s: float, limit_s: float | None = None) -> None:
         """The runner of a real-time backend measured gap_s [s] of wall time since the previous
-        cycle (its robot time counts cycles, not seconds): the next update judges it."""
-        self._wall_gap = max(self._wall_gap, gap_s)
+        cycle (its robot time counts cycles, not seconds): the next update holds if it exceeds
+        limit_s (the backend's tolerance; None: safety.max_cycle_gap_s)."""
+        limit = self.cfg.safety.max_cycle_gap_s if limit_s is None else limit_s
+        if gap_s > limit:
+            self._wall_gap = max(self._wall_gap, gap_s)
+            self._gap_limit = limit
 
     def set_payload(self, payload: PayloadParams) -> None:
         self.payload = payload
@@ -148,8 +153,11 @@ class ControlCycle:
             self.q_cmd = q.copy()
             self.safety.reset(m.t)
             self._t_prev = m.t
-        gap = max(m.t - self._t_prev, self._wall_gap)
-        self._t_prev, self._wall_gap = m.t, 0.0
+        gap, limit = m.t - self._t_prev, self.cfg.safety.max_cycle_gap_s
+        if self._wall_gap:
+            gap, limit = self._wall_gap, self._gap_limit
+            self._wall_gap = 0.0
+        self._t_prev = m.t
         oMtool, oMsensor, J = self.kin.tool_state(q)
         self.oMtool, self._J = oMtool, J
         raw_tool = self._compensate_to_tool(m.wrench_raw, oMsensor.rotation)
@@ -167,9 +175,8 @@ class ControlCycle:
                 self.fault = "calibration stopped by the operator"
             self.mode = Mode.HOLD
             return self.q_cmd
-        if gap > self.cfg.safety.max_cycle_gap_s and self.mode != Mode.HOLD:
-            stall = self.safety.check_gap(gap)
-            assert stall is not None
+        if gap > limit and self.mode != Mode.HOLD:
+            stall = self.safety.check_gap(gap, limit)
             return self._hold(stall[1], stall[0])
         if self._pending is not None:
             self._begin(self._pending, m, oMtool)

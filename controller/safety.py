@@ -47,11 +47,10 @@ class SafetyMonitor:
             return None
         return Result.SENSOR_FAULT, f"F/T reading not finite: {np.round(raw, 3).tolist()}"
 
-    def check_gap(self, gap_s: float) -> tuple[Result, str] | None:
-        """gap_s [s] since the previous cycle: longer than max_cycle_gap_s, the loop stalled."""
-        limit = self.cfg.max_cycle_gap_s
-        if gap_s <= limit:
-            return None
+    def check_gap(self, gap_s: float, limit_s: float | None = None) -> tuple[Result, str]:
+        """gap_s [s] since the previous cycle, longer than limit_s (None: max_cycle_gap_s):
+        the loop stalled. The caller compares (this is on the hot path only when it did)."""
+        limit = self.cfg.max_cycle_gap_s if limit_s is None else limit_s
         return Result.LOOP_STALL, (
             f"control loop stalled: {gap_s * 1e3:.1f} ms since the previous cycle "
             f"(limit {limit * 1e3:g} ms); the drives held the last command meanwhile"

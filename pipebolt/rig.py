@@ -102,7 +102,7 @@ def step(rig: Rig) -> Measurement:
     if rig.backend.realtime:  # the wall clock is the plant's: a late cycle is a loop stall
         now = time.perf_counter()
         if rig.wall_prev:
-            rig.cycle.loop_gap(now - rig.wall_prev)
+            rig.cycle.loop_gap(now - rig.wall_prev, getattr(rig.backend, "loop_stall_s", None))
         rig.wall_prev = now
     m = rig.backend.read()
     q_cmd = rig.cycle.update(m)

@@ -95,11 +95,19 @@ def action_of(rig: Rig) -> str:
 
 
 def run_sim_row(
-    app: AppConfig, kin, fault: str, *, window_s: float = 0.5, limit_s: float = 20.0, **faults
+    app: AppConfig,
+    kin,
+    fault: str,
+    *,
+    window_s: float = 0.5,
+    limit_s: float = 20.0,
+    baseline: bool = False,
+    **faults,
 ) -> Figures:
     """Assemble on a fresh simulated cell (true payload given: no calibration) with `fault`
     injected; detection = the first cycle with a cycle fault or a result; then `window_s` more
-    of stepping to measure the motion after it."""
+    of stepping to measure the motion after it (baseline: also the same window of the run
+    without the fault)."""
     rig = build_rig(fault_app(app, fault, **faults), record=False, kin=kin)
     give_true_payload(rig)
     rig.cycle.start_assembly()
@@ -125,6 +133,7 @@ def run_sim_row(
             dq = max(dq, float(np.abs(sim.joints.q - det[2]).max()))
     if det is None:
         return Figures(False, result=cyc.sm.result.value, reason=cyc.sm.reason, note="missed")
+    base = unfaulted_motion(app, kin, det[0], window_s) if baseline else None
     return Figures(
         True,
         detection_ms=round((det[0] - inj.t_on) * 1e3, 3) + 0.0,  # t is a sum of dt: +-1e-10
@@ -134,8 +143,23 @@ def run_sim_row(
         motion_mm=moved * 1e3,
         into_plate_mm=into * 1e3,
         joint_rad=dq,
-        extra={"t_on": inj.t_on, "t_detect": det[0]},
+        extra={"t_on": inj.t_on, "t_detect": det[0], "unfaulted_motion_mm": base},
     )
+
+
+def unfaulted_motion(app: AppConfig, kin, t0: float, window_s: float) -> float:
+    """The tool's largest displacement over [t0, t0 + window_s] in the same run without the
+    fault [mm]: what the arm would have moved had nothing happened (the bench's baseline)."""
+    rig = build_rig(app, record=False, kin=kin)
+    give_true_payload(rig)
+    rig.cycle.start_assembly()
+    while rig.backend.t < t0 - 1e-9 and not rig.cycle.sm.finished:
+        step(rig)
+    p0, moved = rig.cycle.oMtool.translation.copy(), 0.0
+    while rig.backend.t < t0 + window_s and not rig.cycle.sm.finished:
+        step(rig)
+        moved = max(moved, float(np.linalg.norm(rig.cycle.oMtool.translation - p0)))
+    return moved * 1e3
 
 
 def session_record(app: AppConfig, tmp: Path, start: dict, timeout_s: float = 120.0) -> dict:
@@ -181,7 +205,7 @@ def sim_row(fault: str, expect: str):
     """The row function of a simulator fault (record: also through a Session)."""
 
     def run(ctx) -> Figures:
-        fig = run_sim_row(ctx["app"], ctx["kin"], fault)
+        fig = run_sim_row(ctx["app"], ctx["kin"], fault, baseline=True)
         if ctx.get("record", True):
             got = session_record(ctx["app"], ctx["tmp"] / fault, {"fault": fault})
             gap = ctx["app"].sim.faults.stall_s if fault == "loop_stall" else 0.0
@@ -561,3 +585,177 @@ def corrupt_gains(app: AppConfig, tmp: Path) -> Figures:
 )
 def _corrupt_gains(ctx) -> Figures:
     return corrupt_gains(ctx["app"], ctx["tmp"] / "gains")
+
+
+# ---- the virtual-bus rows (root) ----------------------------------------------------------------
+@contextlib.contextmanager
+def realtime():
+    """SCHED_FIFO 1 for the calling thread, pinned off the emulator's CPU (as the bus tests)."""
+    import os
+
+    cpus = os.sched_getaffinity(0)
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    if len(cpus) > 1:
+        os.sched_setaffinity(0, cpus - {max(cpus)})
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setaffinity(0, cpus)
+
+
+class BusCell:
+    """One virtual bus and its EtherCAT backend, calibrated once; each row assembles from
+    where the arm is, injects 0.5 s into the search, measures, clears and recovers."""
+
+    def __init__(self, app: AppConfig, kin):
+        from helpers import Bus, shared_box_config
+
+        from pipebolt.backend_factory import make_backend
+        from pipebolt.rig import calibrate
+
+        self.app, self.kin = app, kin
+        self.bus = Bus("faults")
+        try:
+            with realtime():
+                self.backend = make_backend(
+                    app,
+                    "ethercat",
+                    kin=kin,
+                    ifname=self.bus.ifname,
+                    config_path=shared_box_config(),
+                )
+                rig = build_rig(app, record=False, kin=kin, backend=self.backend)
+                calibrate(rig)
+            if rig.cycle.fault:
+                raise RuntimeError(f"calibration over the bus failed: {rig.cycle.fault}")
+            self.payload = rig.cycle.payload
+        except BaseException:
+            self.bus.down()
+            raise
+
+    def close(self) -> None:
+        from pipebolt.backend_factory import release
+
+        with contextlib.suppress(Exception):
+            release(self.backend)
+        self.bus.down()
+
+    def home(self, duration_s: float = 3.0) -> None:
+        """Back to the home pose in joint space (the next row starts as the first did)."""
+        b = self.backend
+        q0 = b.read().q.copy()
+        b.write(q0)
+        n = round(duration_s / b.dt)
+        for i in range(1, n + 1):
+            s = 0.5 - 0.5 * math.cos(math.pi * i / n)
+            b.read()
+            b.write(q0 + s * (self.kin.q_home - q0))
+            time.sleep(b.dt)  # roughly paced: the drives limit the speed anyway
+            if i % 500 == 0:
+                time.sleep(2e-4)
+
+    def run(self, inject: Callable[[], None], window_s: float = 0.3) -> Figures:
+        from pipebolt.rig import paced_step
+
+        rig = build_rig(self.app, record=False, kin=self.kin, backend=self.backend)
+        rig.cycle.set_payload(self.payload)
+        cyc = rig.cycle
+        n = np.asarray(self.app.controller.task.hole_normal_base, dtype=float)
+        n /= np.linalg.norm(n)
+        with realtime():
+            cyc.start_assembly()
+            t_search = t_inj = det = None
+            t_end = cyc.t + 60.0
+            k = 0
+            while cyc.t < t_end:
+                m = paced_step(rig)
+                k += 1
+                if k % 500 == 0:
+                    time.sleep(2e-4)  # never starve the kernel's RT throttling
+                if t_search is None and cyc.sm.phase == Phase.SEARCH:
+                    t_search = cyc.t
+                if t_inj is None and t_search is not None and cyc.t >= t_search + 0.5:
+                    inject()
+                    t_inj = cyc.t
+                    continue
+                if t_inj is not None and det is None and (cyc.fault or cyc.sm.result):
+                    det = (cyc.t, cyc.oMtool.translation.copy(), m.q.copy())
+                    t_end = cyc.t + window_s
+                    result, reason = cyc.sm.result.value, cyc.sm.reason or cyc.fault
+                    moved = into = dq = 0.0
+                    state = self.backend.state.value
+                elif det is not None:
+                    d = cyc.oMtool.translation - det[1]
+                    moved = max(moved, float(np.linalg.norm(d)))
+                    into = max(into, float(-d.dot(n)))
+                    dq = max(dq, float(np.abs(m.q - det[2]).max()))
+        self.bus.fault("clear")
+        with realtime(), contextlib.suppress(Exception):
+            if self.backend.state.value == "fault":
+                self.backend.activate()
+            self.home()
+        if det is None:
+            return Figures(False, result=cyc.sm.result.value, reason=cyc.fault, note="missed")
+        action = "hold" if state == "active" else f"hold + drives {self.backend.cfg.fault_reaction}"
+        return Figures(
+            True,
+            detection_ms=round((det[0] - t_inj) * 1e3, 3),
+            action=action,
+            result=result,
+            reason=reason,
+            motion_mm=moved * 1e3,
+            into_plate_mm=into * 1e3,
+            joint_rad=dq,
+            record="headless rig (no record)",
+            note="times in bus cycles of 1 ms",
+        )
+
+
+def bus_cell(ctx) -> BusCell:
+    if "bus_cell" not in ctx:
+        ctx["bus_cell"] = BusCell(ctx["app"], ctx["kin"])
+        ctx.setdefault("cleanup", []).append(ctx["bus_cell"].close)
+    return ctx["bus_cell"]
+
+
+def bus_row(name: str, kind: str, args: list, injected: str, detection: str, safe: str) -> None:
+    def run(ctx) -> Figures:
+        cell = bus_cell(ctx)
+        if kind == "loop_stall":  # judged with the cell's tolerance, not the shared box's
+            cell.backend.loop_stall_s = 0.02
+            try:
+                return cell.run(lambda: time.sleep(0.05))
+            finally:
+                cell.backend.loop_stall_s = cell.backend.cfg.loop_stall_s
+        return cell.run(lambda: cell.bus.fault(kind, *args))
+
+    row(name, "vbus", injected=injected, detection=detection, safe_state=safe)(run)
+
+
+_BUS_SAFE = "hold; the backend's fault reaction (quick stop) on the drives"
+for _args in (
+    ("bus: sensor stale", "sensor_stall", [], "the Axia80's sample counter and data freeze",
+     "the backend's stale detector (sensor_stale_cycles = 10)", _BUS_SAFE),
+    ("bus: sensor error status (NaN-equivalent)", "sensor_status", ["0x80000004"],
+     "status 0x80000004 (any error, broken gage): the bus carries integers, never NaN",
+     "the backend's status check (axia80.STATUS_ERRORS)", _BUS_SAFE),
+    ("bus: sensor saturated", "sensor_status", ["0xC0000000"],
+     "status bit 30 (sensing range exceeded) and bit 31",
+     "the backend's status check (axia80.STATUS_ERRORS)", _BUS_SAFE),
+    ("bus: drive fault", "drive_fault", [3, "0x2310"], "drive 3: fault bit, 0x603F = 0x2310",
+     "the backend's CiA 402 state check", _BUS_SAFE),
+    ("bus: slave leaves OP", "leave_op", [5], "slave 5 in SAFE-OP+ERROR (AL 0x001B)",
+     "the working counter and the AL status", _BUS_SAFE),
+    ("bus: lost frames", "drop_frames", [40], "the next 40 replies are not sent",
+     "no frame for wkc_error_cycles (30 on this shared box, 3 on a cell)", _BUS_SAFE),
+    ("bus: loop stall 50 ms", "loop_stall", [], "the master's loop thread sleeps 50 ms in the "
+     "search (no frames; the drives keep the last target; the SM watchdog is 100 ms)",
+     "the rig's wall-clock gap between cycles (a real-time backend) > loop_stall_s of the "
+     "EtherCAT config (0.02 s, the cell's)",
+     "hold (the drives stay enabled at the held command)"),
+    ("bus: following error", "following_error", [6, 900000], "drive 6 (the wrist roll) lags "
+     "its target by ~0.05 rad (the emulated arm moves there: on the shoulder that is 38 mm)",
+     "the backend's following-error bound (0x60F4 > 0.05 rad)", _BUS_SAFE),
+):  # fmt: skip
+    bus_row(*_args)

@@ -83,7 +83,8 @@ def test_file_errors(tmp_path):
 
 
 def test_vbus_file_is_the_cell_with_a_shared_machine_tolerance():
-    """config/ethercat-vbus.toml = config/ethercat.toml but for wkc_error_cycles (30, not 3)."""
+    """config/ethercat-vbus.toml = config/ethercat.toml but for wkc_error_cycles (30, not 3)
+    and loop_stall_s (0.25, not 0.02)."""
     import re
     from pathlib import Path
 
@@ -91,11 +92,13 @@ def test_vbus_file_is_the_cell_with_a_shared_machine_tolerance():
     cell = load_ethercat_config(root / "ethercat.toml")
     vbus = load_ethercat_config(root / "ethercat-vbus.toml")
     assert cell.wkc_error_cycles == 3 and vbus.wkc_error_cycles == 30
-    assert vbus.model_copy(update={"wkc_error_cycles": 3}) == cell
+    assert cell.loop_stall_s == 0.02 and vbus.loop_stall_s == 0.25
+    assert vbus.model_copy(update={"wkc_error_cycles": 3, "loop_stall_s": 0.02}) == cell
 
     def settings(name: str) -> list[str]:
         lines = (root / name).read_text().splitlines()
         body = [re.sub(r"\s*#.*$", "", ln) for ln in lines if not ln.startswith("#")]
-        return [ln for ln in body if ln and not ln.startswith("wkc_error_cycles")]
+        tolerances = ("wkc_error_cycles", "loop_stall_s")
+        return [ln for ln in body if ln and not ln.startswith(tolerances)]
 
     assert settings("ethercat-vbus.toml") == settings("ethercat.toml")

@@ -63,6 +63,7 @@ class EtherCATBackend:
                 f"the EtherCAT config has {n} joints, the robot model {len(velocity_limit)}"
             )
         self.cfg, self.ifname, self.dt = cfg, ifname, cfg.cycle_s
+        self.loop_stall_s = cfg.loop_stall_s  # the rig's wall-clock gap limit (pipebolt.rig)
         self.state = BackendState.UNCONFIGURED
         self.t = 0.0
         self.fault = ""

@@ -95,6 +95,13 @@ class EtherCATConfig(_Strict):
         le=1000,
         description="cycles in a row with the working counter low or no frame -> fault",
     )
+    loop_stall_s: float = Field(
+        0.02,
+        gt=0.0,
+        le=1.0,
+        description="the master's loop may leave the bus without a frame this long; a later "
+        "cycle is a loop stall: the controller holds (loop_stall) [s]",
+    )
     sensor_stale_cycles: int = Field(
         10, ge=2, le=10000, description="F/T sample counter unchanged this many cycles -> fault"
     )
