@@ -363,7 +363,9 @@ def store_unwritable(app: AppConfig, data: Path, complete: bool = True) -> Figur
     return Figures(
         bool(seen),
         detection_ms=detect_ms,
-        action="continue (the run completes; its record waits in memory)",
+        action="continue; the record waits in memory"
+        if complete
+        else "continue, then stopped by the test; the record waits in memory",
         result=rec["result"] if rec else "",
         reason=error or "",
         record=f"{rec['state'] if rec else 'none'}, {len(rows)} CSV rows, stored "
@@ -431,14 +433,14 @@ def controller_killed(data: Path, speed: float = 2.0, kill_after_s: float = 3.5)
     return Figures(
         True,
         detection_ms=filed_ms,
-        action="none possible in the process (sim: the cell dies with it; EtherCAT: the "
-        "drives' SM watchdog, see the bus row)",
+        action="none in the process (EtherCAT: the SM watchdog)",
         result=rec["result"],
         record=f"{rec['state']}, {len(rows)} CSV rows to t = {last_t:.2f} s, killed at "
         f"t = {t_kill:.2f} s (robot time at speed {speed:g}: {lost_s:.2f} s lost, the "
         f"checkpoint period is {CHECKPOINT_S:g} s of wall time)",
         record_intact=intact,
-        note="detection = the restart's start-up until the run is filed",
+        note="detection = the restarted process's start-up (imports, kernels) until the run "
+        "is filed: machine-load dependent",
         extra={"lost_s": lost_s, "rows": len(rows), "state_before": before["state"]},
     )
 
