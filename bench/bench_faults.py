@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
 import sys
 import tempfile
 import time
 import traceback
+from dataclasses import asdict
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parent.parent
@@ -42,6 +44,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rows", nargs="*", default=None, help="only these rows (names)")
     p.add_argument("--with", dest="modules", nargs="*", default=[], help="row modules to import")
     p.add_argument("--out", type=Path, default=REPO / "docs" / "safety.md")
+    p.add_argument(
+        "--results",
+        type=Path,
+        default=REPO / "bench" / "faults_results.json",
+        help="the figures of every row run (with --rows: merged into the ones saved there)",
+    )
     args = p.parse_args(argv)
     for mod in args.modules:
         importlib.import_module(mod)
@@ -69,9 +77,12 @@ def main(argv: list[str] | None = None) -> int:
         for close in ctx.get("cleanup", []):
             close()
     command = "python bench/bench_faults.py" + (" --quick" if args.quick else "")
-    if args.rows is None:
-        args.out.write_text(render(fm.ROWS, results, command, no_bus))
-        print(f"wrote {args.out}")
+    if args.rows is not None and args.results.exists():  # re-measured rows replace their old
+        saved = json.loads(args.results.read_text())
+        results = {**{n: fm.Figures(**f) for n, f in saved.items() if n in fm.ROWS}, **results}
+    args.results.write_text(json.dumps({n: asdict(f) for n, f in results.items()}, indent=1))
+    args.out.write_text(render(fm.ROWS, results, command, no_bus))
+    print(f"wrote {args.out} and {args.results}")
     missed = [n for n, f in results.items() if not f.detected and not fm.ROWS[n].pending]
     broken = [n for n, f in results.items() if f.record_intact is False]
     print(

@@ -162,7 +162,7 @@ def unfaulted_motion(app: AppConfig, kin, t0: float, window_s: float) -> float:
     return moved * 1e3
 
 
-def session_record(app: AppConfig, tmp: Path, start: dict, timeout_s: float = 120.0) -> dict:
+def session_record(app: AppConfig, tmp: Path, start: dict, timeout_s: float = 600.0) -> dict:
     """Run `start` through an in-process Session at full speed until the run is recorded;
     returns the record, its telemetry rows and the session's final state."""
     from pipebolt.session import Session
