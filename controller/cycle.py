@@ -89,6 +89,9 @@ class ControlCycle:
         self.oMtool = pin.SE3.Identity()
         self.oMcmd = pin.SE3.Identity()
         self.t = 0.0
+        self._t_prev = 0.0  # robot time of the previous cycle
+        self._wall_gap = 0.0  # the runner's wall-clock gap before this cycle (loop_gap)
+        self._gap_limit = cfg.safety.max_cycle_gap_s
 
     # ---- commands (called between cycles) --------------------------------------------------
     def start_assembly(self) -> None:
@@ -141,6 +144,15 @@ class ControlCycle:
             self._cal_paused_at = None
             self.mode = Mode.HOLD
 
+    def loop_gap(self, gap_s: float, limit_s: float | None = None) -> None:
+        """The runner of a real-time backend measured gap_s [s] of wall time since the previous
+        cycle (its robot time counts cycles, not seconds): the next update holds if it exceeds
+        limit_s (the backend's tolerance; None: safety.max_cycle_gap_s)."""
+        limit = self.cfg.safety.max_cycle_gap_s if limit_s is None else limit_s
+        if gap_s > limit:
+            self._wall_gap = max(self._wall_gap, gap_s)
+            self._gap_limit = limit
+
     def set_payload(self, payload: PayloadParams) -> None:
         self.payload = payload
 
@@ -183,10 +195,19 @@ class ControlCycle:
             self._started = True
             self.q_cmd = q.copy()
             self.safety.reset(m.t)
+            self._t_prev = m.t
+        gap, limit = m.t - self._t_prev, self.cfg.safety.max_cycle_gap_s
+        if self._wall_gap:
+            gap, limit = self._wall_gap, self._gap_limit
+            self._wall_gap = 0.0
+        self._t_prev = m.t
         oMtool, oMsensor, J = self.kin.tool_state(q)
         self.oMtool, self._J = oMtool, J
-        self.wrench_raw_tool = self._compensate_to_tool(m.wrench_raw, oMsensor.rotation)
-        self.wrench_tool = self.filter(self.wrench_raw_tool)
+        raw_tool = self._compensate_to_tool(m.wrench_raw, oMsensor.rotation)
+        untrusted = self.safety.check_reading(raw_tool, m.wrench_raw)
+        if untrusted is None:  # a non-finite sample never reaches the filter
+            self.wrench_raw_tool = raw_tool
+            self.wrench_tool = self.filter(raw_tool)
 
         if self._stop:
             self._stop = False
@@ -198,11 +219,16 @@ class ControlCycle:
             self._cal_paused_at = None
             self.mode = Mode.HOLD
             return self.q_cmd
+        if gap > limit and self.mode != Mode.HOLD:
+            stall = self.safety.check_gap(gap, limit)
+            return self._hold(stall[1], stall[0])
         if self._pending is not None:
             self._begin(self._pending, m, oMtool)
             self._pending = None
         if not m.ok:
             return self._hold(f"backend fault: {m.fault}", Result.SENSOR_FAULT)
+        if untrusted is not None and self.mode != Mode.HOLD:
+            return self._hold(untrusted[1], untrusted[0])
         sensor = self.safety.check_sensor(m.t, m.wrench_fresh)
         if sensor is not None and self.mode != Mode.HOLD:
             return self._hold(sensor[1], sensor[0])
@@ -293,6 +319,7 @@ class ControlCycle:
         self.wrench_desired = out.wrench_desired
         err = out.wrench_desired - self.wrench_tool
         self.rule.step(err, self._selected)
+        oMcmd_prev = self.oMcmd  # where the tool was sent last cycle
         self.oMcmd = self.rule.command(out.oMref)
         ik = self.cfg.ik
         q_cmd = self.kin.ik_step_from(m.q, oMtool, self._J, self.oMcmd, ik.damping, ik.max_step_rad)
@@ -301,6 +328,7 @@ class ControlCycle:
             safety.check_wrench(self.wrench_raw_tool)
             or safety.check_joints(q_cmd, skip_last=self._phase in _WRIST_TURNS)
             or safety.check_tracking(m.q, self.q_cmd)
+            or safety.check_tool(oMtool.translation, oMcmd_prev.translation)
         )
         if violation is not None and sm.phase not in (Phase.DONE, Phase.IDLE):
             result, reason = violation

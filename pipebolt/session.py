@@ -245,6 +245,7 @@ class Session(GainsCommands):
         )
         lease = self.lease
         view["lease"] = DISABLED_VIEW if lease is None else lease.view(time.monotonic())
+        view["storage"] = self.runs.writer.health()  # the run store: writable, unstored runs
         bus_stats = getattr(self.rig.backend, "bus_stats", None)  # a fieldbus backend's
         if bus_stats is not None:
             view["bus"] = bus_stats()
