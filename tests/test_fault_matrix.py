@@ -136,7 +136,11 @@ def test_full_disk_mid_run_loses_nothing(app, tmp_path, caplog):
     assert fig.detected and "No space left on device" in fig.reason
     assert fig.extra["unstored"] == [1] and fig.extra["state_during"] == "stopped"
     assert fig.record_intact, fig.record
-    assert "run store:" in caplog.text and "recorded after all" in caplog.text
+    # the log names the error and its end: "recorded after all" when the store itself had
+    # failed, "writable again" when only the checkpoints had (the run ended after the room came
+    # back: a race of the writer's schedule against the disk, either is right)
+    assert "run store:" in caplog.text
+    assert "recorded after all" in caplog.text or "writable again" in caplog.text
 
 
 # ---- the process rows ---------------------------------------------------------------------------
