@@ -305,6 +305,14 @@ class SafetyConfig(Strict):
     max_tracking_error_rad: Positive = Field(
         0.1, description="measured joints this far from the command: fault [rad]"
     )
+    workspace_margin_m: Positive = Field(
+        0.05,
+        description=(
+            "workspace box of an assembly: the axis-aligned box (base frame) around the tool's "
+            "position at the start of the run and the nominal hole, grown by this on every "
+            "side; a commanded tool position outside it aborts: workspace_limit [m]"
+        ),
+    )
 
 
 class CalibrationRoutineConfig(Strict):

@@ -62,7 +62,10 @@ class ControlCycle:
         )
         self.filter = LowPass(cfg.gains.filter_cutoff_hz, cfg.dt, 6)
         self.sm = AssemblyStateMachine(cfg, oMhole_nominal, (kin.lower[-1], kin.upper[-1]))
-        self.safety = SafetyMonitor(s, kin.lower, kin.upper, kin.joint_names)
+        self.safety = SafetyMonitor(
+            s, kin.lower, kin.upper, kin.joint_names, kin.velocity_limit * cfg.dt
+        )
+        self.oMhole_nominal = oMhole_nominal
         self.calibration_poses = calibration_poses
         self.calibration: CalibrationRoutine | None = None
         self.sMt = kin.sensor_M_tool()
@@ -197,6 +200,7 @@ class ControlCycle:
             self.rule.reset()
             self.filter.reset(self.wrench_raw_tool)
             self._modes = None
+            self.safety.set_workspace(oMtool.translation, self.oMhole_nominal.translation)
             self.sm.start(m.t, oMtool)
             self._phase = self.sm.phase
         else:
@@ -245,12 +249,14 @@ class ControlCycle:
         self.wrench_desired = out.wrench_desired
         err = out.wrench_desired - self.wrench_tool
         self.rule.step(err, self._selected)
-        self.oMcmd = self.rule.command(out.oMref)
+        oMcmd_prev, self.oMcmd = self.oMcmd, self.rule.command(out.oMref)
         ik = self.cfg.ik
         q_cmd = self.kin.ik_step_from(m.q, oMtool, self._J, self.oMcmd, ik.damping, ik.max_step_rad)
         safety = self.safety
+        q_cmd = safety.limit_joint_step(q_cmd, self.q_cmd)
         violation = (
             safety.check_wrench(self.wrench_raw_tool)
+            or safety.check_workspace(self.oMcmd.translation)
             or safety.check_joints(q_cmd, skip_last=self._phase in _WRIST_TURNS)
             or safety.check_tracking(m.q, self.q_cmd)
         )
@@ -259,8 +265,10 @@ class ControlCycle:
             self.fault = reason
             if result == Result.TRACKING_ERROR:
                 return self._hold(reason, result)
+            if result == Result.WORKSPACE_LIMIT:
+                self.oMcmd = oMcmd_prev  # the last command inside the box: retract from there
             sm.abort(m.t, result, reason, self.oMcmd)
-            if result == Result.JOINT_LIMIT:
+            if result in (Result.JOINT_LIMIT, Result.WORKSPACE_LIMIT):
                 q_cmd = self.q_cmd  # never command past the limit: hold this cycle
         self.q_cmd = q_cmd
         if sm.finished:

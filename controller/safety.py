@@ -1,6 +1,7 @@
-"""Per-cycle watchdogs: force/torque caps, sensor staleness, joint limits, tracking error.
+"""Per-cycle watchdogs: force/torque caps, sensor staleness, joint limits, tracking error, the
+workspace box; and the joint speed limit on the command.
 
-`check` returns the first violation as (result code, reason) or None. It never raises: the
+Each `check_*` returns the violation as (result code, reason) or None. None of them raises: the
 cycle turns a violation into an abort (safe retract) or a hold.
 """
 
@@ -13,15 +14,31 @@ import numpy as np
 from .assembly import Result
 from .config import SafetyConfig
 
+# robot time is a sum of float periods: this slack keeps "exactly at the timeout" inside it
+_TIME_SLACK_S = 1e-9
+
 
 class SafetyMonitor:
-    def __init__(self, cfg: SafetyConfig, lower: np.ndarray, upper: np.ndarray, joint_names):
+    def __init__(
+        self,
+        cfg: SafetyConfig,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        joint_names,
+        max_joint_step: np.ndarray | None = None,
+    ):
+        """lower, upper: joint limits [rad]; max_joint_step: the largest change of each joint's
+        command in one cycle [rad] (velocity limit * dt; None, <= 0 or inf: no limit)."""
         self.cfg = cfg
         self.lower = np.asarray(lower) + cfg.joint_limit_margin_rad
         self.upper = np.asarray(upper) - cfg.joint_limit_margin_rad
         self.joint_names = list(joint_names)
         self._lo, self._hi = self.lower.tolist(), self.upper.tolist()
         self.last_fresh_t = 0.0
+        steps = [math.inf] * len(self.joint_names) if max_joint_step is None else max_joint_step
+        self._step_max = [s if s > 0.0 and math.isfinite(s) else math.inf for s in list(steps)]
+        self.box_lo: list[float] | None = None  # the workspace box [m], base frame
+        self.box_hi: list[float] | None = None
 
     def reset(self, t: float) -> None:
         self.last_fresh_t = t
@@ -31,7 +48,7 @@ class SafetyMonitor:
             self.last_fresh_t = t
             return None
         stale = t - self.last_fresh_t
-        if stale > self.cfg.sensor_timeout_s:
+        if not stale <= self.cfg.sensor_timeout_s + _TIME_SLACK_S:
             return Result.SENSOR_FAULT, (
                 f"no fresh F/T sample for {stale * 1e3:.0f} ms "
                 f"(limit {self.cfg.sensor_timeout_s * 1e3:.0f} ms)"
@@ -69,9 +86,45 @@ class SafetyMonitor:
     def check_tracking(self, q: np.ndarray, q_cmd_prev: np.ndarray) -> tuple[Result, str] | None:
         limit = self.cfg.max_tracking_error_rad
         for i, error in enumerate((q - q_cmd_prev).tolist()):
-            if abs(error) > limit:
+            if not abs(error) <= limit:  # NaN too
                 return Result.TRACKING_ERROR, (
                     f"joint {self.joint_names[i]} is {abs(error):.3f} rad from its command "
                     f"(limit {limit:g} rad): drive not following"
                 )
         return None
+
+    # ---- the workspace box --------------------------------------------------------------------
+    def set_workspace(self, p_start: np.ndarray, p_hole: np.ndarray) -> None:
+        """The box of a run: around the tool's start position and the nominal hole (base frame
+        [m]), grown by cfg.workspace_margin_m on every side."""
+        margin = self.cfg.workspace_margin_m
+        a, b = np.asarray(p_start, dtype=float), np.asarray(p_hole, dtype=float)
+        self.box_lo = (np.minimum(a, b) - margin).tolist()
+        self.box_hi = (np.maximum(a, b) + margin).tolist()
+
+    def check_workspace(self, p: np.ndarray) -> tuple[Result, str] | None:
+        """p: the commanded tool position, base frame [m]. None inside the box (or no box)."""
+        if self.box_lo is None or self.box_hi is None:
+            return None
+        values = p.tolist()
+        for v, lo, hi in zip(values, self.box_lo, self.box_hi, strict=True):
+            if not lo <= v <= hi:  # NaN too
+                where = ", ".join(f"{c:.3f}" for c in values)
+                pairs = zip(self.box_lo, self.box_hi, strict=True)
+                box = ", ".join(f"{lo:.3f}..{hi:.3f}" for lo, hi in pairs)
+                return Result.WORKSPACE_LIMIT, (
+                    f"commanded tool position ({where}) m is outside the workspace box "
+                    f"({box}) m: start and nominal hole grown by "
+                    f"{self.cfg.workspace_margin_m:g} m"
+                )
+        return None
+
+    # ---- the joint speed limit ----------------------------------------------------------------
+    def limit_joint_step(self, q_cmd: np.ndarray, q_prev: np.ndarray) -> np.ndarray:
+        """q_cmd, scaled back towards q_prev along the same direction so that no joint moves more
+        than its largest step in this cycle (q_cmd itself when within)."""
+        step = q_cmd - q_prev
+        ratio = max(abs(s) / m for s, m in zip(step.tolist(), self._step_max, strict=True))
+        if ratio > 1.0:
+            return q_prev + step / ratio
+        return q_cmd

@@ -41,6 +41,7 @@ class Result(enum.StrEnum):
     JOINT_LIMIT = "joint_limit"
     SENSOR_FAULT = "sensor_fault"
     TRACKING_ERROR = "tracking_error"
+    WORKSPACE_LIMIT = "workspace_limit"
     STOPPED = "stopped"
 
 
