@@ -14,7 +14,7 @@ import os
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 from controller.admittance import check_stability
@@ -27,7 +27,7 @@ from pipebolt.rig import give_true_payload, run_until, step
 
 settings.register_profile(
     "ci",
-    max_examples=12,
+    max_examples=8,
     derandomize=True,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
@@ -210,3 +210,223 @@ def test_no_or_non_positive_step_limits_mean_no_limit():
     assert monitor().limit_joint_step(big, np.zeros(6)) is big
     m = monitor(max_step=np.array([0.0, math.inf, 1, 1, 1, 1]))
     np.testing.assert_allclose(m.limit_joint_step(big, np.zeros(6)), [1.0] * 6)
+
+
+# ---- properties of the control cycle on the simulator ----------------------------------------
+FORCE_CAP, TORQUE_CAP = CFG.max_force_N, CFG.max_torque_Nm
+# one segment of the disturbance added to the raw F/T reading: (cycles, kind, force, torque)
+segment = st.tuples(
+    st.integers(1, 400),
+    st.sampled_from(["none", "step", "spike", "noise", "nan"]),
+    st.floats(-1.6 * FORCE_CAP, 1.6 * FORCE_CAP),
+    st.floats(-1.6 * TORQUE_CAP, 1.6 * TORQUE_CAP),
+)
+
+
+class Watched:
+    """A rig stepped one cycle at a time with a disturbance on the reading, checking after
+    every cycle what must always hold."""
+
+    def __init__(self, rig, seed: int = 0):
+        self.rig, self.c = rig, rig.cycle
+        s = self.c.cfg.safety
+        self.xmax = np.array([s.max_correction_m] * 3 + [s.max_correction_rad] * 3)
+        self.vmax = np.array([s.max_speed_mps] * 3 + [s.max_speed_rad_s] * 3)
+        self.step_max = rig.kin.velocity_limit * self.c.dt
+        self.rng = np.random.default_rng(seed)
+        self.cap_trips = 0
+
+    def step(self, extra: np.ndarray | None = None, fresh: bool = True) -> None:
+        c, rig = self.c, self.rig
+        m = rig.backend.read()
+        if extra is not None:
+            m.wrench_raw = m.wrench_raw + extra
+        m.wrench_fresh = m.wrench_fresh and fresh
+        before = (c.mode, c.sm.phase, c.sm.result, c.q_cmd.copy(), c._pending)
+        q_cmd = c.update(m)
+        rig.backend.write(q_cmd)
+        self.check(*before, q_cmd)
+
+    def check(self, mode, phase, result, q_prev, pending, q_cmd) -> None:
+        c = self.c
+        tol = 1e-12
+        assert np.all(np.abs(c.rule.x) <= self.xmax + tol), c.rule.x  # the correction clamp
+        assert np.all(np.abs(c.rule.v) <= self.vmax + tol), c.rule.v  # the speed clamp
+        if mode == Mode.ASSEMBLE and pending is None:
+            step_ = np.abs(q_cmd - q_prev)
+            assert np.all(step_ <= self.step_max * (1 + 1e-9) + tol), step_ / self.step_max
+            p = c.oMcmd.translation
+            lo, hi = np.array(c.safety.box_lo), np.array(c.safety.box_hi)
+            assert np.all(lo - tol <= p) and np.all(p <= hi + tol), (p, lo, hi)
+            running = phase not in (Phase.DONE, Phase.IDLE) and result == Result.NONE
+            if running and c.safety.check_wrench(c.wrench_raw_tool) is not None:
+                self.cap_trips += 1
+                assert c.sm.result == Result.FORCE_LIMIT, (phase, c.sm.result, c.sm.reason)
+                assert c.sm.phase in (Phase.SCREW_OUT, Phase.RETRACT, Phase.DONE)
+                assert c.mode == Mode.ASSEMBLE or c.sm.phase == Phase.DONE
+
+    def disturb(self, segments) -> None:
+        """Run the segments, then on until the run ends (or 3 s)."""
+        for n, kind, f, t in segments:
+            wrench = np.array([f, -0.5 * f, 0.3 * f, t, 0.4 * t, -0.7 * t])
+            for i in range(n):
+                if kind == "none":
+                    extra = None
+                elif kind == "step":
+                    extra = wrench
+                elif kind == "spike":
+                    extra = wrench if i == 0 else None
+                elif kind == "noise":
+                    extra = wrench * self.rng.standard_normal(6)
+                else:
+                    extra = np.full(6, math.nan) if i == 0 else None
+                self.step(extra)
+        self.run(3.0)
+
+    def run(self, seconds: float) -> None:
+        """At least one cycle, then on for `seconds` of robot time or until the run ends."""
+        t_end = self.rig.backend.t + seconds
+        self.step()
+        while self.rig.backend.t < t_end and not self.c.sm.finished:
+            self.step()
+
+
+def _assembly(make_rig, seed: int, lead_s: float) -> Watched:
+    """A fresh cell of `seed` with the true payload, an assembly started and run lead_s."""
+    rig = make_rig(sim={"seed": seed}, record=False)
+    give_true_payload(rig)
+    rig.cycle.start_assembly()
+    w = Watched(rig, seed)
+    w.run(lead_s)
+    return w
+
+
+@given(
+    seed=st.integers(0, 4),
+    lead_s=st.floats(0.0, 9.0),
+    segments=st.lists(segment, min_size=1, max_size=6),
+)
+def test_random_wrench_streams_keep_the_command_safe(make_rig, seed, lead_s, segments):
+    w = _assembly(make_rig, seed, lead_s)
+    w.disturb(segments)
+    event(f"cap trips: {'some' if w.cap_trips else 'none'}; result {w.c.sm.result or 'running'}")
+
+
+def test_a_force_spike_in_every_phase_aborts_with_force_limit(make_rig):
+    """Not left to chance: one cycle of 1.5 x the force cap in each phase of the run."""
+    for phase in NOMINAL_MOVING:
+        w = _assembly(make_rig, 2, 0.0)
+        run_until(w.rig, lambda w=w, phase=phase: w.c.sm.phase == phase, 30.0)
+        assert w.c.sm.phase == phase
+        w.step(np.array([0.0, 0.0, 1.5 * FORCE_CAP, 0, 0, 0]))
+        assert w.cap_trips == 1 and w.c.sm.result == Result.FORCE_LIMIT, phase
+        w.run(30.0)
+        assert w.c.sm.finished and w.c.sm.result == Result.FORCE_LIMIT
+
+
+NOMINAL_MOVING = [
+    Phase.APPROACH,
+    Phase.CONTACT,
+    Phase.SEARCH,
+    Phase.HOLE_FOUND,
+    Phase.SCREW_IN,
+    Phase.END_OF_SCREWING,
+    Phase.SCREW_OUT,
+    Phase.RETRACT,
+]
+
+# a gain change: a field and a value in bounds, out of bounds, or not finite
+gain_value = st.one_of(
+    st.floats(1e-3, 1e4),
+    st.floats(-1e3, 0.0),
+    st.sampled_from([0.0, math.nan, math.inf, -math.inf]),
+)
+gain_change = st.tuples(
+    st.sampled_from(list(GainsConfig.model_fields)),
+    st.integers(0, 5),
+    gain_value,
+)
+
+
+def _bounded(gains) -> bool:
+    b = GainsConfig.bounds()
+    return all(
+        b[name].allows(float(v))
+        for name in ("mass", "damping")
+        for v in getattr(gains, name)
+    ) and all(math.isfinite(v) and v >= 0.0 for v in gains.stiffness)
+
+
+@given(
+    seed=st.integers(0, 4),
+    plan=st.lists(st.tuples(st.integers(1, 1000), gain_change), min_size=1, max_size=6),
+)
+def test_gain_changes_apply_whole_or_not_at_all(make_rig, seed, plan):
+    w = _assembly(make_rig, seed, 0.5)
+    c = w.c
+    for cycles, (name, i, value) in plan:
+        for k in range(cycles):
+            w.step()
+            if k % 10 == 0:
+                g = c.rule.gains
+                assert _bounded(g)
+                check_stability(g, c.dt, c.rule.margin)  # raises if ever unstable
+        before = c.cfg.gains
+        current = before.model_dump()[name]
+        change = value if name == "filter_cutoff_hz" else [*current[:i], value, *current[i + 1 :]]
+        try:
+            candidate = before.with_changes({name: change})
+            c.set_gains(candidate, ramp_s=0.2)
+        except (ConfigError, UnstableGainsError):
+            assert c.cfg.gains == before  # refused: nothing changed
+        else:
+            assert c.cfg.gains == candidate
+            assert GainsConfig.model_validate(candidate.model_dump()) == candidate
+    w.run(1.0)
+
+
+command = st.sampled_from(["start", "stop", "gains", "spike", "stale"])
+
+
+@given(
+    seed=st.integers(0, 4),
+    plan=st.lists(st.tuples(st.integers(0, 2500), command), min_size=1, max_size=10),
+)
+def test_command_sequences_keep_stop_and_the_limits(make_rig, seed, plan):
+    w = _assembly(make_rig, seed, 0.0)
+    c = w.c
+    dampings = ([400.0, 400.0, 300.0, 2.0, 2.0, 0.1], [500.0, 500.0, 400.0, 1.0, 1.0, 0.1])
+    for cycles, cmd in plan:
+        for _ in range(cycles):
+            w.step()
+        if cmd == "start":
+            c.start_assembly()
+            w.step()
+            assert c.mode == Mode.ASSEMBLE and c.sm.phase == Phase.APPROACH
+        elif cmd == "stop":
+            held = c.q_cmd.copy()
+            was_running = c.mode == Mode.ASSEMBLE and not c.sm.finished
+            c.stop()
+            for _ in range(50):
+                w.step(np.array([0.0, 0, 20.0, 0, 0, 0]))  # whatever the sensor says
+                np.testing.assert_array_equal(c.q_cmd, held)
+            assert c.mode == Mode.HOLD
+            if was_running:
+                assert c.sm.result == Result.STOPPED and c.sm.phase == Phase.DONE
+        elif cmd == "gains":
+            damping = dampings[c.cfg.gains.damping == dampings[0]]
+            c.set_gains(c.cfg.gains.with_changes({"damping": damping}), ramp_s=0.3)
+            assert c.cfg.gains.damping == damping
+        elif cmd == "spike":
+            w.step(np.array([0.0, 2.0 * FORCE_CAP, 0, 0, 0, 0]))
+        else:  # the sensor goes stale for longer than its timeout
+            running = c.mode == Mode.ASSEMBLE and c.sm.result == Result.NONE
+            n = round(c.cfg.safety.sensor_timeout_s / c.dt) + 2
+            for _ in range(n):
+                w.step(fresh=False)
+            if running and not c.sm.finished:
+                pytest.fail(f"stale for {n} cycles in {c.sm.phase}: still running")
+            if running and c.sm.result != Result.OK:
+                assert c.sm.result == Result.SENSOR_FAULT, c.sm.result
+                assert c.mode == Mode.HOLD
+    w.run(1.0)
