@@ -276,7 +276,11 @@ class ControlCycle:
         return q_cmd
 
     def _finish_tare(self) -> None:
-        """The approach's still window ended: move the bias by the mean error seen in it."""
+        """The approach's still window ended: move the bias by the mean error seen in it. A
+        window cut short by a failure (a cap, a spike) is dropped: its readings are suspect."""
+        if self.sm.result != Result.NONE:
+            self._tare.reset()
+            return
         c = self._tare.correction()
         self.set_payload(self._tare.apply(self.payload))
         self.sm.metrics["tare_force_N"] = float(np.linalg.norm(c[:3]))

@@ -24,7 +24,10 @@ class Tare:
         self._sum = np.zeros(6)
 
     def add(self, raw: np.ndarray, rot_base_sensor: np.ndarray, payload: PayloadParams) -> None:
-        """One fresh raw reading [N, N*m] (sensor frame) taken in free space."""
+        """One fresh raw reading [N, N*m] (sensor frame) taken in free space; a reading that
+        is not finite tells nothing of the bias and is left out (the cycle's caps abort on it)."""
+        if not np.isfinite(raw).all():
+            return
         # compensate() is -(raw - bias - weight load): the bias error with its sign flipped
         self._sum -= compensate(raw, rot_base_sensor, payload)
         self.n += 1

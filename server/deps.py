@@ -69,6 +69,7 @@ Authorized = [Depends(require_token)]
 Readable = [Depends(require_read)]
 
 ERRORS: dict[int | str, dict[str, Any]] = {
+    400: {"description": "the body could not be read as JSON text (e.g. not UTF-8)"},
     401: {"description": "missing or wrong bearer token"},
     409: {"description": "the controller refuses in its current state (reason in detail)"},
     503: {"description": "controller unreachable: <reason>"},

@@ -23,7 +23,7 @@ from controller.config import GainsConfig, SafetyConfig
 from controller.cycle import Mode
 from controller.errors import ConfigError, UnstableGainsError
 from controller.safety import SafetyMonitor
-from pipebolt.rig import give_true_payload, run_until, step
+from pipebolt.rig import give_true_payload, run_until
 
 settings.register_profile(
     "ci",
@@ -351,9 +351,7 @@ gain_change = st.tuples(
 def _bounded(gains) -> bool:
     b = GainsConfig.bounds()
     return all(
-        b[name].allows(float(v))
-        for name in ("mass", "damping")
-        for v in getattr(gains, name)
+        b[name].allows(float(v)) for name in ("mass", "damping") for v in getattr(gains, name)
     ) and all(math.isfinite(v) and v >= 0.0 for v in gains.stiffness)
 
 
@@ -430,3 +428,18 @@ def test_command_sequences_keep_stop_and_the_limits(make_rig, seed, plan):
                 assert c.sm.result == Result.SENSOR_FAULT, c.sm.result
                 assert c.mode == Mode.HOLD
     w.run(1.0)
+
+
+def test_a_nan_reading_in_the_tare_window_aborts_and_leaves_the_bias(make_rig):
+    """Found by the wrench-stream property: a NaN sample while the approach tared made the
+    cycle raise when the cut-short window was applied. Now the cap aborts and the suspect
+    window is dropped."""
+    w = _assembly(make_rig, 1, 0.0)
+    run_until(w.rig, lambda: w.c.sm.out.tare, 20.0)
+    for _ in range(20):
+        w.step()
+    payload = w.c.payload
+    w.step(np.full(6, math.nan))
+    w.run(10.0)
+    assert w.c.sm.result == Result.FORCE_LIMIT and w.c.sm.finished
+    assert w.c.payload is payload

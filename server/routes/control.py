@@ -16,7 +16,7 @@ router = APIRouter(tags=["control"], dependencies=Authorized)
     "/start",
     summary="Start an assembly run",
     response_model=Accepted,
-    responses=responses(401, 409, 503),
+    responses=responses(400, 401, 409, 503),
 )
 async def start(
     commands: CommandsDep,

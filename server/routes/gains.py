@@ -28,7 +28,7 @@ async def get_gains(commands: CommandsDep) -> Gains:
     response_model=Gains,
     dependencies=[Depends(require_token)],
     responses={
-        **responses(401, 503),
+        **responses(400, 401, 503),
         422: {
             "description": "a value out of range, or gains the controller cannot run stably "
             "at its period; `loc` names the field, `msg` the allowed range. Nothing is applied."

@@ -3,12 +3,17 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, Response, status
+from typing import Annotated
+
+from fastapi import APIRouter, HTTPException, Path, Response, status
 
 from server.deps import Readable, RunStoreDep, responses
 from server.schemas import Detail, Run
 
 router = APIRouter(prefix="/runs", tags=["runs"], dependencies=Readable)
+
+# a run id is a SQLite INTEGER (64-bit): a larger one is a 422, not an OverflowError (500)
+RunId = Annotated[int, Path(ge=0, le=2**63 - 1, description="the run's id")]
 
 NOT_FOUND = {
     404: {"description": "no run with this id, or it has no telemetry yet", "model": Detail}
@@ -32,7 +37,7 @@ def list_runs(store: RunStoreDep) -> list[Run]:
     response_model=Run,
     responses={**responses(401), **NOT_FOUND},
 )
-def get_run(run_id: int, store: RunStoreDep) -> Run:
+def get_run(run_id: RunId, store: RunStoreDep) -> Run:
     run = store.get_run(run_id)
     if run is None:
         raise _missing(run_id)
@@ -49,7 +54,7 @@ def get_run(run_id: int, store: RunStoreDep) -> Run:
         **NOT_FOUND,
     },
 )
-def telemetry_csv(run_id: int, store: RunStoreDep) -> Response:
+def telemetry_csv(run_id: RunId, store: RunStoreDep) -> Response:
     body = store.telemetry_csv(run_id)
     if body is None:
         if store.get_run(run_id) is None:
