@@ -470,10 +470,13 @@ def test_gain_bounds_in_the_openapi_schema(client: TestClient) -> None:
 
 def test_openapi_documents_codes(client: TestClient) -> None:
     paths = client.get("/openapi.json").json()["paths"]
-    assert set(paths[f"{API}/start"]["post"]["responses"]) == {"200", "401", "409", "422", "503"}
+    start = set(paths[f"{API}/start"]["post"]["responses"])
+    assert start == {"200", "400", "401", "409", "422", "503"}  # 400: a body that is not JSON text
     assert set(paths[f"{API}/stop"]["post"]["responses"]) == {"200", "401", "503"}
-    assert set(paths[f"{API}/gains"]["put"]["responses"]) == {"200", "401", "422", "503"}
+    assert set(paths[f"{API}/gains"]["put"]["responses"]) == {"200", "400", "401", "422", "503"}
     assert "404" in paths[f"{API}/runs/{{run_id}}"]["get"]["responses"]
+    run_id = paths[f"{API}/runs/{{run_id}}"]["get"]["parameters"][0]["schema"]
+    assert run_id["maximum"] == 2**63 - 1  # SQLite's INTEGER: beyond it a 422, not a 500
     assert all(op.get("summary") for p in paths.values() for op in p.values())
     props = client.get("/openapi.json").json()["components"]["schemas"]["GainsUpdate"]["properties"]
     assert "[kg]" in props["mass"]["description"]
