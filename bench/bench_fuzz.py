@@ -8,7 +8,7 @@ Reports: requests, status codes, server errors (5xx), responses that break the s
 no invalid gains were ever applied: every PUT /gains answer, GET /gains and gains.json read
 every 0.1 s, and the gains at the end, checked against controller.config.GainsConfig's bounds.
 
-Run: python bench/bench_fuzz.py [--examples 120] [--quick]. Prints figures; exit 1 on a miss.
+Run: python bench/bench_fuzz.py [--examples 130] [--quick]. Prints figures; exit 1 on a miss.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ class Keeper(threading.Thread):
             body = api_json("GET", api + "/status", token)[1]
             self.checks += 1
             state = body.get("state") if isinstance(body, dict) else None
-            if state == "running":
+            if state in ("running", "calibrating"):  # a run calibrates first
                 self.running_checks += 1
             elif state in ("idle", "stopped", "fault"):
                 api_json("POST", api + "/reset", token)
@@ -84,7 +84,7 @@ class GainsWatch(threading.Thread):
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--examples", type=int, default=120, help="per operation and mode")
+    ap.add_argument("--examples", type=int, default=130, help="per operation and mode")
     ap.add_argument("--quick", action="store_true", help="10 per operation and mode")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
@@ -134,7 +134,7 @@ def main() -> int:
     for line in watch.invalid[:5]:
         print("  ", line[:400])
     ok = (
-        report.requests >= (2000 if examples >= 120 else 1)
+        report.requests >= (2000 if examples >= 130 else 1)
         and not report.server_errors
         and not report.schema_failures
         and not report.transport_errors
