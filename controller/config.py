@@ -316,6 +316,15 @@ class SafetyConfig(Strict):
         "may have jumped: hold, loop_stall [s]",
     )
 
+    workspace_margin_m: Positive = Field(
+        0.05,
+        description=(
+            "workspace box of an assembly: the axis-aligned box (base frame) around the tool's "
+            "position at the start of the run and the nominal hole, grown by this on every "
+            "side; a commanded tool position outside it aborts: workspace_limit [m]"
+        ),
+    )
+
 
 class OperatorLinkConfig(Strict):
     """The operator-link watchdog (pipebolt/lease.py, docs/link-protocol.md): while a run moves

@@ -67,7 +67,10 @@ class ControlCycle:
         )
         self.filter = LowPass(cfg.gains.filter_cutoff_hz, cfg.dt, 6)
         self.sm = AssemblyStateMachine(cfg, oMhole_nominal, (kin.lower[-1], kin.upper[-1]))
-        self.safety = SafetyMonitor(s, kin.lower, kin.upper, kin.joint_names)
+        self.safety = SafetyMonitor(
+            s, kin.lower, kin.upper, kin.joint_names, kin.velocity_limit * cfg.dt
+        )
+        self.oMhole_nominal = oMhole_nominal
         self.calibration_poses = calibration_poses
         self.calibration: CalibrationRoutine | None = None
         self.sMt = kin.sensor_M_tool()
@@ -267,6 +270,7 @@ class ControlCycle:
             self.rule.reset()
             self.filter.reset(self.wrench_raw_tool)
             self._modes = None
+            self.safety.set_workspace(oMtool.translation, self.oMhole_nominal.translation)
             self.sm.start(m.t, oMtool)
             self._phase = self.sm.phase
         else:
@@ -324,8 +328,10 @@ class ControlCycle:
         ik = self.cfg.ik
         q_cmd = self.kin.ik_step_from(m.q, oMtool, self._J, self.oMcmd, ik.damping, ik.max_step_rad)
         safety = self.safety
+        q_cmd = safety.limit_joint_step(q_cmd, self.q_cmd)
         violation = (
             safety.check_wrench(self.wrench_raw_tool)
+            or safety.check_workspace(self.oMcmd.translation)
             or safety.check_joints(q_cmd, skip_last=self._phase in _WRIST_TURNS)
             or safety.check_tracking(m.q, self.q_cmd)
             or safety.check_tool(oMtool.translation, oMcmd_prev.translation)
@@ -335,8 +341,10 @@ class ControlCycle:
             self.fault = reason
             if result == Result.TRACKING_ERROR:
                 return self._hold(reason, result)
+            if result == Result.WORKSPACE_LIMIT:
+                self.oMcmd = oMcmd_prev  # the last command inside the box: retract from there
             sm.abort(m.t, result, reason, self.oMcmd)
-            if result == Result.JOINT_LIMIT:
+            if result in (Result.JOINT_LIMIT, Result.WORKSPACE_LIMIT):
                 q_cmd = self.q_cmd  # never command past the limit: hold this cycle
         self.q_cmd = q_cmd
         if sm.finished:
@@ -344,7 +352,11 @@ class ControlCycle:
         return q_cmd
 
     def _finish_tare(self) -> None:
-        """The approach's still window ended: move the bias by the mean error seen in it."""
+        """The approach's still window ended: move the bias by the mean error seen in it. A
+        window cut short by a failure (a cap, a spike) is dropped: its readings are suspect."""
+        if self.sm.result != Result.NONE:
+            self._tare.reset()
+            return
         c = self._tare.correction()
         self.set_payload(self._tare.apply(self.payload))
         self.sm.metrics["tare_force_N"] = float(np.linalg.norm(c[:3]))

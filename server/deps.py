@@ -36,6 +36,7 @@ CommandsDep = Annotated[Commands, Depends(get_commands)]
 HubDep = Annotated[TelemetryHub, Depends(get_hub)]
 RunStoreDep = Annotated[Any, Depends(get_runstore)]
 ERRORS: dict[int | str, dict[str, Any]] = {
+    400: {"description": "the body could not be read as JSON text (e.g. not UTF-8)"},
     401: {"description": "missing or wrong credential (header WWW-Authenticate: Bearer)"},
     403: {"description": "the token's role is below the one this route needs"},
     409: {"description": "the controller refuses in its current state (reason in detail)"},

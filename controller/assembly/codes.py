@@ -42,6 +42,7 @@ class Result(enum.StrEnum):
     SENSOR_FAULT = "sensor_fault"
     TRACKING_ERROR = "tracking_error"
     LOOP_STALL = "loop_stall"
+    WORKSPACE_LIMIT = "workspace_limit"
     STOPPED = "stopped"
     LINK_LOST = "link_lost"  # the operator link was lost and on_link_loss = "retract"
 

@@ -18,7 +18,7 @@ router = APIRouter(tags=["control"])
     summary="Start an assembly run",
     response_model=Accepted,
     dependencies=Operator,
-    responses=responses(401, 403, 409, 503),
+    responses=responses(400, 401, 403, 409, 503),
 )
 async def start(
     commands: CommandsDep,
