@@ -430,10 +430,11 @@ def test_command_sequences_keep_stop_and_the_limits(make_rig, seed, plan):
     w.run(1.0)
 
 
-def test_a_nan_reading_in_the_tare_window_aborts_and_leaves_the_bias(make_rig):
+def test_a_nan_reading_in_the_tare_window_holds_and_leaves_the_bias(make_rig):
     """Found by the wrench-stream property: a NaN sample while the approach tared made the
     cycle raise when the cut-short window was applied. Now the cap aborts and the suspect
-    window is dropped."""
+    window is dropped. A non-finite reading means the sensor cannot be trusted: a hold with
+    sensor_fault (docs/safety.md), not a retract on a force nobody measured."""
     w = _assembly(make_rig, 1, 0.0)
     run_until(w.rig, lambda: w.c.sm.out.tare, 20.0)
     for _ in range(20):
@@ -441,5 +442,5 @@ def test_a_nan_reading_in_the_tare_window_aborts_and_leaves_the_bias(make_rig):
     payload = w.c.payload
     w.step(np.full(6, math.nan))
     w.run(10.0)
-    assert w.c.sm.result == Result.FORCE_LIMIT and w.c.sm.finished
+    assert w.c.sm.result == Result.SENSOR_FAULT and w.c.sm.finished
     assert w.c.payload is payload
