@@ -24,6 +24,7 @@ from controller.errors import PipeboltError
 
 from .backend_factory import add_backend_options, backend_options
 from .link import DEFAULT_TELEMETRY_HZ, LinkServer
+from .link_options import add_link_options, with_link_options
 from .logs import add_log_level_option, configure
 from .pacing import raise_thread_nice
 from .session import Session
@@ -59,6 +60,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         help="operators reach it over a network (pipebolt serve): arm the link watchdog "
         "(controller.operator_link: link_timeout_s, on_link_loss) while a run moves the arm",
     )
+    add_link_options(p)
     p.add_argument(
         "--exit-with-parent",
         action="store_true",
@@ -101,7 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     configure(args.log_level)
     try:
-        app = load_app(args.config)
+        app = with_link_options(load_app(args.config), args)
         session = Session(
             app,
             args.data_dir,

@@ -17,6 +17,7 @@ from controller.errors import ConfigError
 
 from .backend_factory import add_backend_options, backend_argv, backend_options
 from .link import request_sync, wait_ready
+from .link_options import add_link_options, link_argv
 from .logs import current_level
 from .settings import DEFAULT_CONFIG
 from .tokens_file import TokensFile
@@ -35,6 +36,7 @@ def register(sub) -> None:
     add_tls_options(p)
     p.add_argument("--data-dir", type=Path, default=Path("var"), help="gains.json, runs.sqlite")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration file")
+    add_link_options(p)
     p.add_argument(
         "--token",
         default=None,
@@ -100,6 +102,7 @@ class ControllerProcess:
         port: int,
         backend: str = "sim",
         backend_opts: dict | None = None,
+        link_opts: list[str] | None = None,
     ):
         self.port = port
         self.url = f"ws://127.0.0.1:{port}"
@@ -116,6 +119,7 @@ class ControllerProcess:
             *backend_argv(backend, backend_opts or {}),
             "--exit-with-parent",  # never an orphan holding the arm after we die
             "--operator-link",  # the operators' clients reach it over the network: watch them
+            *(link_opts or []),
             "--log-level",
             current_level(),  # what `pipebolt --log-level` configured in this process
         ]
@@ -184,7 +188,9 @@ def serve(args, config: Path, on_ready=None) -> int:
         return 2
     run_server = load_run_server()
     args.data_dir.mkdir(parents=True, exist_ok=True)
-    ctl = ControllerProcess(args.data_dir, config, free_port(), args.backend, backend_opts)
+    ctl = ControllerProcess(
+        args.data_dir, config, free_port(), args.backend, backend_opts, link_argv(args)
+    )
     previous = signal.signal(signal.SIGTERM, _raise_interrupt)
     try:
         status = ctl.wait_ready()

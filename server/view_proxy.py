@@ -37,6 +37,7 @@ from starlette.background import BackgroundTask
 from websockets.asyncio.client import connect as ws_connect
 
 from server.auth import COOKIE, Identity, Role, identify
+from server.deps import responses
 
 REQUIRED_ROLE = Role.VIEWER
 KEY_PATTERN = r"^[A-Za-z0-9_-]{8,64}$"
@@ -249,7 +250,7 @@ def _viewer(request: Request) -> Identity:
     "/view/camera",
     summary="Pick the camera preset of an embedded 3D view",
     response_model=CameraPicked,
-    responses={401: {"description": "missing or wrong token"}, 404: {"description": "no view"}},
+    responses={**responses(400, 401, 403), 404: {"description": "no 3D view open with that key"}},
 )
 async def pick_camera(
     body: CameraPick, request: Request, _: Annotated[Identity, Depends(_viewer)]

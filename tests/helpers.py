@@ -103,7 +103,10 @@ class Served:
     path in `ready_paths` answers 200.
     heartbeat: renew the operator-link lease every 250 ms (POST /heartbeat from a thread), as
     an operator's open dashboard does, so that a test that polls slowly or not at all does not
-    trip the link watchdog (docs/link-protocol.md); False for the tests of the watchdog."""
+    trip the link watchdog (docs/link-protocol.md); False for the tests of the watchdog.
+    link_timeout_s: `serve --link-timeout`; by default 30 s with the heartbeat (a test that is
+    not about the watchdog must not trip it when the loaded test machine starves its
+    heartbeat thread for a second), the configuration's (1 s) without it."""
 
     def __init__(
         self,
@@ -115,6 +118,7 @@ class Served:
         timeout: float = 60.0,
         heartbeat: bool = True,
         cwd: Path = REPO,
+        link_timeout_s: float | None = None,
     ) -> None:
         self.api_port, self.viser_port = free_port(), free_port()
         self.url = f"http://127.0.0.1:{self.api_port}"
@@ -123,6 +127,10 @@ class Served:
         fields = {"python": sys.executable, "api_port": self.api_port}
         fields |= {"viser_port": self.viser_port, "data_dir": data_dir, "token": token}
         cmd = shlex.split(template.format(**fields))
+        if link_timeout_s is None and heartbeat:
+            link_timeout_s = 30.0
+        if link_timeout_s is not None and "serve" in cmd and cwd == REPO:  # (not an old checkout)
+            cmd += ["--link-timeout", str(link_timeout_s)]
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         env |= {"PIPEBOLT_TOKEN": token, "PIPEBOLT_DATA_DIR": str(data_dir)}
         self.log = data_dir / "serve.log"

@@ -361,10 +361,20 @@ def request_op(m, timeout_us: int, tries: int = 40) -> None:
     raise BackendError("not every slave reached OP:\n  " + "\n  ".join(state_report(m)))
 
 
+STATE_READ_RETRIES = 5
+
+
 def recover_op(m, cfg: EtherCATConfig, timeout_us: int) -> None:
     """Slaves that dropped out of OP: SAFE-OP+ERROR is acknowledged (0x14) and sent to OP again;
     anything lower needs configure() again. Raises naming what is still wrong."""
     lowest = m.read_state()
+    # NONE (0) with AL status 0: the state read got no answer (seen on this 2-core VM under load,
+    # a frame lost or late), not a slave that fell to NONE: read again before calling it lost
+    for _ in range(STATE_READ_RETRIES):
+        if lowest != pysoem.NONE_STATE:
+            break
+        time.sleep(0.01)
+        lowest = m.read_state()
     if lowest == pysoem.OP_STATE:
         return
     for i, (slave, c) in enumerate(zip(m.slaves, cfg.slaves, strict=True)):
