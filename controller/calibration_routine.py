@@ -89,6 +89,7 @@ class CalibrationRoutine:
                 else:
                     self._identify()
                     self._begin_move(t, self.q_to, self.q_home, CalStep.RETURN)
+                return self.q_from  # the move starts here: never the next pose's target at once
             return self.q_to
         return self.q_to
 
