@@ -142,6 +142,11 @@ class TokensFile:
             return []
         except OSError as exc:
             raise self._error(f"cannot read it ({exc.strerror})", "a readable file") from None
+        except UnicodeDecodeError as exc:  # binary garbage: a clear error, not a traceback
+            raise self._error(
+                f"not text (byte 0x{exc.object[exc.start]:02x} at offset {exc.start} is not UTF-8)",
+                FORMAT,
+            ) from None
         return parse(self.path, text)
 
     def signature(self) -> tuple[int, int, int] | None:

@@ -7,8 +7,8 @@ Session to check its run record. The process rows start the controller process o
 `pipebolt serve`; the virtual-bus rows need root (tests/helpers.Bus).
 
 bench/bench_faults.py runs every row and writes docs/safety.md; tests/test_fault_matrix.py
-asserts on them. Another part (the operator-link watchdog) adds its row with
-`@row("operator link lost", ...)` in its own module and imports it before the bench runs.
+asserts on them. The remote station's rows (corrupt credentials file, operator link lost) are
+in fault_station.py, imported here.
 Harness code, like helpers.py: not in the pipebolt package.
 """
 
@@ -271,30 +271,6 @@ SIM_ROWS = {
 
 for _name, (_fault, _expect, _inj, _det, _safe) in SIM_ROWS.items():
     row(_name, "sim", injected=_inj, detection=_det, safe_state=_safe)(sim_row(_fault, _expect))
-
-
-@row(
-    "operator link lost",
-    "process",
-    injected="the operator's clients stop renewing the lease",
-    detection="the lease watchdog (link_timeout_s)",
-    safe_state="on_link_loss (default hold)",
-    pending="lease helper: the link-loss trip and its measurement (bench_link_soak)",
-)
-def _link_lost(ctx) -> Figures:
-    return Figures(False, note="to be measured by the operator-link watchdog (lease branch)")
-
-
-@row(
-    "corrupt credentials file",
-    "process",
-    injected="the credentials file in the data dir is not valid at start",
-    detection="the server's credential loader",
-    safe_state="refuse to start with the file named",
-    pending="auth helper: the credentials file (after the auth merge)",
-)
-def _credentials(ctx) -> Figures:
-    return Figures(False, note="to be filled after the auth merge (server/auth.py)")
 
 
 # ---- the process rows ---------------------------------------------------------------------------
@@ -587,6 +563,9 @@ def corrupt_gains(app: AppConfig, tmp: Path) -> Figures:
 )
 def _corrupt_gains(ctx) -> Figures:
     return corrupt_gains(ctx["app"], ctx["tmp"] / "gains")
+
+
+import fault_station  # noqa: E402, F401  (the station rows: credentials, operator link)
 
 
 # ---- the virtual-bus rows (root) ----------------------------------------------------------------

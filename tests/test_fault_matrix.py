@@ -23,6 +23,14 @@ from fault_matrix import (
     session_record,
     store_unwritable,
 )
+from fault_station import (
+    LINK_TIMEOUT_S,
+    credentials_cases,
+    credentials_while_running,
+    good_tokens,
+    link_lost,
+    serve_refuses,
+)
 
 from backends.sim.injection import INJECTED
 from controller.errors import ConfigError
@@ -175,13 +183,60 @@ def test_server_kill9_mid_run_stops_and_records(tmp_path):
     assert fig.record_intact, fig.record
 
 
-@pytest.mark.skip(reason="slot: the corrupt credentials file row, after the auth merge")
-def test_corrupt_credentials_file_at_start():
-    """auth helper: a credentials file that cannot be read or parsed at start -> the server
-    refuses to start and names the file (fault_matrix ROWS['corrupt credentials file'])."""
+@pytest.mark.parametrize("case", ["garbage", "truncated", "bad role", "missing hash"])
+def test_corrupt_credentials_file_refuses_to_start(tmp_path, case):
+    """`pipebolt serve` on each corrupt tokens.json: exit 2, one line naming the file, what is
+    wrong and what is allowed; the controller never started (the bench runs every case)."""
+    (tmp_path / "good").mkdir()
+    (tmp_path / "tokens.json").write_bytes(credentials_cases(good_tokens(tmp_path / "good"))[case])
+    got = serve_refuses(tmp_path)
+    assert got["code"] == 2 and len(got["lines"]) == 1, got
+    assert str(tmp_path / "tokens.json") in got["lines"][0] and "allowed" in got["lines"][0]
+    assert "controller ready" not in got["stdout"] and not (tmp_path / "runs.sqlite").exists()
 
 
-@pytest.mark.skip(reason="slot: the operator-link-lost row, filled by the lease watchdog")
-def test_operator_link_lost_holds():
-    """lease helper: no renewal for link_timeout_s -> on_link_loss (hold) within
-    link_timeout_s + 100 ms (fault_matrix ROWS['operator link lost'])."""
+def test_wrong_types_and_shape_in_the_credentials_file_are_named(tmp_path):
+    from pipebolt.tokens_file import TokensFileError, parse
+
+    cases = credentials_cases(good_tokens(tmp_path))
+    with pytest.raises(TokensFileError, match=r"tokens\[0\]: n = '16384': allowed: an integer"):
+        parse(tmp_path / "tokens.json", cases["wrong types"].decode())
+    with pytest.raises(TokensFileError, match=r"'tokens' is not a list"):
+        parse(tmp_path / "tokens.json", cases["wrong shape"].decode())
+
+
+@pytest.mark.slow
+def test_credentials_turning_corrupt_while_serving_keep_the_last_good_set(tmp_path):
+    live = credentials_while_running(tmp_path)
+    assert live["kept"], live
+    assert live["problem"].startswith(str(tmp_path / "running" / "tokens.json") + ": not JSON")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("action", ["hold", "retract"])
+def test_operator_link_lost_takes_its_action_and_keeps_the_record(app, tmp_path, action):
+    """A run of `pipebolt serve` in its calibration (the arm moving), its only renewer killed:
+    the trip within link_timeout_s + 100 ms of the last renewal, the action taken, the arm
+    still (hold) and the record with its link event (the bench: the same in the search)."""
+    fig = link_lost(app, tmp_path, action, phase="calibrate")
+    assert fig.detected, fig
+    assert LINK_TIMEOUT_S * 1e3 < fig.detection_ms <= (LINK_TIMEOUT_S + 0.1) * 1e3, fig.extra
+    assert fig.record_intact, fig.record
+    if action == "hold":
+        assert fig.action == "hold (paused)" and fig.extra["state_after"] == "paused"
+        assert fig.extra["samples_after"] > 10 and fig.motion_mm < 0.05, fig
+    else:
+        assert fig.result == "link_lost" and fig.into_plate_mm < 0.1
+
+
+def test_binary_garbage_while_running_keeps_the_last_good_set(tmp_path):
+    """Was: a UnicodeDecodeError out of the reload (a 500 on every request, a traceback at
+    start); now the same `file: not text ...: allowed` problem as any corrupt file."""
+    from server.credentials import Credentials
+
+    good_tokens(tmp_path)
+    creds = Credentials(tmp_path / "tokens.json")
+    (tmp_path / "tokens.json").write_bytes(b"\x00\xffnot json")
+    who = creds.verify("vic-token-0123456789abcdef")
+    assert who is not None and who.name == "vic"
+    assert creds.problem.startswith(f"{tmp_path / 'tokens.json'}: not text (byte 0xff")
