@@ -636,18 +636,44 @@ class BusCell:
             if i % 500 == 0:
                 time.sleep(2e-4)
 
+    def recover(self, probe_cycles: int = 20) -> str:
+        """Bring the bus back to OP with the drives enabled before a row: between two rows
+        no frame goes out (the bench builds the next rig, prints), and a gap longer than the
+        slaves' SM watchdog (100 ms) leaves every slave in SAFE-OP+ERROR. The backend only
+        sees that in its next cycles, so probe with holding cycles, then activate (AL error
+        ack, back to OP, CiA 402 fault reset and enable) if they faulted."""
+        from controller.errors import BackendError
+
+        b = self.backend
+        self.bus.fault("clear")
+        with realtime():
+            if b.state.value == "active":
+                with contextlib.suppress(BackendError):
+                    for _ in range(probe_cycles):
+                        b.write(b.read().q)
+                        time.sleep(b.dt)
+            fault = b.fault if b.state.value == "fault" else ""
+            if fault:
+                b.activate()
+        if b.state.value != "active":
+            raise RuntimeError(f"the bus did not recover before the row: {b.state.value} {b.fault}")
+        return fault
+
     def run(self, inject: Callable[[], None], window_s: float = 0.3) -> Figures:
         from pipebolt.rig import paced_step
 
         rig = build_rig(self.app, record=False, kin=self.kin, backend=self.backend)
         rig.cycle.set_payload(self.payload)
         cyc = rig.cycle
+        recovered = self.recover()  # last before the loop: nothing between it and the first cycle
         n = np.asarray(self.app.controller.task.hole_normal_base, dtype=float)
         n /= np.linalg.norm(n)
         with realtime():
             cyc.start_assembly()
             t_search = t_inj = det = None
-            t_end = cyc.t + 60.0
+            # the backend's clock runs on across rows; a fresh cycle's t is 0 until its first
+            # step (a limit from cyc.t here ended every row after the bus's first 60 s at once)
+            t_end = self.backend.t + 60.0
             k = 0
             while cyc.t < t_end:
                 m = paced_step(rig)
@@ -677,7 +703,14 @@ class BusCell:
                 self.backend.activate()
             self.home()
         if det is None:
-            return Figures(False, result=cyc.sm.result.value, reason=cyc.fault, note="missed")
+            where = "never injected" if t_inj is None else f"injected at t = {t_inj:.3f} s"
+            return Figures(
+                False,
+                result=cyc.sm.result.value,
+                reason=cyc.fault,
+                note=f"missed: {where}; at the end t = {cyc.t:.3f} s, phase "
+                f"{cyc.sm.phase.value}, search from {t_search}",
+            )
         action = "hold" if state == "active" else f"hold + drives {self.backend.cfg.fault_reaction}"
         return Figures(
             True,
@@ -689,7 +722,8 @@ class BusCell:
             into_plate_mm=into * 1e3,
             joint_rad=dq,
             record="headless rig (no record)",
-            note="times in bus cycles of 1 ms",
+            note="times in bus cycles of 1 ms"
+            + (f"; re-activated before the row (after: {recovered[:60]})" if recovered else ""),
         )
 
 

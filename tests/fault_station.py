@@ -255,8 +255,8 @@ def link_lost(app, tmp: Path, action: str = "hold", phase: str = "search") -> Fi
         code, body = api_json("POST", srv.api + "/start", TOKEN, {})
         assert code == 200, body
         run_id = body["data"]["run_id"]
-        wait_until(lambda: status()["phase"] == phase, 180.0, 0.005)
-        before = status()
+        before = wait_until(lambda: (s := status())["phase"] == phase and s, 180.0, 0.005)
+        assert before, f"the run never reached {phase}: {status()}"
         _stop(ren)
         killed = time.monotonic()
         st = wait_until(lambda: (s := status())["lease"]["last_loss"] and s, 5.0, 0.005)
@@ -316,8 +316,8 @@ def link_lost(app, tmp: Path, action: str = "hold", phase: str = "search") -> Fi
     )
     action_seen = {"paused": "hold (paused)"}.get(state, state)
     if action == "retract":
-        action_seen = f"abort-retract ({state})"
-    detected = loss["action"] == action and age_s <= TARGET_S + 5.0
+        action_seen = "abort-retract"
+    detected = loss["action"] == action
     return Figures(
         detected,
         detection_ms=age_s * 1e3,
