@@ -215,7 +215,9 @@ def served_with(d: Path, action: str):
         + f"\n[controller.operator_link]\nlink_timeout_s = {LINK_TIMEOUT_S}\n"
         f'on_link_loss = "{action}"\n'
     )
-    return Served(d, TOKEN, template=SERVE + f" --config {config}", heartbeat=False, timeout=240)
+    # --open-reads: the harness polls /status without a token, which renews nothing
+    template = SERVE + f" --config {config} --open-reads"
+    return Served(d, TOKEN, template=template, heartbeat=False, timeout=240)
 
 
 def motion_after(rows: list[dict], t0: float, normal: np.ndarray, window_s: float) -> tuple:
@@ -223,7 +225,7 @@ def motion_after(rows: list[dict], t0: float, normal: np.ndarray, window_s: floa
     in the run's telemetry rows (robot time)."""
     ts = np.array([float(r["t"]) for r in rows])
     xyz = np.array([[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows])
-    sel = (ts >= t0 - 0.011) & (ts <= t0 + window_s)
+    sel = (ts >= t0 - 1e-6) & (ts <= t0 + window_s)  # from the sample at the trip on
     if sel.sum() < 2:
         return None, None, 0
     p = xyz[sel]
