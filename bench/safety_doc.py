@@ -68,6 +68,15 @@ tool check added here compares the measured tool with the pose commanded the cyc
 (`max_tool_error_m`, 2 mm; 0.08 mm is the largest seen in a normal run, in the approach), so a
 stuck drive is caught once the task has moved the tool 2 mm off its path.
 
+### Following error on the bus (open)
+The bus row injects a lag on drive 6 (the wrist roll) above the 0.05 rad bound on 0x60F4. The
+backend's bound never sees it: the IK steps from the *measured* joints by at most
+`ik.max_step_rad` a cycle, so the commanded target never gets more than that ahead of the
+motor (the same reason as the tracking error above), and the tool check compares positions
+only, while a wrist roll turns the tool about its own axis. The run ends in a `jam` seconds
+later, in the screwing. The row is reported missed until an orientation term (or a joint
+check against the task's own joint path) is added.
+
 ### Process faults
 - **Server killed**: `pipebolt serve` starts the controller as its child with
   `--exit-with-parent`; re-parented, the controller stops the arm, files the run `stopped` and
@@ -87,6 +96,19 @@ stuck drive is caught once the task has moved the tool 2 mm off its path.
   `storage_recovered` events and one log line per new error say so; when the disk is back the
   record is stored whole. A session closed before that names in its log the run and what is
   lost. A new run is refused (409) while its record cannot be created.
+- **Corrupt credentials file** (tokens.json): `pipebolt serve` loads it before it starts the
+  controller; anything not valid (not UTF-8, not JSON, cut short, a bad role, a missing hash,
+  a wrong type, the wrong shape) is one line naming the file, what is wrong and what is
+  allowed, and exit 2: nothing started, nothing moves. A file that turns corrupt while the
+  server runs does not lock the operators out: the last good set stays in force, the error is
+  logged once and shown in `GET /status` `credentials_problem` until the file is valid again.
+- **Operator link lost**: the controller's lease watchdog, renewed by every authenticated
+  request and telemetry socket (the server forwards at most one renewal per 50 ms). No
+  renewal for `link_timeout_s` (1 s) while a run moves the arm: `on_link_loss`. hold (the
+  default) pauses in the compliant hold (nothing turns) until an operator's explicit
+  `POST /resume` once the link is back; retract aborts through the safe retract and files the
+  run `link_lost`. Measured from the last renewal to the trip, against the issue's
+  `link_timeout_s` + 100 ms; the run's record has its `link_events` (link_lost, resumed).
 
 ## The matrix
 
@@ -109,7 +131,8 @@ def render(rows: dict, results: dict, command: str, no_bus: str) -> str:
 
     when = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
     host = f"{socket.gethostname()} ({platform.machine()}, Python {platform.python_version()})"
-    out = [HEADER.format(command=command, when=when, host=host)]
+    # no blank line between the table's head and its rows (a blank line ends a table)
+    out = [HEADER.format(command=command, when=when, host=host).rstrip("\n")]
     for name, r in rows.items():
         f = results.get(name)
         if r.pending:

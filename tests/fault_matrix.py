@@ -743,7 +743,19 @@ def bus_row(name: str, kind: str, args: list, injected: str, detection: str, saf
                 return cell.run(lambda: time.sleep(0.05))
             finally:
                 cell.backend.loop_stall_s = cell.backend.cfg.loop_stall_s
-        return cell.run(lambda: cell.bus.fault(kind, *args))
+        fig = cell.run(lambda: cell.bus.fault(kind, *args))
+        if kind == "following_error" and fig.detected and "following error" not in fig.reason:
+            # caught by something else, late (the task's jam check): not this row's detection.
+            # The IK steps from the measured joints (<= ik.max_step_rad a cycle), so 0x60F4
+            # stays under its bound, and check_tool compares positions only: a lagging wrist
+            # roll (a rotation about the tool axis) is seen by neither
+            fig.note = (
+                f"missed by its detector: ended {fig.result} after {fig.detection_ms:.0f} ms "
+                f"({fig.reason}); 0x60F4 stays below its bound (the IK re-bases on the measured "
+                "joints) and the tool check sees positions only"
+            )
+            fig.detected = False
+        return fig
 
     row(name, "vbus", injected=injected, detection=detection, safe_state=safe)(run)
 

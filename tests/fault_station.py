@@ -257,14 +257,17 @@ def link_lost(app, tmp: Path, action: str = "hold", phase: str = "search") -> Fi
         code, body = api_json("POST", srv.api + "/start", TOKEN, {})
         assert code == 200, body
         run_id = body["data"]["run_id"]
-        before = wait_until(lambda: (s := status())["phase"] == phase and s, 180.0, 0.005)
+        # polled slowly: a harness hammering the server is not the station it stands for
+        before = wait_until(lambda: (s := status())["phase"] == phase and s, 180.0, 0.05)
         assert before, f"the run never reached {phase}: {status()}"
         _stop(ren)
         killed = time.monotonic()
-        st = wait_until(lambda: (s := status())["lease"]["last_loss"] and s, 5.0, 0.005)
+        st = wait_until(lambda: (s := status())["lease"]["last_loss"] and s, 5.0, 0.01)
         loss = st["lease"]["last_loss"] if st else None
         if loss is None:
             return Figures(False, note=f"no trip within 5 s: {status()}")
+        if loss["last_renewal_monotonic"] < killed - 0.5:  # tripped before the kill
+            return Figures(False, note=f"a false trip while renewing: {loss}")
         state = st["state"]
         time.sleep(MOTION_WINDOW_S + 0.2)
         held = status()
