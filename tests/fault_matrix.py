@@ -7,8 +7,8 @@ Session to check its run record. The process rows start the controller process o
 `pipebolt serve`; the virtual-bus rows need root (tests/helpers.Bus).
 
 bench/bench_faults.py runs every row and writes docs/safety.md; tests/test_fault_matrix.py
-asserts on them. Another part (the operator-link watchdog) adds its row with
-`@row("operator link lost", ...)` in its own module and imports it before the bench runs.
+asserts on them. The remote station's rows (corrupt credentials file, operator link lost) are
+in fault_station.py, imported here.
 Harness code, like helpers.py: not in the pipebolt package.
 """
 
@@ -271,30 +271,6 @@ SIM_ROWS = {
 
 for _name, (_fault, _expect, _inj, _det, _safe) in SIM_ROWS.items():
     row(_name, "sim", injected=_inj, detection=_det, safe_state=_safe)(sim_row(_fault, _expect))
-
-
-@row(
-    "operator link lost",
-    "process",
-    injected="the operator's clients stop renewing the lease",
-    detection="the lease watchdog (link_timeout_s)",
-    safe_state="on_link_loss (default hold)",
-    pending="lease helper: the link-loss trip and its measurement (bench_link_soak)",
-)
-def _link_lost(ctx) -> Figures:
-    return Figures(False, note="to be measured by the operator-link watchdog (lease branch)")
-
-
-@row(
-    "corrupt credentials file",
-    "process",
-    injected="the credentials file in the data dir is not valid at start",
-    detection="the server's credential loader",
-    safe_state="refuse to start with the file named",
-    pending="auth helper: the credentials file (after the auth merge)",
-)
-def _credentials(ctx) -> Figures:
-    return Figures(False, note="to be filled after the auth merge (server/auth.py)")
 
 
 # ---- the process rows ---------------------------------------------------------------------------
@@ -589,6 +565,9 @@ def _corrupt_gains(ctx) -> Figures:
     return corrupt_gains(ctx["app"], ctx["tmp"] / "gains")
 
 
+import fault_station  # noqa: E402, F401  (the station rows: credentials, operator link)
+
+
 # ---- the virtual-bus rows (root) ----------------------------------------------------------------
 @contextlib.contextmanager
 def realtime():
@@ -657,18 +636,44 @@ class BusCell:
             if i % 500 == 0:
                 time.sleep(2e-4)
 
+    def recover(self, probe_cycles: int = 20) -> str:
+        """Bring the bus back to OP with the drives enabled before a row: between two rows
+        no frame goes out (the bench builds the next rig, prints), and a gap longer than the
+        slaves' SM watchdog (100 ms) leaves every slave in SAFE-OP+ERROR. The backend only
+        sees that in its next cycles, so probe with holding cycles, then activate (AL error
+        ack, back to OP, CiA 402 fault reset and enable) if they faulted."""
+        from controller.errors import BackendError
+
+        b = self.backend
+        self.bus.fault("clear")
+        with realtime():
+            if b.state.value == "active":
+                with contextlib.suppress(BackendError):
+                    for _ in range(probe_cycles):
+                        b.write(b.read().q)
+                        time.sleep(b.dt)
+            fault = b.fault if b.state.value == "fault" else ""
+            if fault:
+                b.activate()
+        if b.state.value != "active":
+            raise RuntimeError(f"the bus did not recover before the row: {b.state.value} {b.fault}")
+        return fault
+
     def run(self, inject: Callable[[], None], window_s: float = 0.3) -> Figures:
         from pipebolt.rig import paced_step
 
         rig = build_rig(self.app, record=False, kin=self.kin, backend=self.backend)
         rig.cycle.set_payload(self.payload)
         cyc = rig.cycle
+        recovered = self.recover()  # last before the loop: nothing between it and the first cycle
         n = np.asarray(self.app.controller.task.hole_normal_base, dtype=float)
         n /= np.linalg.norm(n)
         with realtime():
             cyc.start_assembly()
             t_search = t_inj = det = None
-            t_end = cyc.t + 60.0
+            # the backend's clock runs on across rows; a fresh cycle's t is 0 until its first
+            # step (a limit from cyc.t here ended every row after the bus's first 60 s at once)
+            t_end = self.backend.t + 60.0
             k = 0
             while cyc.t < t_end:
                 m = paced_step(rig)
@@ -698,7 +703,14 @@ class BusCell:
                 self.backend.activate()
             self.home()
         if det is None:
-            return Figures(False, result=cyc.sm.result.value, reason=cyc.fault, note="missed")
+            where = "never injected" if t_inj is None else f"injected at t = {t_inj:.3f} s"
+            return Figures(
+                False,
+                result=cyc.sm.result.value,
+                reason=cyc.fault,
+                note=f"missed: {where}; at the end t = {cyc.t:.3f} s, phase "
+                f"{cyc.sm.phase.value}, search from {t_search}",
+            )
         action = "hold" if state == "active" else f"hold + drives {self.backend.cfg.fault_reaction}"
         return Figures(
             True,
@@ -710,7 +722,8 @@ class BusCell:
             into_plate_mm=into * 1e3,
             joint_rad=dq,
             record="headless rig (no record)",
-            note="times in bus cycles of 1 ms",
+            note="times in bus cycles of 1 ms"
+            + (f"; re-activated before the row (after: {recovered[:60]})" if recovered else ""),
         )
 
 
@@ -730,7 +743,19 @@ def bus_row(name: str, kind: str, args: list, injected: str, detection: str, saf
                 return cell.run(lambda: time.sleep(0.05))
             finally:
                 cell.backend.loop_stall_s = cell.backend.cfg.loop_stall_s
-        return cell.run(lambda: cell.bus.fault(kind, *args))
+        fig = cell.run(lambda: cell.bus.fault(kind, *args))
+        if kind == "following_error" and fig.detected and "following error" not in fig.reason:
+            # caught by something else, late (the task's jam check): not this row's detection.
+            # The IK steps from the measured joints (<= ik.max_step_rad a cycle), so 0x60F4
+            # stays under its bound, and check_tool compares positions only: a lagging wrist
+            # roll (a rotation about the tool axis) is seen by neither
+            fig.note = (
+                f"missed by its detector: ended {fig.result} after {fig.detection_ms:.0f} ms "
+                f"({fig.reason}); 0x60F4 stays below its bound (the IK re-bases on the measured "
+                "joints) and the tool check sees positions only"
+            )
+            fig.detected = False
+        return fig
 
     row(name, "vbus", injected=injected, detection=detection, safe_state=safe)(run)
 
