@@ -70,7 +70,9 @@ def station(tmp_path):
         (REPO / "config" / "pipebolt.toml").read_text()
         + f"\n[controller.operator_link]\nlink_timeout_s = {TIMEOUT_S}\n"
     )
-    template = SERVE + f" --config {config}"
+    # --open-reads: the test's own status polls go without a token, so they renew nothing (any
+    # authenticated request renews the lease): only the page keeps the run alive
+    template = SERVE + f" --config {config} --open-reads"
     # heartbeat=False: the page is the only operator
     served = Served(tmp_path, TOKEN, template=template, heartbeat=False, timeout=240.0)
     link = Linkem(served.api_port, "--latency-ms", "30", "--jitter-ms", "10", "--seed", "9")
@@ -91,7 +93,10 @@ def test_an_outage_holds_the_run_and_resume_on_the_dashboard_finishes_it(station
         browser = launch_chromium(p)
         page = browser.new_page(viewport={"width": 1400, "height": 1000})
         page.set_default_timeout(60_000)
-        page.route(f"http://127.0.0.1:{served.viser_port}/**", lambda route: route.abort())
+        # no 3D view: it is same-origin (/view/embed/), so its software WebGL runs on the page's
+        # main thread, whose timers send the renewals; on this shared 2-core box it froze them for
+        # up to 16 s (measured). The view is tested in test_view_browser.py.
+        page.route("**/view/**", lambda route: route.abort())
         errors: list[str] = []
         page.on("pageerror", lambda exc: errors.append(str(exc)))
         page.goto(f"http://127.0.0.1:{link.port}/")  # through the emulated link
