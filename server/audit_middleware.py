@@ -21,6 +21,10 @@ from server.auth import SCOPE_FAILURE, SCOPE_IDENTITY
 log = logging.getLogger("pipebolt.audit")
 MUTATING = frozenset({"POST", "PUT", "DELETE", "PATCH"})
 MAX_DETAIL_BODY = 4096  # bytes of an error answer kept to find its `detail`
+# an accepted lease heartbeat changes nothing and comes 2-4 times a second from every open
+# dashboard: recorded, it pushed every other entry out of the dashboard's audit panel within
+# a minute. A refused one (401) is recorded; the lease's link events are audited (server.lease).
+UNAUDITED_OK = ("/heartbeat", 204)
 
 
 class AuditMiddleware:
@@ -63,6 +67,8 @@ class AuditMiddleware:
     def _record(scope: dict, body_sha256: str, status: int, answer: bytes) -> None:
         audit = getattr(scope["app"].state, "audit", None) if "app" in scope else None
         if audit is None:
+            return
+        if scope["path"].endswith(UNAUDITED_OK[0]) and status == UNAUDITED_OK[1]:
             return
         who = scope.get(SCOPE_IDENTITY)
         client = scope.get("client")

@@ -117,6 +117,13 @@ def test_unknown_routes_and_logout_are_recorded_too(client) -> None:
     assert got[1]["body_sha256"] == sha(b"x")
 
 
+def test_accepted_heartbeats_are_not_recorded_refused_ones_are(client) -> None:
+    for _ in range(3):
+        assert client.post(f"{API}/heartbeat", headers=AUTH).status_code == 204
+    assert client.post(f"{API}/heartbeat").status_code == 401
+    assert [(e["route"], e["status"]) for e in entries(client)] == [("POST /api/v1/heartbeat", 401)]
+
+
 def test_paging_and_filters(client) -> None:
     for _ in range(5):
         client.post(f"{API}/stop", headers=AUTH)
