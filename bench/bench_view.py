@@ -23,6 +23,7 @@ import contextlib
 import json
 import math
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -187,7 +188,9 @@ def proxy_cost(handle, seconds: float, samples: int) -> None:
         async def next_message(self):
             await asyncio.Event().wait()
 
-    settings = ServerSettings(token=PROXY_TOKEN, viser_port=0)
+    settings = ServerSettings(
+        token=PROXY_TOKEN, viser_port=0, data_dir=tempfile.mkdtemp(prefix="bench-view-")
+    )
     app = create_app(settings, link=QuietLink(), start_view=lambda *a: _Borrowed(handle))
     port = free_port()
     server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning"))

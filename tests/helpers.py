@@ -16,6 +16,7 @@ import shlex
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 import urllib.error
@@ -87,6 +88,12 @@ def http_status(
         return e.code
     except OSError:
         return None
+
+
+def scratch() -> Path:
+    """A fresh directory for a server's data (runs.sqlite, the audit log, tokens.json): never
+    the checkout's ./data, ServerSettings' default."""
+    return Path(tempfile.mkdtemp(prefix="pipebolt-test-"))
 
 
 SERVE = (

@@ -8,6 +8,7 @@ from types import SimpleNamespace
 
 import pytest
 from fastapi.testclient import TestClient
+from helpers import scratch
 from test_server_api import API, AUTH, TOKEN, FakeLink, _wait
 
 from server.app import create_app
@@ -37,7 +38,7 @@ def _answer(fast: bool, headers: dict, setup: str | None) -> tuple[int, dict, st
         link.replies["stop"] = FakeLink._no(500, "RuntimeError: loop thread dead")
     elif setup == "hang":
         link.hang.add("stop")
-    s = ServerSettings(token=TOKEN, reconnect_s=0.05, stop_timeout_s=0.1)
+    s = ServerSettings(token=TOKEN, reconnect_s=0.05, stop_timeout_s=0.1, data_dir=scratch())
     app = create_app(s, link=link)
     if not fast:  # the FastAPI route alone, as before the middleware
         app.user_middleware = [m for m in app.user_middleware if m.cls is not FastStop]
@@ -63,7 +64,7 @@ def test_fast_path_answers_as_the_route(case: str) -> None:
 
 def _scope(headers: list[tuple[bytes, bytes]], link: FakeLink, method: str = "POST") -> dict:
     state = SimpleNamespace(
-        settings=ServerSettings(token=TOKEN),
+        settings=ServerSettings(token=TOKEN, data_dir=scratch()),
         commands=Commands(link),
         credentials=Credentials(None, TOKEN),  # server.auth: the env token, an engineer
     )
@@ -133,7 +134,7 @@ def test_other_methods_go_to_the_routes(method: str) -> None:
 
 def test_stop_stays_in_the_openapi_document() -> None:
     link = FakeLink()
-    with TestClient(create_app(ServerSettings(token=TOKEN), link=link)) as c:
+    with TestClient(create_app(ServerSettings(token=TOKEN, data_dir=scratch()), link=link)) as c:
         op = c.get("/openapi.json").json()["paths"][f"{API}/stop"]["post"]
         assert set(op["responses"]) == {"200", "401", "503"}
         assert op["summary"] == "Stop now"

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
+from helpers import scratch
 from starlette.websockets import WebSocketDisconnect
 
 from server.app import create_app
@@ -144,7 +145,7 @@ def make_client(link: FakeLink, *, runstore=None, **settings) -> TestClient:
     """The app on a fake link, its data dir (audit log, runs) a fresh temporary folder."""
     settings = {"reconnect_s": 0.05, "request_timeout_s": 0.5, **settings}
     settings.setdefault("data_dir", Path(tempfile.mkdtemp(prefix="pipebolt-api-")))
-    s = ServerSettings(token=TOKEN, **settings)
+    s = ServerSettings(token=TOKEN, **{"data_dir": scratch(), **settings})
     return TestClient(create_app(s, link=link, runstore=runstore))
 
 

@@ -25,6 +25,7 @@ import uvicorn
 import viser
 import websockets
 import zstandard
+from helpers import scratch
 from viser import _messages as viser_messages
 
 from pipebolt.serve_cmd import free_port
@@ -81,7 +82,7 @@ def telemetry(phase: str, state: str = "running", tip=TIP, seq: int = 0) -> dict
 class Server:
     def __init__(self, **uvicorn_options) -> None:
         self.link = QueuedLink()
-        settings = ServerSettings(token=TOKEN, viser_port=0, reconnect_s=0.05)
+        settings = ServerSettings(token=TOKEN, viser_port=0, reconnect_s=0.05, data_dir=scratch())
         self.app = create_app(settings, link=self.link, start_view=start_view)
         self.port = free_port()
         config = uvicorn.Config(
