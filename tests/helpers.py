@@ -90,6 +90,18 @@ def http_status(
         return None
 
 
+def wait_for(pred, timeout: float = 10.0, every: float = 0.02):
+    """Poll pred() every `every` [s] until it is truthy (its value) or `timeout` [s] has passed
+    (a last pred() then)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        value = pred()
+        if value:
+            return value
+        time.sleep(every)
+    return pred()
+
+
 def scratch() -> Path:
     """A fresh directory for a server's data (runs.sqlite, the audit log, tokens.json): never
     the checkout's ./data, ServerSettings' default."""

@@ -4,18 +4,14 @@ a whole run recorded, real-time pacing."""
 import json
 import time
 
+import helpers
 import pytest
 
 from pipebolt.session import Conflict, Rejected, Session, State
 
 
 def wait_for(pred, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
+    return helpers.wait_for(pred, timeout, every=0.005)
 
 
 @pytest.fixture

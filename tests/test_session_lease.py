@@ -7,6 +7,7 @@ from __future__ import annotations
 import threading
 import time
 
+import helpers
 import pytest
 
 from pipebolt.session import Conflict, Session, State
@@ -18,12 +19,7 @@ SPEED = 10.0  # robot time per wall time: the trip (~0.35 s wall) lands in the p
 
 
 def wait_for(pred, timeout=30.0, every=0.002):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(every)
-    return pred()
+    return helpers.wait_for(pred, timeout, every)
 
 
 def session(app, tmp_path, action: str, speed: float | None = SPEED) -> Session:

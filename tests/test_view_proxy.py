@@ -17,6 +17,7 @@ import queue
 import threading
 import time
 
+import helpers
 import httpx
 import msgspec
 import numpy as np
@@ -115,13 +116,7 @@ def served():
     s.close()
 
 
-def wait_for(pred, timeout=10.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return False
+wait_for = helpers.wait_for
 
 
 # ---- HTTP ------------------------------------------------------------------------------------

@@ -10,6 +10,7 @@ import socket
 import threading
 import time
 
+import helpers
 import numpy as np
 import pytest
 
@@ -120,12 +121,7 @@ def view():
 
 
 def wait_for(pred, timeout=3.0):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.02)
-    return False
+    return helpers.wait_for(pred, timeout)
 
 
 def test_scene_nodes_exist_and_bind_loopback(view):
