@@ -6,6 +6,13 @@ errors: `ControllerUnreachable` (no link, no reply in time; HTTP 503) or `Contro
 `stop()` never waits behind another request: it goes straight to the link with its own short
 timeout, and a refusal to stop (nothing to stop) still counts as accepted.
 
+Reads (`status`, `get_gains`) are coalesced: a read that finds the same read in flight, issued
+after the last other command was sent, waits for that one's reply instead of sending its own.
+Under load N concurrent GET /status then cost the controller one request (its link thread
+shares the GIL with the control loop), and a client still reads its own writes: a read issued
+before a command it has seen acknowledged is never joined (the link is FIFO, so a read sent after
+the command sees its effect).
+
 For the viser view the server calls
 `server.viser_view.start_view(host, port, hub.subscribe, ViewCommands(commands, loop))`:
 - `hub.subscribe(callback) -> unsubscribe` calls `callback(telemetry)` on the server's event
@@ -22,6 +29,7 @@ from typing import Any, Protocol
 from server.schemas import Gains, GainsUpdate
 
 Reply = dict[str, Any]
+READS = frozenset({"status", "get_gains"})  # commands without effects, coalesced
 
 
 class Link(Protocol):
@@ -61,12 +69,17 @@ class Commands:
         self.link = link
         self.timeout_s = timeout_s
         self.stop_timeout_s = stop_timeout_s
+        self.generation = 0  # commands other than reads sent so far
+        self.reads_sent = self.reads_joined = 0
+        self._in_flight: dict[str, tuple[int, asyncio.Future[dict[str, Any]]]] = {}
 
     async def call(self, cmd: str, args: dict | None = None, timeout: float | None = None) -> Reply:
         """The reply of `cmd`, ok or not; raises ControllerUnreachable."""
         if not self.link.connected:
             raise ControllerUnreachable(self.link.last_error or "link not connected")
         timeout = self.timeout_s if timeout is None else timeout
+        if cmd not in READS:
+            self.generation += 1  # before it is sent: a read joined after this sees its effect
         try:
             return await self.link.request(cmd, args or {}, timeout=timeout)
         except TimeoutError:
@@ -84,8 +97,28 @@ class Commands:
             )
         return reply.get("data") or {}
 
+    async def _read(self, cmd: str) -> dict[str, Any]:
+        """`_ok(cmd)` for a read, joining the same read in flight if no command was sent since
+        it was issued (a shallow copy of the shared reply each)."""
+        flight = self._in_flight.get(cmd)
+        if flight is not None and flight[0] == self.generation:
+            self.reads_joined += 1
+            return dict(await asyncio.shield(flight[1]))
+        task = asyncio.ensure_future(self._ok(cmd))
+        self._in_flight[cmd] = (self.generation, task)
+        self.reads_sent += 1
+
+        def forget(done: asyncio.Future) -> None:
+            if self._in_flight.get(cmd, (0, None))[1] is done:
+                del self._in_flight[cmd]
+            if not done.cancelled():
+                done.exception()  # retrieved: a failure nobody awaits is not logged as lost
+
+        task.add_done_callback(forget)
+        return dict(await asyncio.shield(task))  # a cancelled caller leaves it to the others
+
     async def status(self) -> dict[str, Any]:
-        return await self._ok("status")
+        return await self._read("status")
 
     async def start(self, args: dict | None = None) -> dict[str, Any]:
         return await self._ok("start", args)
@@ -110,7 +143,7 @@ class Commands:
         return data
 
     async def get_gains(self) -> dict[str, Any]:
-        return await self._ok("get_gains")
+        return await self._read("get_gains")
 
     async def set_gains(self, update: GainsUpdate | dict[str, Any]) -> dict[str, Any]:
         """Validate, then apply all of `update` or nothing. Raises pydantic.ValidationError,
