@@ -68,14 +68,16 @@ tool check added here compares the measured tool with the pose commanded the cyc
 (`max_tool_error_m`, 2 mm; 0.08 mm is the largest seen in a normal run, in the approach), so a
 stuck drive is caught once the task has moved the tool 2 mm off its path.
 
-### Following error on the bus (open)
+### Following error on the bus
 The bus row injects a lag on drive 6 (the wrist roll) above the 0.05 rad bound on 0x60F4. The
-backend's bound never sees it: the IK steps from the *measured* joints by at most
-`ik.max_step_rad` a cycle, so the commanded target never gets more than that ahead of the
-motor (the same reason as the tracking error above), and the tool check compares positions
-only, while a wrist roll turns the tool about its own axis. The run ends in a `jam` seconds
-later, in the screwing. The row is reported missed until an orientation term (or a joint
-check against the task's own joint path) is added.
+backend's bound cannot see it in closed loop: the IK steps from the *measured* joints by at
+most `ik.max_step_rad` a cycle, so the commanded target never gets more than that ahead of the
+motor (the same reason as the tracking error above). A wrist roll turns the tool about its own
+axis and moves no point of it, so the tool check compares the orientation too: the measured
+tool against the orientation commanded the cycle before, `max_tool_error_rad` (0.02 rad, 1.1
+deg; 0.09 deg is the largest seen in normal runs: seeds 0-2, a 7 mm offset, a 2.5 deg tilt and
+a jam, in the screwing). The 0x60F4 bound stays as the drive-side backstop (open loop, a drive
+that is commanded but cannot move).
 
 ### Process faults
 - **Server killed**: `pipebolt serve` starts the controller as its child with

@@ -310,6 +310,13 @@ class SafetyConfig(Strict):
         description="the tool this far from the last commanded pose: a drive is not following: "
         "hold, tracking_error [m]",
     )
+    max_tool_error_rad: float = Field(
+        0.02,
+        gt=0.0,
+        lt=math.pi,
+        description="the tool turned this far from the last commanded orientation: a drive is "
+        "not following: hold, tracking_error [rad] (normal runs: below 0.002 rad)",
+    )
     max_cycle_gap_s: Positive = Field(
         0.02,
         description="a cycle this long after the previous one: the loop stalled and the command "

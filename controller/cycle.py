@@ -334,7 +334,9 @@ class ControlCycle:
             or safety.check_workspace(self.oMcmd.translation)
             or safety.check_joints(q_cmd, skip_last=self._phase in _WRIST_TURNS)
             or safety.check_tracking(m.q, self.q_cmd)
-            or safety.check_tool(oMtool.translation, oMcmd_prev.translation)
+            or safety.check_tool(
+                oMtool.translation, oMcmd_prev.translation, oMtool.rotation, oMcmd_prev.rotation
+            )
         )
         if violation is not None and sm.phase not in (Phase.DONE, Phase.IDLE):
             result, reason = violation

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pinocchio as pin
 
 from .assembly import Result
 from .config import SafetyConfig
@@ -37,6 +38,7 @@ class SafetyMonitor:
         self.joint_names = list(joint_names)
         self._lo, self._hi = self.lower.tolist(), self.upper.tolist()
         self.last_fresh_t = 0.0
+        self._cos_max_tool_angle = math.cos(cfg.max_tool_error_rad)
         steps = [math.inf] * len(self.joint_names) if max_joint_step is None else max_joint_step
         self._step_max = [s if s > 0.0 and math.isfinite(s) else math.inf for s in list(steps)]
         self.box_lo: list[float] | None = None  # the workspace box [m], base frame
@@ -73,16 +75,29 @@ class SafetyMonitor:
             f"(limit {limit * 1e3:g} ms); the drives held the last command meanwhile"
         )
 
-    def check_tool(self, p_tool: np.ndarray, p_cmd: np.ndarray) -> tuple[Result, str] | None:
-        """The tool at p_tool, commanded to p_cmd the cycle before (base frame [m])."""
+    def check_tool(
+        self, p_tool: np.ndarray, p_cmd: np.ndarray, R_tool: np.ndarray, R_cmd: np.ndarray
+    ) -> tuple[Result, str] | None:
+        """The tool at (p_tool, R_tool), commanded to (p_cmd, R_cmd) the cycle before (base
+        frame [m], rotation matrices). Both the distance and the angle count: a lagging wrist
+        roll turns the tool about its own axis and moves no point of it."""
         d = p_tool - p_cmd
         e = math.sqrt(float(d.dot(d)))
         limit = self.cfg.max_tool_error_m
-        if e <= limit:
+        if e > limit:
+            return Result.TRACKING_ERROR, (
+                f"tool {e * 1e3:.1f} mm from its command (limit {limit * 1e3:g} mm): "
+                "a drive is not following"
+            )
+        # the angle of R_cmd^T R_tool from its trace, cos(angle) = (tr - 1) / 2: a comparison
+        # of cosines needs no log map on the nominal path
+        cos_angle = 0.5 * (float(np.vdot(R_cmd, R_tool)) - 1.0)
+        if cos_angle >= self._cos_max_tool_angle:
             return None
+        angle = float(np.linalg.norm(pin.log3(R_cmd.T @ R_tool)))
         return Result.TRACKING_ERROR, (
-            f"tool {e * 1e3:.1f} mm from its command (limit {limit * 1e3:g} mm): "
-            "a drive is not following"
+            f"tool turned {math.degrees(angle):.2f} deg from its command (limit "
+            f"{math.degrees(self.cfg.max_tool_error_rad):.2g} deg): a drive is not following"
         )
 
     def check_wrench(self, wrench: np.ndarray) -> tuple[Result, str] | None:

@@ -744,15 +744,11 @@ def bus_row(name: str, kind: str, args: list, injected: str, detection: str, saf
             finally:
                 cell.backend.loop_stall_s = cell.backend.cfg.loop_stall_s
         fig = cell.run(lambda: cell.bus.fault(kind, *args))
-        if kind == "following_error" and fig.detected and "following error" not in fig.reason:
-            # caught by something else, late (the task's jam check): not this row's detection.
-            # The IK steps from the measured joints (<= ik.max_step_rad a cycle), so 0x60F4
-            # stays under its bound, and check_tool compares positions only: a lagging wrist
-            # roll (a rotation about the tool axis) is seen by neither
+        if kind == "following_error" and fig.detected and "not following" not in fig.reason:
+            # caught by something else, late (the task's jam check): not this row's detection
             fig.note = (
-                f"missed by its detector: ended {fig.result} after {fig.detection_ms:.0f} ms "
-                f"({fig.reason}); 0x60F4 stays below its bound (the IK re-bases on the measured "
-                "joints) and the tool check sees positions only"
+                f"missed by its detectors: ended {fig.result} after {fig.detection_ms:.0f} ms "
+                f"({fig.reason})"
             )
             fig.detected = False
         return fig
@@ -783,6 +779,8 @@ for _args in (
      "hold (the drives stay enabled at the held command)"),
     ("bus: following error", "following_error", [6, 900000], "drive 6 (the wrist roll) lags "
      "its target by ~0.05 rad (the emulated arm moves there: on the shoulder that is 38 mm)",
-     "the backend's following-error bound (0x60F4 > 0.05 rad)", _BUS_SAFE),
+     "SafetyMonitor.check_tool's angle term (max_tool_error_rad, 0.02 rad); the backend's "
+     "0x60F4 bound (0.05 rad) cannot see it: the IK re-bases on the measured joints",
+     "hold: a drive that does not follow cannot carry out a retract either"),
 ):  # fmt: skip
     bus_row(*_args)

@@ -13,6 +13,7 @@ import math
 import os
 
 import numpy as np
+import pinocchio as pin
 import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
@@ -175,6 +176,36 @@ def test_a_nan_joint_reading_is_a_tracking_error():
 
 
 # ---- workspace box --------------------------------------------------------------------------
+def _about_z(angle: float) -> np.ndarray:
+    return pin.exp3(np.array([0.0, 0.0, angle]))
+
+
+def test_tool_error_counts_distance_and_angle():
+    m, p = monitor(), np.array([0.4, 0.1, 0.3])
+    R = pin.exp3(np.array([0.3, -0.2, 0.1]))  # any commanded orientation
+    limit_m, limit_rad = CFG.max_tool_error_m, CFG.max_tool_error_rad
+    assert m.check_tool(p, p, R, R) is None
+    assert m.check_tool(p + np.array([0.0, 0.0, 0.99 * limit_m]), p, R, R) is None
+    code, why = m.check_tool(p + np.array([0.0, 1.01 * limit_m, 0.0]), p, R, R)
+    assert code == Result.TRACKING_ERROR and "mm from its command" in why
+    # a wrist roll that lags: the tool turns about its own axis, no point of it moves
+    assert m.check_tool(p, p, R @ _about_z(0.99 * limit_rad), R) is None
+    code, why = m.check_tool(p, p, R @ _about_z(-1.01 * limit_rad), R)
+    assert code == Result.TRACKING_ERROR and "deg from its command" in why
+    assert f"{np.degrees(1.01 * limit_rad):.2f} deg" in why
+    # about any axis, and half a turn (the trace's far end) as well
+    axis = np.array([1.0, 2.0, -0.5]) / np.linalg.norm([1.0, 2.0, -0.5])
+    assert m.check_tool(p, p, R @ pin.exp3(1.01 * limit_rad * axis), R) is not None
+    assert m.check_tool(p, p, R @ _about_z(np.pi), R) is not None
+
+
+def test_the_tool_angle_limit_is_validated():
+    with pytest.raises(ValueError, match="max_tool_error_rad"):
+        SafetyConfig(max_tool_error_rad=0.0)
+    with pytest.raises(ValueError, match="max_tool_error_rad"):
+        SafetyConfig(max_tool_error_rad=4.0)
+
+
 def test_no_workspace_box_before_a_run():
     assert monitor().check_workspace(np.array([100.0, 0, 0])) is None
 
