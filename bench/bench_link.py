@@ -38,7 +38,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))  # helpers.py
 
 import httpx
-from helpers import REPO, Served
+from helpers import REPO, SERVE, Served
 from websockets.asyncio.client import connect
 
 from pipebolt.linkem import control
@@ -180,7 +180,11 @@ def main() -> int:
     seconds = 30.0 if args.quick else args.minutes * 60.0
     with tempfile.TemporaryDirectory(prefix="bench-link-") as tmp:
         load0 = os.getloadavg()
-        served = Served(Path(tmp), TOKEN, heartbeat=False, timeout=300.0)
+        # --open-reads: the bench's own /status polls go without a token, so that they renew
+        # nothing (any authenticated request renews the lease)
+        served = Served(
+            Path(tmp), TOKEN, template=SERVE + " --open-reads", heartbeat=False, timeout=300.0
+        )
         cmd = [sys.executable, "-m", "pipebolt.linkem_cmd", "--listen", "127.0.0.1:0"]
         cmd += ["--target", f"127.0.0.1:{served.api_port}", "--control", "127.0.0.1:0"]
         cmd += ["--latency-ms", str(args.latency_ms), "--jitter-ms", str(args.jitter_ms)]
@@ -209,6 +213,10 @@ def main() -> int:
         f"client: {station.ws_frames} ws heartbeats, {station.http_beats} HTTP heartbeats, "
         f"{station.ws_reconnects} ws reconnects"
     )
+    if not runs or armed_s < 0.5 * seconds:
+        print(f"INVALID: the arm moved {armed_s:.0f} s of {seconds:g} s in {runs} runs: the soak "
+              "measured too little (see the serve log)")  # fmt: skip
+        return 1
     print(f"false trips: {len(false)}  (target 0)")
     for e in false:
         print(f"  false trip: phase {e['phase']}, age {e['age_s']:.3f} s")
