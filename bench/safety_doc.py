@@ -76,8 +76,10 @@ motor (the same reason as the tracking error above). A wrist roll turns the tool
 axis and moves no point of it, so the tool check compares the orientation too: the measured
 tool against the orientation commanded the cycle before, `max_tool_error_rad` (0.02 rad, 1.1
 deg; 0.09 deg is the largest seen in normal runs: seeds 0-2, a 7 mm offset, a 2.5 deg tilt and
-a jam, in the screwing). The 0x60F4 bound stays as the drive-side backstop (open loop, a drive
-that is commanded but cannot move).
+a jam, in the screwing). The 0x60F4 bound stays as the drive-side backstop: once the hold
+stops the re-basing it sees the lag too (0.051 rad a few cycles after the hold in this row),
+and it is what catches a drive that cannot move while the loop is not commanding through the
+IK (the calibration's joint moves, the homing).
 
 ### Process faults
 - **Server killed**: `pipebolt serve` starts the controller as its child with
