@@ -5,8 +5,8 @@ detected within link_timeout_s + 100 ms; no false trips over 10 minutes at 200 m
 `pipebolt serve` (real time, default config: link_timeout_s = 1 s, on_link_loss = hold) behind
 `pipebolt linkem`; one client does what the dashboard does (web/lease.js), through the proxy
 only: the telemetry websocket with a heartbeat frame every 250 ms, and POST /heartbeat every
-500 ms on its own keep-alive connection. Runs are started back to back through the proxy. An
-outage of OUTAGE_S is injected every 20-40 s (linkem's control socket) while a run moves the
+500 ms, at most two at once (each on a keep-alive connection of its own). Runs are started back
+to back through the proxy. An outage of OUTAGE_S is injected every 20-40 s (linkem's control socket) while a run moves the
 arm; after it the client resumes the paused run through the proxy.
 
 Counted from the run records and the status (read directly from the server, not through the
@@ -47,7 +47,7 @@ TOKEN = "bench-link-token-0123"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 TIMEOUT_S = 1.0  # the default link_timeout_s
 OUTAGE_S = 2.0
-WS_BEAT_S, HTTP_BEAT_S = 0.25, 0.5  # web/lease.js
+WS_BEAT_S, HTTP_BEAT_S, HTTP_IN_FLIGHT = 0.25, 0.5, 2  # web/lease.js
 
 
 def pct(xs: list[float], q: float) -> float:
@@ -87,14 +87,25 @@ class Station:
             pass
 
     async def http_heartbeat(self) -> None:
+        """As web/lease.js: one every HTTP_BEAT_S, at most HTTP_IN_FLIGHT at once (a second
+        one goes out on another keep-alive connection while the first waits)."""
+        gate = asyncio.Semaphore(HTTP_IN_FLIGHT)
+        pending: set[asyncio.Task] = set()
+
+        async def one() -> None:
+            async with gate:
+                try:
+                    await self.beats.post("/heartbeat")
+                    self.http_beats += 1
+                except httpx.HTTPError:
+                    pass
+
         while True:
-            t0 = time.monotonic()
-            try:
-                await self.beats.post("/heartbeat")
-                self.http_beats += 1
-            except httpx.HTTPError:
-                pass
-            await asyncio.sleep(max(0.0, HTTP_BEAT_S - (time.monotonic() - t0)))
+            if not gate.locked():
+                task = asyncio.create_task(one())
+                pending.add(task)
+                task.add_done_callback(pending.discard)
+            await asyncio.sleep(HTTP_BEAT_S)
 
     async def command(self, name: str) -> int:
         try:

@@ -5,15 +5,18 @@
 // Renewals travel on two independent TCP connections, so that one stalled connection (a lost
 // segment holds everything behind it until TCP retransmits it) does not starve the lease:
 // - a small frame on the telemetry websocket every HEARTBEAT_WS_S (any frame counts);
-// - POST /api/v1/heartbeat every HEARTBEAT_HTTP_S (a keep-alive HTTP connection).
+// - POST /api/v1/heartbeat every HEARTBEAT_HTTP_S, at most HTTP_IN_FLIGHT at once: while one
+//   waits on a stalled connection the next goes out on another (the browser opens a second
+//   keep-alive connection for it), so a stall holds back at most one of them.
 "use strict";
 
 const HEARTBEAT_WS_S = 0.25;      // at most link_timeout_s / 4 (default timeout 1 s)
 const HEARTBEAT_HTTP_S = 0.5;
+const HTTP_IN_FLIGHT = 2;         // never a queue of them: a dead link costs two requests
 const HEARTBEAT_FRAME = JSON.stringify({ type: "heartbeat" });
 
 const lease = {
-  banner: null, text: null, resume: null, httpBusy: false, paused: false, lastLoss: null,
+  banner: null, text: null, resume: null, httpInFlight: 0, paused: false, lastLoss: null,
   build() {
     const b = document.createElement("div");
     b.id = "lease-banner"; b.className = "alarm warn"; b.setAttribute("role", "alert"); b.hidden = true;
@@ -66,15 +69,15 @@ const lease = {
     if (ws && ws.readyState === WebSocket.OPEN) ws.send(HEARTBEAT_FRAME);
   },
   async beatHttp() {
-    if (this.httpBusy || !token()) return;  // one at a time: never a queue of them
-    this.httpBusy = true;
+    if (this.httpInFlight >= HTTP_IN_FLIGHT || !token()) return;
+    this.httpInFlight += 1;
     const abort = new AbortController();  // a request stuck on a dead connection must not
     const timer = setTimeout(() => abort.abort(), 2000);  // stop the heartbeats for good
     try {
       await fetch(`${API}/heartbeat`, { method: "POST", headers: { Authorization: `Bearer ${token()}` }, signal: abort.signal });
     } catch { /* the next one will tell */ }
     clearTimeout(timer);
-    this.httpBusy = false;
+    this.httpInFlight -= 1;
   },
 };
 lease.build();
