@@ -49,7 +49,39 @@ def register(sub) -> None:
         help="status, runs, telemetry and the 3D view without a token (a trusted network only; "
         "commands still need one). Same as PIPEBOLT_PROTECT_READS=false",
     )
+    add_opcua_options(p)
     p.set_defaults(func=run)
+
+
+def add_opcua_options(p) -> None:
+    """--opcua and its options (server/opcua/, docs/opcua.md)."""
+    p.add_argument(
+        "--opcua",
+        action="store_true",
+        help="also serve OPC UA (Basic256Sha256; users: token name / token; docs/opcua.md)",
+    )
+    p.add_argument("--opcua-port", type=int, default=4840, help="OPC UA TCP port")
+    p.add_argument(
+        "--opcua-host", default=None, help="address the OPC UA server listens on (default: --host)"
+    )
+    p.add_argument(
+        "--opcua-anonymous-viewer",
+        action="store_true",
+        help="also accept anonymous OPC UA sessions, read-only (no method)",
+    )
+
+
+def opcua_settings(args):
+    """server.opcua.OpcUaSettings of the options, or None without --opcua."""
+    if not getattr(args, "opcua", False):
+        return None
+    from server.opcua.settings import OpcUaSettings
+
+    return OpcUaSettings(
+        host=args.opcua_host or args.host,
+        port=args.opcua_port,
+        anonymous_viewer=args.opcua_anonymous_viewer,
+    )
 
 
 def add_tls_options(p) -> None:
@@ -161,6 +193,13 @@ def serve(args, config: Path, on_ready=None) -> int:
     problem = check_ports(host, {"--api-port": args.api_port})
     if problem is None and args.viser_port != 0:  # viser binds loopback, whatever --host says
         problem = check_ports("127.0.0.1", {"--viser-port": args.viser_port})
+    try:
+        opcua = opcua_settings(args)
+    except ValueError as exc:  # pydantic: the port out of range
+        log.error("--opcua-port / --opcua-host: %s", exc)
+        return 2
+    if problem is None and opcua is not None:
+        problem = check_ports(opcua.host, {"--opcua-port": opcua.port})
     if problem:
         log.error("%s", problem)
         return 2
@@ -211,6 +250,7 @@ def serve(args, config: Path, on_ready=None) -> int:
             args.token,
             protect_reads=False if open_reads else None,
             tls=tls,
+            opcua=opcua,
         )
     except KeyboardInterrupt:
         pass

@@ -54,10 +54,12 @@ def create_app(
     *,
     start_view: StartView | None = None,
     host: str = "127.0.0.1",
+    opcua: Any = None,
 ) -> FastAPI:
     """The API. link: a pipebolt.link.LinkClient-like object (default: one to
     settings.link_url); runstore: a pipebolt.runstore.RunStore (default: settings.runs_db,
-    opened on first use); start_view: server.viser_view.start_view, started in the lifespan."""
+    opened on first use); start_view: server.viser_view.start_view, started in the lifespan;
+    opcua: a server.opcua.OpcUaSettings: also serve OPC UA (docs/opcua.md) while the app runs."""
     env_token = settings.token.get_secret_value() if settings.token else None
     credentials = Credentials(settings.tokens_file, env_token)  # TokensFileError if invalid
     if credentials.count == 0:
@@ -84,9 +86,18 @@ def create_app(
                 start_view, "127.0.0.1", settings.viser_port, hub.subscribe, view_commands
             )
         app.state.view = view
+        app.state.opcua = None
+        if opcua is not None:
+            from server.opcua import start_opcua
+
+            app.state.opcua = await start_opcua(opcua, app.state)
         try:
             yield
         finally:
+            if app.state.opcua is not None:
+                from server.opcua import stop_opcua
+
+                await stop_opcua(app.state.opcua)
             for t in tasks:
                 t.cancel()
             for t in tasks:
@@ -220,6 +231,7 @@ def run_server(
     *,
     protect_reads: bool | None = None,
     tls: TlsFiles | None = None,
+    opcua: Any = None,
 ) -> None:
     """Serve the API, the dashboard and the 3D view (/view/) on host:api_port until interrupted;
     viser itself listens on 127.0.0.1:viser_port (0: any free port). With `tls` (checked
@@ -248,10 +260,12 @@ def run_server(
     start_view = None
     if importlib.util.find_spec("server.viser_view") is not None:
         from server.viser_view import start_view
-    app = create_app(settings, start_view=start_view, host=host)
+    app = create_app(settings, start_view=start_view, host=host, opcua=opcua)
     scheme = "https" if tls is not None else "http"
     base = f"{scheme}://{host}:{api_port}"
     print(f"pipebolt API on {base}{PREFIX} (docs /docs)", flush=True)
     print(f"pipebolt dashboard on {base}/, 3D view on {base}/view/", flush=True)
+    if opcua is not None:
+        print(f"pipebolt OPC UA on {opcua.endpoint} (Basic256Sha256; docs/opcua.md)", flush=True)
     ssl = {} if tls is None else {"ssl_certfile": str(tls.cert), "ssl_keyfile": str(tls.key)}
     uvicorn.run(app, host=host, port=api_port, log_level="warning", **ssl)
