@@ -20,20 +20,21 @@ __all__ = ["OpcUaSettings", "start_opcua", "stop_opcua"]
 
 
 async def start_opcua(settings: OpcUaSettings, state: Any) -> Any:
-    """Start the OPC UA server for the app whose state (app.state) has the settings,
-    credentials, audit log, commands, hub and lease hook (server/app.py's lifespan)."""
+    """Start the OPC UA server for the app whose state (app.state) has the server settings
+    (link URL, timeouts, data dir), credentials, audit log and lease hook (server/app.py)."""
     import asyncio
 
     from server.opcua.server import OpcUaServer
 
+    web = state.settings
     server = OpcUaServer(
         settings,
-        state.settings.data_dir,
+        web.data_dir,
         credentials=state.credentials,
         audit=state.audit,
-        commands=state.commands,
-        hub=state.hub,
-        loop=asyncio.get_running_loop(),
+        link_url=web.link_url,
+        timeout_s=web.request_timeout_s,
+        stop_timeout_s=web.stop_timeout_s,
         renew=getattr(state, "renew_lease", None),
     )
     await asyncio.to_thread(server.start)

@@ -6,10 +6,11 @@ user; the others: operator, server/auth.py), and is written to the same audit ta
 route `opcua:<Method>` and the HTTP status the REST route would have answered (200, 401, 403,
 409, 422, 503, 500), the OPC UA status and the reason in `detail`.
 
-The commands run on the web server's event loop (the controller link lives there); the method,
-on the OPC UA server's loop, hands them over and awaits the reply. Outputs of every method:
+The OPC UA server has its own controller link on its own loop (server/opcua/server.py): a
+method awaits the command directly, without a hop to the web server's loop. Outputs of every method:
 Message (text: the note or the refusal's reason), RunId (Int64, -1 when none) and Reply (the
-controller's reply as JSON). A refusal is a Bad status code, with the same outputs:
+controller's reply as JSON, with `opcua_call_monotonic`: CLOCK_MONOTONIC when the method began,
+for bench/bench_opcua.py's stages). A refusal is a Bad status code, with the same outputs:
 BadUserAccessDenied (anonymous, or a role too small), BadInvalidState (409: not in this state),
 BadInvalidArgument (422), BadNoCommunication (503: controller unreachable), BadInternalError.
 """
@@ -20,6 +21,7 @@ import asyncio
 import hashlib
 import json
 import logging
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -103,17 +105,16 @@ class Outcome:
 
 
 class MethodHandlers:
-    """commands: the web server's Commands; loop: the event loop they run on; audit: the
-    server's AuditLog; on_result(text): shows the last command (Status/LastCommand)."""
+    """commands: Commands on the OPC UA server's own link (its loop); audit: the server's
+    AuditLog; on_result(text): shows the last command (Status/LastCommand)."""
 
     def __init__(
         self,
         commands: Commands,
-        loop: asyncio.AbstractEventLoop,
         audit: Any,
         on_result: Callable[[str], None] = lambda text: None,
     ) -> None:
-        self.commands, self.loop, self.audit, self.on_result = commands, loop, audit, on_result
+        self.commands, self.audit, self.on_result = commands, audit, on_result
 
     def methods(self) -> list[Method]:
         return [
@@ -127,6 +128,7 @@ class MethodHandlers:
         return callback
 
     async def call(self, command: Command, inputs: tuple) -> ua.CallMethodResult:
+        called = time.monotonic()
         user = CALLER.get()
         identity = getattr(user, "identity", None)
         args = _args(command, inputs)
@@ -152,7 +154,7 @@ class MethodHandlers:
             OutputArguments=[
                 ua.Variant(out.message, S),
                 ua.Variant(-1 if run_id is None else int(run_id), I64),
-                ua.Variant(json.dumps(json_safe(out.data)), S),
+                ua.Variant(json.dumps(json_safe({**out.data, "opcua_call_monotonic": called})), S),
             ],
         )
 
@@ -160,9 +162,8 @@ class MethodHandlers:
         method = getattr(self.commands, command.cmd)
         coro = method(args) if command.cmd == "start" else method()
         timeout = self.commands.stop_timeout_s if command.cmd == "stop" else self.commands.timeout_s
-        future = asyncio.run_coroutine_threadsafe(coro, self.loop)
         try:
-            data = await asyncio.wait_for(asyncio.wrap_future(future), timeout + 1.0)
+            data = await asyncio.wait_for(coro, timeout + 1.0)
         except ControllerUnreachable as exc:
             text = f"controller unreachable: {exc.reason}"
             return Outcome(ua.StatusCodes.BadNoCommunication, 503, text, {})
@@ -171,7 +172,6 @@ class MethodHandlers:
             text = f"{exc.field}: {exc.error}" if exc.field else exc.error
             return Outcome(code, exc.status, text, {})
         except TimeoutError:
-            future.cancel()
             text = f"no reply within {timeout + 1.0:g} s"
             return Outcome(ua.StatusCodes.BadNoCommunication, 503, text, {})
         except Exception as exc:  # the OPC UA client gets a status, not a dropped call

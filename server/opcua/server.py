@@ -1,8 +1,9 @@
 """The OPC UA server of `pipebolt serve --opcua`: asyncua on an event loop and thread of its
 own in the web server's process, so that its cryptography and its clients never hold up the
-REST API's loop. It reads the telemetry the web server already receives (TelemetryHub.latest,
-at `update_hz`) and the controller's status (every `status_period_s`), and calls the commands
-on the web server's loop (server/opcua/methods.py).
+REST API's loop, with its own link to the controller (pipebolt.link.LinkClient, as the web
+server's): the telemetry at `update_hz`, the status every `status_period_s`, and the commands
+(server.commands.Commands, server/opcua/methods.py), so a Stop goes from the OPC UA request to
+the controller without waiting for another thread's loop (bench/bench_opcua.py).
 
 Security: Basic256Sha256 Sign and SignAndEncrypt only (no NoSecurity endpoint; a session on
 the insecure discovery channel is refused), the certificate of server/opcua/certs.py, users
@@ -23,6 +24,8 @@ from typing import Any
 
 from asyncua import Server, ua
 
+from pipebolt.link import LinkClient
+from server.commands import Commands
 from server.opcua import model
 from server.opcua.certs import application_uri, ensure_certificate
 from server.opcua.methods import MethodHandlers
@@ -50,14 +53,18 @@ class OpcUaServer:
         *,
         credentials: Any,
         audit: Any,
-        commands: Any,
-        hub: Any,
-        loop: asyncio.AbstractEventLoop,
+        link_url: str,
+        timeout_s: float = 5.0,
+        stop_timeout_s: float = 1.0,
         renew: Any = None,
     ) -> None:
+        """credentials, audit: the web server's (thread-safe); link_url: the controller's;
+        timeout_s / stop_timeout_s: reply deadlines of the commands [s]; renew(identity): the
+        operator-link lease hook (server.lease.LeaseForwarder, thread-safe)."""
         self.settings, self.data_dir = settings, Path(data_dir)
-        self.credentials, self.audit, self.commands, self.hub = credentials, audit, commands, hub
-        self.web_loop, self.renew = loop, renew
+        self.credentials, self.audit, self.renew = credentials, audit, renew
+        self.link = LinkClient(link_url)
+        self.commands = Commands(self.link, timeout_s, stop_timeout_s)
         self.last_command = ""
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop: asyncio.Event | None = None
@@ -98,6 +105,7 @@ class OpcUaServer:
 
     async def _main(self) -> None:
         self._loop, self._stop = asyncio.get_running_loop(), asyncio.Event()
+        await self.link.start()  # connects in the background, and again after a drop
         server = await self._make_server()
         await server.start()
         log.info("OPC UA server on %s", self.endpoint)
@@ -111,6 +119,7 @@ class OpcUaServer:
             with contextlib.suppress(asyncio.CancelledError):
                 await updater
             await server.stop()
+            await self.link.close()
 
     async def _make_server(self) -> Server:
         users = TokenUserManager(self.credentials, self.settings.anonymous_viewer)
@@ -131,7 +140,7 @@ class OpcUaServer:
         if self.settings.anonymous_viewer:
             tokens.append(ua.AnonymousIdentityToken)
         server.set_identity_tokens(tokens)
-        handlers = MethodHandlers(self.commands, self.web_loop, self.audit, self._on_result)
+        handlers = MethodHandlers(self.commands, self.audit, self._on_result)
         self._ns, self._ids = await build(server, handlers.methods())
         self._server, self._writes = server, set()
         return server
@@ -155,21 +164,27 @@ class OpcUaServer:
         polling: asyncio.Task | None = None
         status_at = -math.inf
         written: dict[str, Any] = {}
-        seen, seen_at = None, time.monotonic()
+        seen, seen_at, was_connected = None, time.monotonic(), False
         while True:
             now = time.monotonic()
+            connected = self.link.connected
+            if connected and not was_connected:  # this link needs telemetry at our rate only
+                task = asyncio.ensure_future(self._ask_rate())
+                self._writes.add(task)
+                task.add_done_callback(self._writes.discard)
+            was_connected = connected
             if now - status_at >= self.settings.status_period_s and (
                 polling is None or polling.done()
             ):
                 if polling is not None and polling.exception() is None:
                     status = polling.result() or status
                 polling, status_at = asyncio.create_task(self._poll_status()), now
-            latest = self.hub.latest()
-            if latest is not None and latest[0] != seen:
-                seen, seen_at = latest[0], now
-            connected = bool(getattr(self.commands.link, "connected", False))
-            fresh = connected and latest is not None and now - seen_at < STALE_S
-            values = model.values(latest[1] if latest else None, status)
+            telemetry = self.link.latest_telemetry
+            seq = telemetry.get("seq") if telemetry else None
+            if seq != seen:
+                seen, seen_at = seq, now
+            fresh = connected and telemetry is not None and now - seen_at < STALE_S
+            values = model.values(telemetry, status)
             values["Status/ControllerConnected"] = connected
             values["Status/LastCommand"] = self.last_command
             for path, value in values.items():
@@ -188,13 +203,15 @@ class OpcUaServer:
                 await server.write_attribute_value(self._ids[path], dv)
             await asyncio.sleep(period)
 
+    async def _ask_rate(self) -> None:
+        with contextlib.suppress(Exception):  # an old controller: the default rate then
+            await self.commands.call("telemetry_rate", {"hz": max(1.0, self.settings.update_hz)})
+
     async def _poll_status(self) -> dict:
-        """The controller's status through the web server's Commands ({} when unreachable)."""
-        future = asyncio.run_coroutine_threadsafe(self.commands.status(), self.web_loop)
+        """The controller's status ({} when unreachable: the last known values stay)."""
         try:
-            return await asyncio.wait_for(asyncio.wrap_future(future), self.commands.timeout_s)
-        except Exception:  # unreachable, refused, timed out: keep the last known values
-            future.cancel()
+            return await self.commands.status()
+        except Exception:
             return {}
 
 
