@@ -267,3 +267,78 @@ def test_unit_ids_are_unece_codes():
     assert units.NEWTON_METRE.UnitId == 0x4E55
     with pytest.raises(ValueError, match="1 to 3 ASCII"):
         units.unit_id("ABCD")
+
+
+# ---- the server alone: no controller behind it --------------------------------------------------
+@pytest.fixture(scope="module")
+def lone(tmp_path_factory):
+    """OpcUaServer with anonymous viewers allowed and no controller at its link URL (a port
+    nothing listens on): the real server, credentials and audit log."""
+    from pipebolt.serve_cmd import free_port as port_of
+    from server.audit import AuditLog
+    from server.credentials import Credentials
+    from server.opcua import OpcUaSettings
+    from server.opcua.server import OpcUaServer
+
+    data = tmp_path_factory.mktemp("opcua-lone")
+    port = port_of()
+    audit = AuditLog(data / "runs.sqlite")
+    server = OpcUaServer(
+        OpcUaSettings(port=port, anonymous_viewer=True),
+        data,
+        credentials=Credentials(None, ENGINEER),
+        audit=audit,
+        link_url=f"ws://127.0.0.1:{port_of()}",
+    )
+    server.start()
+
+    class Lone:
+        opcua_url = server.endpoint
+        client_dir = data / "client-pki"
+
+    Lone.audit = audit
+    try:
+        yield Lone
+    finally:
+        server.stop()
+        audit.close()
+
+
+def test_anonymous_viewer_reads_but_calls_nothing(lone):
+    async def go():
+        c = await connect(lone, None, None)
+        try:
+            ns = await c.get_namespace_index(NS)
+            assert await node(c, ns, "Status/ControllerConnected").read_value() is False
+            with pytest.raises(BadUserAccessDenied):
+                await call(c, "Stop")
+        finally:
+            await c.disconnect()
+
+    run(go())
+    lone.audit.flush()
+    rows = [e for e in lone.audit.entries() if e["route"] == "opcua:Stop"]
+    assert rows and rows[0]["who"] == "-" and rows[0]["status"] == 401
+
+
+def test_controller_unreachable_is_bad_no_communication(lone):
+    async def go():
+        c = await connect(lone, "engineer", ENGINEER)
+        try:
+            ns = await c.get_namespace_index(NS)
+            dv = await node(c, ns, "Status/State").read_data_value(raise_on_bad_status=False)
+            assert dv.StatusCode.value == ua.StatusCodes.UncertainLastUsableValue
+            with pytest.raises(UaStatusCodeError) as err:
+                await call(c, "Stop")
+            assert err.value.code == ua.StatusCodes.BadNoCommunication
+            last = await node(c, ns, "Status/LastCommand").read_value()
+            assert "controller unreachable" in last
+        finally:
+            await c.disconnect()
+
+    run(go())
+    lone.audit.flush()
+    stops = [
+        e for e in lone.audit.entries() if e["route"] == "opcua:Stop" and e["who"] == "engineer"
+    ]
+    assert stops and stops[0]["status"] == 503 and "BadNoCommunication" in stops[0]["detail"]

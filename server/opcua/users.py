@@ -89,7 +89,7 @@ class TokenUserManager:
         if channel_mode() not in SECURE_MODES:
             log.warning("OPC UA session from %s refused: channel without security", peer())
             return None
-        if username is None and password is None and certificate is None:
+        if username is None and password is None:  # anonymous (certificate: the channel's)
             if not self.anonymous_viewer:
                 return None
             return PipeboltUser(role=UserRole.User, name=ANONYMOUS, identity=None)
