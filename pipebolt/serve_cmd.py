@@ -69,6 +69,13 @@ def add_opcua_options(p) -> None:
         action="store_true",
         help="also accept anonymous OPC UA sessions, read-only (no method)",
     )
+    p.add_argument(
+        "--opcua-trust-dir",
+        type=Path,
+        default=None,
+        help="folder of trusted OPC UA client certificates (.der/.pem): only those clients "
+        "may open a session (default: any client certificate; the users decide)",
+    )
 
 
 def opcua_settings(args):
@@ -81,6 +88,7 @@ def opcua_settings(args):
         host=args.opcua_host or args.host,
         port=args.opcua_port,
         anonymous_viewer=args.opcua_anonymous_viewer,
+        trusted_clients=args.opcua_trust_dir,
     )
 
 

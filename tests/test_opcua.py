@@ -342,3 +342,55 @@ def test_controller_unreachable_is_bad_no_communication(lone):
         e for e in lone.audit.entries() if e["route"] == "opcua:Stop" and e["who"] == "engineer"
     ]
     assert stops and stops[0]["status"] == 503 and "BadNoCommunication" in stops[0]["detail"]
+
+
+def test_trust_dir_lets_only_its_clients_in(tmp_path):
+    """--opcua-trust-dir: the client whose certificate is in the folder opens a session, a
+    client with another certificate gets BadCertificateUntrusted (with a right token)."""
+    from pipebolt.serve_cmd import free_port as port_of
+    from server.credentials import Credentials
+    from server.opcua import OpcUaSettings
+    from server.opcua.server import OpcUaServer
+
+    class Audit:  # nothing is called here; the audit log is tested above
+        def record(self, **entry):
+            raise AssertionError(entry)
+
+    trusted, port = tmp_path / "trusted", port_of()
+
+    class Side:
+        opcua_url = f"opc.tcp://127.0.0.1:{port}/pipebolt"
+
+    good, bad = type("Good", (Side,), {}), type("Bad", (Side,), {})
+    good.client_dir, bad.client_dir = tmp_path / "good", tmp_path / "bad"
+
+    async def make_certs():
+        for side in (good, bad):
+            c = Client(side.opcua_url)
+            c.application_uri = "urn:pipebolt:test-client"
+            d = side.client_dir
+            await c.setup_self_signed_certificate(d / "key.pem", d / "cert.der")
+
+    run(make_certs())
+    trusted.mkdir()
+    shutil.copy(good.client_dir / "cert.der", trusted / "scada.der")
+    server = OpcUaServer(
+        OpcUaSettings(port=port, trusted_clients=trusted),
+        tmp_path,
+        credentials=Credentials(None, ENGINEER),
+        audit=Audit(),
+        link_url=f"ws://127.0.0.1:{port_of()}",
+    )
+    server.start()
+    try:
+
+        async def session(side) -> None:
+            c = await connect(side, "engineer", ENGINEER)
+            await c.disconnect()
+
+        run(session(good))
+        with pytest.raises(UaStatusCodeError) as err:
+            run(session(bad))
+        assert err.value.code == ua.StatusCodes.BadCertificateUntrusted
+    finally:
+        server.stop()

@@ -23,6 +23,8 @@ from pathlib import Path
 from typing import Any
 
 from asyncua import Server, ua
+from asyncua.crypto.truststore import TrustStore
+from asyncua.crypto.validator import CertificateValidator, CertificateValidatorOptions
 
 from pipebolt.link import LinkClient
 from server.commands import Commands
@@ -136,6 +138,8 @@ class OpcUaServer:
         await server.load_certificate(str(cert))
         await server.load_private_key(str(key))
         server.set_security_policy(POLICIES, permission_ruleset=CallerRuleset(self.renew))
+        if self.settings.trusted_clients is not None:
+            server.set_certificate_validator(await _trust_list(self.settings.trusted_clients))
         tokens: list[type] = [ua.UserNameIdentityToken]
         if self.settings.anonymous_viewer:
             tokens.append(ua.AnonymousIdentityToken)
@@ -213,6 +217,18 @@ class OpcUaServer:
             return await self.commands.status()
         except Exception:
             return {}
+
+
+async def _trust_list(folder: Path) -> CertificateValidator:
+    """A validator that lets only the client certificates in `folder` open a session."""
+    if not folder.is_dir():
+        raise FileNotFoundError(f"--opcua-trust-dir {folder}: not a folder")
+    store = TrustStore([folder], [])
+    await store.load()
+    options = (
+        CertificateValidatorOptions.TRUSTED_VALIDATION | CertificateValidatorOptions.PEER_CLIENT
+    )
+    return CertificateValidator(options & ~CertificateValidatorOptions.REVOKED, store)
 
 
 def _report(task: asyncio.Task) -> None:

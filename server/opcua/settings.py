@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from pydantic import BaseModel, ConfigDict, Field
 
 PATH = "/pipebolt"
@@ -16,6 +18,11 @@ class OpcUaSettings(BaseModel):
         False,
         description="also accept anonymous sessions, read-only (no method); off: every session "
         "logs in with a token's name and the token",
+    )
+    trusted_clients: Path | None = Field(
+        None,
+        description="folder of trusted client certificates (.der/.pem, read at start): only "
+        "those clients may open a session; None: any client certificate (the users decide)",
     )
     update_hz: float = Field(10.0, gt=0, le=50, description="variables updated at this rate")
     status_period_s: float = Field(
