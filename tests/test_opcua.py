@@ -156,6 +156,8 @@ def test_viewer_cannot_start_but_can_stop(served):
             ns = await c.get_namespace_index(NS)
             last = await node(c, ns, "Status/LastCommand").read_value()
             assert last.startswith("Stop by watcher: Good")
+            with pytest.raises(BadUserAccessDenied):  # nothing is writable, whatever the role
+                await node(c, ns, "Status/State").write_value("idle")
         finally:
             await c.disconnect()
 
@@ -168,7 +170,8 @@ def test_start_refused_by_an_interlock_is_bad_invalid_state(served):
         c = await connect(served, "op", OPERATOR)
         try:
             await call(c, "Reset")
-            await call(c, "Start")
+            _, run_id, _ = await call(c, "StartSimulated", ua.Variant(3, ua.VariantType.UInt32))
+            assert run_id >= 1 and rest_status(served)["run_id"] == run_id
             with pytest.raises(UaStatusCodeError) as err:  # a run is in progress: 409 in REST
                 await call(c, "Start")
             assert err.value.code == ua.StatusCodes.BadInvalidState

@@ -177,11 +177,9 @@ class OpcUaServer:
                 self._writes.add(task)
                 task.add_done_callback(self._writes.discard)
             was_connected = connected
-            if now - status_at >= self.settings.status_period_s and (
-                polling is None or polling.done()
-            ):
-                if polling is not None and polling.exception() is None:
-                    status = polling.result() or status
+            if polling is not None and polling.done():
+                status, polling = polling.result() or status, None
+            if polling is None and now - status_at >= self.settings.status_period_s:
                 polling, status_at = asyncio.create_task(self._poll_status()), now
             telemetry = self.link.latest_telemetry
             seq = telemetry.get("seq") if telemetry else None

@@ -28,6 +28,7 @@ from server.credentials import Credentials, Identity
 
 log = logging.getLogger("pipebolt.opcua")
 ANONYMOUS = "anonymous"
+WRITE = ua.NodeId(ua.ObjectIds.WriteRequest_Encoding_DefaultBinary)
 
 
 @dataclass
@@ -104,7 +105,8 @@ class TokenUserManager:
 
 class CallerRuleset(SimpleRoleRuleset):
     """asyncua's rules (reads, browse, subscriptions, calls for users; nothing for anonymous
-    asyncua users, which ours never are), plus: the caller into CALLER, the lease renewed."""
+    asyncua users, which ours never are) less Write, plus: the caller into CALLER, the lease
+    renewed."""
 
     def __init__(self, renew: Callable[[Identity], None] | None = None) -> None:
         super().__init__()
@@ -115,4 +117,6 @@ class CallerRuleset(SimpleRoleRuleset):
         identity = getattr(user, "identity", None)
         if identity is not None and self.renew is not None:
             self.renew(identity)
+        if action_type_id == WRITE:  # nothing in pipebolt's address space is written by clients
+            return False
         return super().check_validity(user, action_type_id, body)
