@@ -217,6 +217,10 @@ def main() -> int:
             pool.submit(
                 asyncio.run, bench(url, served.api, data / "client-pki", n, n_running)
             ).result()
+    except Exception:
+        tail = "\n".join(served.output().splitlines()[-40:])
+        print(f"serve's log, its end:\n{tail}", file=sys.stderr)
+        raise
     finally:
         served.close()
         shutil.rmtree(data, ignore_errors=True)
