@@ -145,6 +145,17 @@ class RunStore:
             r = self._db.execute(f"SELECT {_COLUMNS} FROM runs WHERE id = ?", (run_id,)).fetchone()
         return None if r is None else _row(r)
 
+    def count_by_result(self) -> list[tuple[str, str, int]]:
+        """(result, state, number of runs) of every ended run (not those still `running`):
+        what /metrics reports as pipebolt_runs_total. Rows are never deleted once ended, so
+        each count only grows."""
+        with self._lock:
+            rows = self._db.execute(
+                "SELECT COALESCE(result, ''), state, COUNT(*) FROM runs"
+                " WHERE state != 'running' GROUP BY 1, 2 ORDER BY 1, 2"
+            ).fetchall()
+        return [(str(r), str(s), int(n)) for r, s, n in rows]
+
     def telemetry_csv(self, run_id: int) -> bytes | None:
         """The run's telemetry CSV; None if there is no such run or it has no telemetry yet."""
         with self._lock:

@@ -49,6 +49,12 @@ def register(sub) -> None:
         help="status, runs, telemetry and the 3D view without a token (a trusted network only; "
         "commands still need one). Same as PIPEBOLT_PROTECT_READS=false",
     )
+    p.add_argument(
+        "--open-metrics",
+        action="store_true",
+        help="GET /metrics (Prometheus) without a token (a trusted network only). Same as "
+        "PIPEBOLT_OPEN_METRICS=true",
+    )
     p.set_defaults(func=run)
 
 
@@ -210,6 +216,7 @@ def serve(args, config: Path, on_ready=None) -> int:
             str(args.data_dir),
             args.token,
             protect_reads=False if open_reads else None,
+            open_metrics=getattr(args, "open_metrics", False),
             tls=tls,
         )
     except KeyboardInterrupt:

@@ -35,8 +35,9 @@ from server.credentials import Credentials
 from server.fast_stop import FastStop
 from server.hub import TelemetryHub
 from server.lease import LeaseForwarder, audit_link_event
+from server.metrics import make_registry
 from server.routes import audit as audit_route
-from server.routes import config, control, gains, lease, runs, session, status, telemetry
+from server.routes import config, control, gains, lease, metrics, runs, session, status, telemetry
 from server.settings import API_VERSION, ServerSettings
 from server.tls import TlsFiles
 
@@ -110,6 +111,7 @@ def create_app(
     app.state.settings = settings
     app.state.open_runstore = opener
     app.state.credentials, app.state.audit = credentials, audit
+    app.state.metrics, app.state.metrics_registry = make_registry()  # GET /metrics
     forwarder = LeaseForwarder()  # the operator-link lease (server/lease.py)
     app.state.renew_lease = forwarder  # tests may replace the hook
     routers = (status, control, lease, gains, runs, telemetry, config, session, audit_route)
@@ -117,6 +119,7 @@ def create_app(
         app.include_router(module.router, prefix=PREFIX)
     app.include_router(view_proxy.router, prefix=PREFIX)
     app.include_router(view_proxy.pages)
+    app.include_router(metrics.router)  # /metrics, Prometheus' usual path
     document_roles(app)
     app.add_middleware(FastStop, path=f"{PREFIX}/stop")  # before routing and deps
     app.add_middleware(AuditMiddleware)  # added last: outermost, it sees the fast stop too
@@ -179,6 +182,8 @@ async def _feed(link: Any, hub: TelemetryHub, state: Any = None) -> None:
         hub.publish(msg)
         if msg.get("type") == "event":
             audit_link_event(state, msg)
+            if hasattr(state, "metrics"):
+                state.metrics.observe(msg)
 
 
 async def _forbidden(request: Request, exc: Exception) -> JSONResponse:
@@ -219,6 +224,7 @@ def run_server(
     token: str | None = None,
     *,
     protect_reads: bool | None = None,
+    open_metrics: bool | None = None,
     tls: TlsFiles | None = None,
 ) -> None:
     """Serve the API, the dashboard and the 3D view (/view/) on host:api_port until interrupted;
@@ -240,6 +246,8 @@ def run_server(
             overrides[key] = value
     if protect_reads is not None:
         overrides["protect_reads"] = protect_reads
+    if open_metrics:
+        overrides["open_metrics"] = True
     settings = ServerSettings(**overrides)
     if not TokensFile(settings.tokens_file).load():  # nothing else to log in with
         settings, generated = settings.with_token()

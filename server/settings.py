@@ -30,6 +30,11 @@ class ServerSettings(BaseSettings):
         description="reads (GET, telemetry, 3D view) need a viewer token; false: open to anyone "
         "who reaches the port (a trusted network only)",
     )
+    open_metrics: bool = Field(
+        False,
+        description="GET /metrics without a token (a Prometheus on a trusted network); "
+        "otherwise it needs a viewer token, as the other reads",
+    )
     link_url: str = Field(
         "ws://127.0.0.1:8766", description="websocket URL of the controller process"
     )
