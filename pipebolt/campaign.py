@@ -1,4 +1,5 @@
-"""Randomised trials of the whole calibrate + assemble cycle, spread over all cores.
+"""Randomised trials of the whole calibrate + assemble cycle, spread over all cores or over a
+dask.distributed cluster (campaign_dask.py).
 
 Each trial draws, from its own seed: the hole offset (uniform in a disc), the hole tilt, the tool
 mass error and the sensor noise level; a configurable fraction of trials gets cross-threading
@@ -11,7 +12,9 @@ import math
 import os
 import time
 from collections import Counter
+from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import ExitStack
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,20 +102,40 @@ def aggregate(rows: list[dict], wall_time_s: float) -> dict:
 
 
 def run_campaign(
-    app: AppConfig, spec: CampaignSpec, workers: int | None = None, progress=None
+    app: AppConfig,
+    spec: CampaignSpec,
+    workers: int | None = None,
+    progress=None,
+    scheduler: str | None = None,
 ) -> dict:
-    workers = workers or os.cpu_count() or 1
+    """The campaign's report. The trials run in `workers` local processes (default: all
+    cores), or on the dask.distributed cluster of `scheduler` (tcp://HOST:8786; raises
+    campaign_dask.ClusterError when it cannot). Either way the rows are aggregated in trial
+    order: the report is the same for the same spec (wall times apart)."""
     noise = (app.sim.sensor.noise_force_N, app.sim.sensor.noise_torque_Nm)
     app_json = app.model_dump_json()
-    wall0 = time.perf_counter()
-    rows: list[dict] = []
-    with ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = [
-            pool.submit(run_trial, app_json, trial_overrides(spec, i, noise))
-            for i in range(spec.trials)
-        ]
-        for fut in as_completed(futures):
-            rows.append(fut.result())
+    jobs = [(app_json, trial_overrides(spec, i, noise)) for i in range(spec.trials)]
+    rows: list[dict] = [{} for _ in jobs]
+    with ExitStack() as stack:
+        if scheduler is None:
+            wall0 = time.perf_counter()
+            done = local_trials(jobs, workers or os.cpu_count() or 1)
+        else:
+            from .campaign_dask import cluster_trials, connect
+
+            client = stack.enter_context(connect(scheduler, app.controller.robot.dir))
+            wall0 = time.perf_counter()
+            done = cluster_trials(client, run_trial, jobs)
+        for n, (i, row) in enumerate(done, 1):
+            rows[i] = row
             if progress is not None:
-                progress(len(rows), spec.trials, rows[-1])
+                progress(n, spec.trials, row)
     return aggregate(rows, time.perf_counter() - wall0)
+
+
+def local_trials(jobs: list[tuple[str, dict]], workers: int) -> Iterator[tuple[int, dict]]:
+    """(index, row) of run_trial(*job) for every job, in `workers` processes, as they end."""
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = {pool.submit(run_trial, *job): i for i, job in enumerate(jobs)}
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()

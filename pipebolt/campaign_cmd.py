@@ -1,4 +1,5 @@
-"""`pipebolt campaign`: randomised trials over all cores, with a progress bar."""
+"""`pipebolt campaign`: randomised trials over all cores or on a Dask cluster (--scheduler),
+with a progress bar."""
 
 from __future__ import annotations
 
@@ -36,6 +37,13 @@ def register(sub) -> None:
         help="fraction of trials with cross-threading injected (must be detected)",
     )
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="tcp://HOST:8786",
+        help="run the trials on this dask.distributed scheduler's workers instead of local "
+        "processes (docs/campaign.md); same report for the same seed",
+    )
     p.add_argument("--json", type=Path, default=None, help="also write the report here")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
     p.set_defaults(func=run)
@@ -83,6 +91,9 @@ def run(args) -> int:
     if not 0 <= args.cross_thread_fraction <= 1:
         log.error("--cross-thread-fraction must be in [0, 1]")
         return 2
+    if args.scheduler is not None and args.workers is not None:
+        log.error("--workers counts local processes; with --scheduler the cluster's workers run")
+        return 2
     try:
         app = load_config(args.config)
     except PipeboltError as exc:
@@ -96,9 +107,15 @@ def run(args) -> int:
         mass_error=args.mass_error,
         cross_thread_fraction=args.cross_thread_fraction,
     )
+    from .campaign_dask import ClusterError
+
     bar, on_trial = trial_bar(spec.trials)
-    with bar:
-        report = run_campaign(app, spec, args.workers, on_trial)
+    try:
+        with bar:
+            report = run_campaign(app, spec, args.workers, on_trial, args.scheduler)
+    except ClusterError as exc:
+        log.error("%s", exc)
+        return 2
     text = json.dumps(report, indent=2)
     print(text)
     if args.json is not None:
