@@ -16,7 +16,12 @@ from pipebolt.campaign_dask import ClusterError, connect
 from pipebolt.settings import load_config
 
 SPEC = CampaignSpec(trials=3, seed=7, cross_thread_fraction=0.34)
-CLUSTER = {"host": "127.0.0.1", "protocol": "tcp://", "dashboard_address": None, "threads_per_worker": 1}
+CLUSTER = {
+    "host": "127.0.0.1",
+    "protocol": "tcp://",
+    "dashboard_address": None,
+    "threads_per_worker": 1,
+}
 
 
 def _without_wall_times(report: dict) -> dict:
@@ -60,7 +65,9 @@ def test_an_unreachable_scheduler_is_one_line_and_exit_2() -> None:
 def test_a_scheduler_without_workers_is_an_error() -> None:
     with (
         LocalCluster(n_workers=0, processes=False, **CLUSTER) as cluster,
-        pytest.raises(ClusterError, match="has no worker after 0.5 s; start them with `dask worker"),
+        pytest.raises(
+            ClusterError, match=r"has no worker after 0\.5 s; start them with `dask worker"
+        ),
         connect(cluster.scheduler_address, "config/robots/rgm6", worker_timeout_s=0.5),
     ):
         pass
