@@ -103,13 +103,6 @@ def cluster_trials(
         yield futures[fut], fut.result()
 
 
-def describe(client: Any) -> str:
-    """'N workers, M threads' of the cluster."""
-    info = client.scheduler_info()["workers"]
-    threads = sum(w.get("nthreads", 0) for w in info.values())
-    return f"{len(info)} workers, {threads} threads"
-
-
 @contextmanager
 def _quiet(logger: str) -> Iterator[None]:
     """distributed logs a failed connection as a warning with a traceback: we say it once."""
@@ -127,4 +120,4 @@ def _first_line(exc: BaseException) -> str:
     return text.splitlines()[0]
 
 
-__all__ = ["ClusterError", "cluster_trials", "connect", "describe"]
+__all__ = ["ClusterError", "cluster_trials", "connect"]
