@@ -50,6 +50,12 @@ def register(sub) -> None:
         "commands still need one). Same as PIPEBOLT_PROTECT_READS=false",
     )
     add_opcua_options(p)
+    p.add_argument(
+        "--open-metrics",
+        action="store_true",
+        help="GET /metrics (Prometheus) without a token (a trusted network only). Same as "
+        "PIPEBOLT_OPEN_METRICS=true",
+    )
     p.set_defaults(func=run)
 
 
@@ -257,6 +263,7 @@ def serve(args, config: Path, on_ready=None) -> int:
             str(args.data_dir),
             args.token,
             protect_reads=False if open_reads else None,
+            open_metrics=getattr(args, "open_metrics", False),
             tls=tls,
             opcua=opcua,
         )
