@@ -19,6 +19,7 @@ SUBCOMMANDS = [
     "pipebolt.ethercat_cmd",
     "pipebolt.vbus_cmd",
     "pipebolt.linkem_cmd",
+    "pipebolt.replay_cmd",
 ]
 
 

@@ -34,6 +34,11 @@ class PlotBuffer:
         self.version = 0
         self._last_t = -math.inf
 
+    def clear(self) -> None:
+        self.rows.clear()
+        self._last_t = -math.inf
+        self.version += 1
+
     def add(self, t: float, wrench: Any) -> None:
         if t < self._last_t - 1e-9:
             self.rows.clear()
@@ -68,7 +73,8 @@ class Panel:
     """The GUI handles of one standalone client (``gui`` is its ``client.gui``); built on connect.
 
     Stop is there for every role; Start, Calibrate and Reset only from the operator role up (and
-    the click checks the role again). The camera buttons call ``on_camera(preset)``; the arrow
+    the click checks the role again). ``commands`` None (a replay, pipebolt/replay_view.py):
+    no command buttons at all. The camera buttons call ``on_camera(preset)``; the arrow
     scales are shared by all clients (the scene is), ``scales`` holds them.
     """
 
@@ -76,7 +82,7 @@ class Panel:
         self,
         gui: Any,
         server: viser.ViserServer,
-        commands: Commands,
+        commands: Commands | None,
         view: ViewConfig,
         *,
         role: Role = Role.ENGINEER,
@@ -95,22 +101,10 @@ class Panel:
         )
         gui.configure_theme(show_share_button=False, control_width="medium", titlebar_content=None)
         self.buttons: dict[str, viser.GuiButtonHandle] = {}
-        self.buttons["stop"] = gui.add_button(
-            "STOP", color="red", icon=viser.Icon.HAND_STOP, hint="Stop the robot now"
-        )
-        self.status_md = gui.add_markdown("**state** -")
-        with gui.add_folder("Run"):
-            if role >= Role.OPERATOR:
-                self.buttons["start"] = gui.add_button(
-                    "Start", color="green", icon=viser.Icon.PLAYER_PLAY
-                )
-                self.buttons["calibrate"] = gui.add_button("Calibrate", icon=viser.Icon.SCALE)
-                self.buttons["reset"] = gui.add_button("Reset", icon=viser.Icon.REFRESH)
-            else:
-                gui.add_markdown(f"role `{role.name.lower()}`: Stop only")
-            self.command_md = gui.add_markdown("")
-        for name, button in self.buttons.items():
-            button.on_click(self._make_click(name))
+        if commands is None:
+            self.status_md = gui.add_markdown("**state** -")
+        else:
+            self._add_commands(gui, role)
         with gui.add_folder("Camera"):
             self.camera_buttons = gui.add_button_group("view", CAMERA_LABELS)
             self.camera_md = gui.add_markdown("camera `auto`")
@@ -129,6 +123,24 @@ class Panel:
             )
         self.force_scale.on_update(lambda _: self._set_scale(0, self.force_scale.value))
         self.torque_scale.on_update(lambda _: self._set_scale(1, self.torque_scale.value))
+
+    def _add_commands(self, gui: Any, role: Role) -> None:
+        self.buttons["stop"] = gui.add_button(
+            "STOP", color="red", icon=viser.Icon.HAND_STOP, hint="Stop the robot now"
+        )
+        self.status_md = gui.add_markdown("**state** -")
+        with gui.add_folder("Run"):
+            if role >= Role.OPERATOR:
+                self.buttons["start"] = gui.add_button(
+                    "Start", color="green", icon=viser.Icon.PLAYER_PLAY
+                )
+                self.buttons["calibrate"] = gui.add_button("Calibrate", icon=viser.Icon.SCALE)
+                self.buttons["reset"] = gui.add_button("Reset", icon=viser.Icon.REFRESH)
+            else:
+                gui.add_markdown(f"role `{role.name.lower()}`: Stop only")
+            self.command_md = gui.add_markdown("")
+        for name, button in self.buttons.items():
+            button.on_click(self._make_click(name))
 
     def _set_scale(self, i: int, value: float) -> None:
         self.scales[i] = float(value)

@@ -46,16 +46,28 @@ class TravelledPath:
         p = msg.get("tool_position")
         if p is None:
             return
-        p = np.asarray(p, dtype=float)
+        self._add(np.asarray(p, dtype=float))
+        if self._path_dirty and now >= self._next_path:
+            self._next_path = now + 1.0 / self.cfg.path_rate_hz
+            self._flush()
+
+    def rebuild(self, points: np.ndarray) -> None:
+        """The path of tip positions ``points`` (n, 3) [m] in base, at once (a replay's seek)."""
+        self.reset()
+        for p in np.asarray(points, dtype=float):
+            self._add(p)
+            if len(self._current) >= self.cfg.path_chunk:
+                self._flush()
+        if self._path_dirty:
+            self._flush()
+
+    def _add(self, p: np.ndarray) -> None:
         if self._last_point is None:
             self._last_point = p
         elif np.linalg.norm(p - self._last_point) >= self.cfg.path_spacing_m:
             self._current.append(np.stack([self._last_point, p]))
             self._last_point = p
             self._path_dirty = True
-        if self._path_dirty and now >= self._next_path:
-            self._next_path = now + 1.0 / self.cfg.path_rate_hz
-            self._flush()
 
     def _flush(self) -> None:
         segs = np.array(self._current)

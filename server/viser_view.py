@@ -86,13 +86,16 @@ class ViewHandle:
 
     ``scene`` (server/view_scene.py), ``panel`` (server/view_panel.py) and ``path``
     (server/view_path.py) hold the viser handles; this class owns the threads.
+    ``commands`` None: panels without command buttons (a replay). ``before_tick(now)``, when
+    set, runs on the viz thread at the top of every tick (a replay feeds its frame there, and
+    rebuilds the path and the plots after a seek: the viz thread owns the scene).
     """
 
     def __init__(
         self,
         server: viser.ViserServer,
         subscribe: Callable[[Callable[[Telemetry], None]], Any],
-        commands: Commands,
+        commands: Commands | None,
         config: ControllerConfig,
         urdf_path: Path,
         view: ViewConfig,
@@ -112,6 +115,7 @@ class ViewHandle:
         self._plot = PlotBuffer(view.plot_sample_hz, view.plot_window_s)
         self._plot_sent = -1
         self._stop = threading.Event()
+        self.before_tick: Callable[[float], None] | None = None
 
         self.scene = Scene(server, config, urdf_path, view)
         self.path = TravelledPath(server, view)
@@ -226,7 +230,16 @@ class ViewHandle:
             elif self._stop.wait(delay):
                 break
 
+    def replace_plot(self, t: np.ndarray, wrench: np.ndarray) -> None:
+        """Refill the plot history with samples t (n,) [s], wrench (n, 6) (a replay's seek)."""
+        with self._lock:
+            self._plot.clear()
+            for ti, w in zip(t, wrench, strict=True):
+                self._plot.add(float(ti), w)
+
     def _tick(self, now: float) -> None:
+        if self.before_tick is not None:
+            self.before_tick(now)
         with self._lock:
             msg, wall, n = self._latest, self._latest_wall, self.messages_received
             plot = self._plot.columns() if self._plot.version != self._plot_sent else None
