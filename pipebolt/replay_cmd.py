@@ -76,6 +76,8 @@ def prepare(args) -> tuple[Track, Frames, Playhead, object, Path]:
 def run(args) -> int:
     from .replay_view import ReplayView
 
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())  # before the port opens
     try:
         track, frames, playhead, controller_cfg, urdf = prepare(args)
     except PipeboltError as exc:  # ReplayError, ConfigError: one line of why
@@ -100,8 +102,6 @@ def run(args) -> int:
     )
     if not args.paused:
         playhead.play()
-    done = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: done.set())
     try:
         while not done.wait(0.5):
             pass

@@ -124,11 +124,12 @@ def load_mcap(path: Path) -> Track:
             f"{source}: not a pipebolt run, no messages on {', '.join(missing)} "
             f"(a run has {', '.join(MCAP_TOPICS)})"
         )
+    result = meta.get("result") or None
     info = RunInfo(
         source=source,
         run_id=_int_or_none(meta.get("run_id")),
-        result=meta.get("result") or None,
-        reason=str((result_log or {}).get("message") or ""),
+        result=result,
+        reason=_reason(str((result_log or {}).get("message") or ""), result),
         state=meta.get("state") or None,
     )
     try:
@@ -173,6 +174,13 @@ def _mcap_track(topics: dict[str, tuple[list[int], list[dict]]], info: RunInfo) 
 def _wrench(m: dict[str, Any]) -> list[float]:
     f, tq = m["force"], m["torque"]
     return [f["x"], f["y"], f["z"], tq["x"], tq["y"], tq["z"]]
+
+
+def _reason(message: str, result: str | None) -> str:
+    """The /result Log's text without a leading result code ("jam: rotation stalled ...")."""
+    if result and message.startswith(result):
+        message = message[len(result) :].lstrip(" :,-")
+    return message
 
 
 def _int_or_none(v: Any) -> int | None:
