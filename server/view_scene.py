@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pinocchio as pin
 import trimesh
 import viser
 import viser.transforms as vtf
@@ -47,6 +48,38 @@ def _wxyz(rot: np.ndarray) -> np.ndarray:
     return vtf.SO3.from_matrix(rot).wxyz
 
 
+class ArmUrdf(ViserUrdf):
+    """ViserUrdf whose update_cfg, after the first (which places every frame), sets only the
+    frames of the moving joints (a fixed joint's frame never changes) and turns rotations into
+    quaternions with Pinocchio: viser's own goes through ``SO3.from_matrix`` for every joint
+    frame, and that was most of a scene update's time: update_cfg takes 2-4 x less here
+    (10 frames set, 6 of them moving; measured with bench/bench_replay.py's arm)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._moving = [
+            (joint, frame)
+            for joint, frame in zip(self._joint_map_values, self._joint_frames, strict=True)
+            if joint.type != "fixed"
+        ]
+        self._placed = False
+
+    def update_cfg(self, configuration: np.ndarray) -> None:
+        if not self._placed:
+            super().update_cfg(configuration)
+            self._placed = True
+            return
+        urdf = self._urdf
+        urdf.update_cfg(configuration)
+        for joint, frame in self._moving:
+            T = urdf.get_transform(
+                joint.child, joint.parent, collision_geometry=not self._load_meshes
+            )
+            x, y, z, w = pin.Quaternion(T[:3, :3]).coeffs().tolist()  # Pinocchio order x, y, z, w
+            frame.wxyz = (w, x, y, z)
+            frame.position = T[:3, 3] * self._scale
+
+
 class Scene:
     """The scene nodes; built (and sent) once on construction."""
 
@@ -57,7 +90,7 @@ class Scene:
         s, v = server.scene, view
         s.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, section_size=0.5)
         s.add_frame("/robot", show_axes=False)
-        self.urdf = ViserUrdf(
+        self.urdf = ArmUrdf(
             server, urdf_path, root_node_name="/robot", mesh_color_override=(200, 120, 40)
         )
         names = list(self.urdf.get_actuated_joint_names())
