@@ -96,12 +96,15 @@ def main() -> None:
                 page = b.new_page(viewport={"width": 1280, "height": 720})
                 page.goto(replay.url + "/")
                 page.locator("canvas").first.wait_for(state="visible", timeout=60_000)
-                print(f"one headless Chromium attached ({len(replay.view.client_list())} client):")
+                print("one headless Chromium on the view's page:")
                 for speed in (1.0, 8.0):
+                    counts = measure(replay, playhead, speed, seconds)
+                    clients = len(replay.view.client_list())
                     results[f"{speed:g}x browser"] = report(
-                        f"{speed:g}x, browser", measure(replay, playhead, speed, seconds)
+                        f"{speed:g}x, {clients} client(s)", counts
                     )
                 b.close()
+                time.sleep(0.5)  # the view drops the client before the server stops
         else:
             print("(no browser case: --no-browser or no /usr/bin/chromium)")
     finally:
