@@ -87,7 +87,7 @@ def _run_line(track: Track) -> str:
     name = f"run {info.run_id}" if info.run_id is not None else Path(info.source).name
     result = info.result or "-"
     phases = " ".join(p for p, _, _ in phase_spans(track) if p)
-    line = f"**{name}** &nbsp; result `{result}`"
+    line = f"**{name}** &nbsp; result `{result}`" + (f" ({info.state})" if info.state else "")
     if info.reason:
         line += f"  \n{info.reason}"
     return line + f"  \n{len(track)} rows, {track.t1 - track.t0:.1f} s: {phases}"
