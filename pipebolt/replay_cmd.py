@@ -22,7 +22,7 @@ def register(sub) -> None:
         "replay",
         help="replay a recorded run in the 3D view (run id, .mcap or telemetry .csv)",
         description="Replay a recorded run in the 3D view and the wrench plots: play, pause, "
-        "speed, time slider. SOURCE is a run id of DATA_DIR/runs.sqlite, a run's .mcap file "
+        "speed, time slider. RUN_ID|FILE is a run id of DATA_DIR/runs.sqlite, a run's .mcap file "
         "or a telemetry .csv (demo --headless writes one).",
     )
     p.add_argument("source", metavar="RUN_ID|FILE", help="run id, or a .mcap / .csv file")

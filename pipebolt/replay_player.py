@@ -18,6 +18,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 from .replay_track import ReplayError, Track, located_hole, task_frame
 from .snapshot import wxyz
@@ -135,7 +136,7 @@ class Frames:
     def __init__(self, track: Track, tool_wxyz: np.ndarray) -> None:
         self.track = track
         self.tool_wxyz = np.asarray(tool_wxyz, dtype=float)
-        task = task_frame(track)
+        task = task_frame(track, self._tool_rotation)
         self._task_row = len(track) if task is None else task[0]
         self._task: tuple[list[float], list[float]] | None = None
         if task is not None:
@@ -144,6 +145,10 @@ class Frames:
         self._hole_row, self._hole = (len(track), None) if hole is None else hole
         self._end_row = len(track) - 1
         self.seq = 0
+
+    def _tool_rotation(self, row: int) -> np.ndarray:
+        w, x, y, z = self.tool_wxyz[row].tolist()
+        return pin.Quaternion(w, x, y, z).toRotationMatrix()
 
     @staticmethod
     def tool_orientations(track: Track, kin: Any) -> np.ndarray:

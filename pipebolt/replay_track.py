@@ -8,6 +8,7 @@ the located hole) without a controller. SI units, frames as docs/conventions.md.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import numpy as np
 
@@ -120,27 +121,34 @@ def make_track(*, t, phase, info: RunInfo, **arrays) -> Track:
     return Track(info=info, **out)
 
 
-def task_frame(track: Track) -> tuple[int, np.ndarray, np.ndarray] | None:
+def task_frame(
+    track: Track, rot_at: Callable[[int], np.ndarray] | None = None
+) -> tuple[int, np.ndarray, np.ndarray] | None:
     """(first row, origin (3,) in base [m], rotation (3, 3) base <- task) of the task frame,
     or None if the run never reached the search.
 
     The controller freezes the task frame at contact (controller/assembly/task_frame.py) and
     records the tip in it (spiral x, y, axial); the rows from the search on hold
     tip_base = origin + R @ (x, y, axial), so R and origin are the least-squares rigid fit
-    (Kabsch) of those pairs. The search's spiral spans the task plane; a plane fixes R."""
+    (Kabsch) of those pairs. The search's spiral spans the task plane; a plane fixes R.
+    A search too short to span a plane (the hole found at once): R is `rot_at(first row)`,
+    the tool's orientation then (the task axes are the reference orientation at contact,
+    which the tool holds within its tracking error), or None without `rot_at`."""
     rows = np.flatnonzero(track.phase == "search")
     if len(rows) == 0:
         return None
     first = int(rows[0])
-    sel = slice(first, None)
-    local = np.column_stack([track.spiral[sel], track.axial[sel]])
-    base = track.tip[sel]
-    if len(local) < 3 or np.linalg.matrix_rank(local - local.mean(0), tol=1e-6) < 2:
-        return None
+    local = np.column_stack([track.spiral[first:], track.axial[first:]])
+    base = track.tip[first:]
     lc, bc = local.mean(0), base.mean(0)
-    u, _, vt = np.linalg.svd((local - lc).T @ (base - bc))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    if len(local) >= 3 and np.linalg.matrix_rank(local - lc, tol=1e-6) >= 2:
+        u, _, vt = np.linalg.svd((local - lc).T @ (base - bc))
+        d = np.sign(np.linalg.det(vt.T @ u.T))
+        rot = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    elif rot_at is not None:
+        rot = np.asarray(rot_at(first), dtype=float)
+    else:
+        return None
     return first, bc - rot @ lc, rot
 
 

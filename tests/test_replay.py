@@ -8,6 +8,7 @@ written here per the ISSUE10 topic contract with the `mcap` library's Writer.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import signal
 import subprocess
@@ -135,6 +136,20 @@ def test_task_frame_and_located_hole_from_the_rows(recorded, track):
     assert math.dist((x * 1e3, y * 1e3), summary["located_hole_mm"]) < 0.05  # [mm], 10 ms on
     names = [p for p, _, _ in phase_spans(track)]
     assert names == [p["name"] for p in summary["phases"]][: len(names)]
+
+
+def test_task_frame_of_a_search_too_short_for_a_plane(track, frames):
+    flat = dataclasses.replace(track, spiral=np.zeros_like(track.spiral))  # axial only: a line
+    assert task_frame(flat) is None
+    rot = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+    first, origin, got = task_frame(flat, lambda row: rot)
+    assert flat.phase[first] == "search" and np.array_equal(got, rot)
+    local = np.column_stack([flat.spiral, flat.axial])[first:]
+    np.testing.assert_allclose(origin, (flat.tip[first:] - local @ rot.T).mean(0))
+    # the Frames fall back on the tool's orientation at the first search row
+    w, x, y, z = Frames(flat, frames.tool_wxyz).at(flat.t1)["task_wxyz"]
+    tool = frames.tool_wxyz[first]
+    assert abs(abs(float(np.dot([w, x, y, z], tool))) - 1.0) < 1e-9  # the same rotation
 
 
 # ---- playhead ----------------------------------------------------------------------------------
