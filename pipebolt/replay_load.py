@@ -101,7 +101,9 @@ def load_mcap(path: Path) -> Track:
     try:
         with open(path, "rb") as fh:
             reader = make_reader(fh)
-            for _, channel, message in reader.iter_messages(topics=[*MCAP_TOPICS, "/result"]):
+            for _, channel, message in reader.iter_messages(
+                topics=[*MCAP_TOPICS, "/result"], log_time_order=False
+            ):
                 if channel.message_encoding != "json":
                     continue
                 body = json.loads(message.data)
