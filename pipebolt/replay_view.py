@@ -55,7 +55,8 @@ class ReplayPanel:
         self.play.on_click(lambda _: self.playhead.toggle())
         self.speed.on_update(self._on_speed)
         self.slider.on_update(self._on_slider)
-        self._shown: tuple[str, bool, str] | None = None
+        self._text = ""
+        self._playing = False
 
     def _on_speed(self, event: viser.GuiEvent) -> None:
         if event.client is not None:
@@ -72,12 +73,12 @@ class ReplayPanel:
             f"phase `{phase}` &nbsp; {speed_label(self.playhead.speed)}"
             + ("" if playing else " &nbsp; paused")
         )
-        label = "Pause" if playing else "Play"
-        shown = (text, playing, label)
-        if shown != self._shown:
-            self._shown = shown
+        if text != self._text:
+            self._text = text
             self.readout.content = text
-            self.play.label = label
+        if playing != self._playing:  # the button only when it changes (a click stays on it)
+            self._playing = playing
+            self.play.label = "Pause" if playing else "Play"
             self.play.icon = viser.Icon.PLAYER_PAUSE if playing else viser.Icon.PLAYER_PLAY
         self.slider.value = min(max(round(t, 2), self.track.t0), self.track.t1)
 
