@@ -86,6 +86,12 @@ class Playhead:
         with self._lock:
             return self._now()
 
+    def state(self) -> tuple[float, bool, int]:
+        """(time, playing, version), read together."""
+        with self._lock:
+            t = self._now()
+            return t, self._playing, self.version
+
     @property
     def playing(self) -> bool:
         with self._lock:

@@ -80,8 +80,9 @@ def from_columns(names: list[str], data: np.ndarray, phases: list[str], info: Ru
     nq = 0
     while f"q{nq + 1}" in col:
         nq += 1
-    if missing or nq == 0:
-        missing += [] if nq else ["q1.."]
+    if nq == 0:
+        missing.append("q1..qn")
+    if missing:
         raise ReplayError(
             f"{info.source}: not a pipebolt telemetry table, missing columns {', '.join(missing)}"
             f" (a run has t, phase, fx..tz, fx_des..tz_des, x, y, z, q1..qn, {', '.join(TASK)})"

@@ -95,8 +95,8 @@ def _run_line(track: Track) -> str:
 
 
 class ReplayView:
-    """A replay of `track` on viser at host:port (0: a free port). Paused at the playhead's
-    time until ``playhead.play()`` (``play=True`` starts it)."""
+    """A replay of `track` on viser at host:port (0: a free port), at the playhead's time:
+    it moves once ``playhead.play()`` is called (the command does, unless --paused)."""
 
     def __init__(
         self,
@@ -140,9 +140,7 @@ class ReplayView:
 
     # ---- on the view's viz thread ------------------------------------------------------
     def _before_tick(self, now: float) -> None:
-        t = self.playhead.time()
-        playing = self.playhead.playing
-        version = self.playhead.version
+        t, playing, version = self.playhead.state()
         jumped = version != self._version
         if jumped:
             self._version = version

@@ -204,7 +204,8 @@ def test_playhead_end_pauses_or_loops():
     loop = Playhead(0.0, 10.0, clock=clock, start=8.0, loop=True)
     loop.play()
     clock.now += 3.0
-    assert loop.time() == pytest.approx(1.0) and loop.playing and loop.version == 1
+    t, playing, version = loop.state()  # the wrap and its version bump seen together
+    assert t == pytest.approx(1.0) and playing and version == 1
 
 
 def test_speed_bounds():
