@@ -26,6 +26,12 @@ def register(sub) -> None:
     p.add_argument("--headless", action="store_true", help="no console: write files and exit")
     add_cell_options(p)
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
+    p.add_argument(
+        "--mcap",
+        action="store_true",
+        help="with --headless: also write OUT/run.mcap, the run for Foxglove (docs/mcap.md); "
+        "the console records every run in DATA_DIR/mcap/ anyway",
+    )
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration file")
     add_backend_options(p)
     console = p.add_argument_group("console (without --headless)")
@@ -134,7 +140,9 @@ def run(args) -> int:
 
         return run_console_demo(app, args)
     from .demo import run_demo
+    from .runstore import now_iso
 
+    started_at = now_iso()
     try:
         with StatusLine() as status:
             summary = run_demo(
@@ -162,5 +170,23 @@ def run(args) -> int:
             indent=2,
         )
     )
-    print(f"wrote {args.out}/summary.json, telemetry.csv, wrench.png")
+    written = "summary.json, telemetry.csv, wrench.png"
+    if args.mcap:
+        write_demo_mcap(app, args.out, summary, started_at)
+        written += ", run.mcap"
+    print(f"wrote {args.out}/{written}")
     return 0 if summary["success"] else 1
+
+
+def write_demo_mcap(app, out: Path, summary: dict, started_at: str) -> Path:
+    """OUT/run.mcap from the demo's telemetry.csv and summary (the same path as a stored run's
+    file built by GET /runs/{id}/run.mcap), after the other outputs, which it leaves as they
+    are."""
+    from .mcap_record import run_metadata, write_run_mcap
+    from .mcap_telemetry import Telemetry
+
+    tel = Telemetry.from_csv((out / "telemetry.csv").read_bytes())
+    meta = run_metadata(summary, run_id="demo", state="finished", started_at=started_at)
+    stats = write_run_mcap(out / "run.mcap", tel, app, summary, meta)
+    log.info("run.mcap: %d bytes, written in %.2f s", stats.size_bytes, stats.write_s)
+    return stats.path

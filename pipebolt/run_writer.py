@@ -2,16 +2,19 @@
 running one.
 
 A finished run (its `RunOutcome`, captured on the loop thread) is summarised here and stored
-in the RunStore with its telemetry CSV, and a `run_finished` event follows the stored record.
+in the RunStore with its telemetry CSV, then written as MCAP (`<data-dir>/mcap/run-<id>.mcap`,
+docs/mcap.md; unless `[recording] mcap = false`), and a `run_finished` event follows.
 Between jobs the thread appends the running run's new telemetry rows to its partial CSV
 (RunStore.partial_path), so a crash loses at most CHECKPOINT_S of it.
 
 When the store cannot be written (disk full, read-only, I/O error) the control loop is not
 affected: a checkpoint that fails is undone (the partial file cut back to its last whole row)
 and retried from the same row, a finished run that cannot be stored is kept in memory with its
-telemetry and retried every CHECKPOINT_S. `health()` (in GET /status `storage`) and the events
-`storage_error` / `storage_recovered` say so; the log says it once per new error. A run still
-unstored when the session closes is named in the log with what is lost.
+telemetry and retried every CHECKPOINT_S. An MCAP file that cannot be written is not retried
+(the record is stored; GET /runs/{id}/run.mcap builds the file from it). `health()` (in
+GET /status `storage`) and the events `storage_error` / `storage_recovered` say so; the log
+says it once per new error. A run still unstored when the session closes is named in the log
+with what is lost.
 """
 
 from __future__ import annotations
@@ -30,6 +33,9 @@ from pathlib import Path
 
 from .demo import RunOutcome, summarize
 from .jsonsafe import json_safe
+from .mcap_files import mcap_path
+from .mcap_record import run_metadata, write_run_mcap
+from .mcap_telemetry import Telemetry
 from .runstore import RunStore, now_iso
 from .telemetry import Recorder
 
@@ -70,7 +76,7 @@ class RunWriter:
         self._partial = (0, 0)  # (run id, telemetry rows already in its partial CSV)
         self._thread: threading.Thread | None = None
         self._unstored: list[FinishedRun] = []  # finished runs the store refused, oldest first
-        self._errors: dict[str, str] = {}  # "checkpoint" | "store" -> its last error
+        self._errors: dict[str, str] = {}  # "checkpoint" | "store" | "mcap" -> its last error
         self.error_since: str | None = None
 
     def open(self) -> None:
@@ -195,6 +201,7 @@ class RunWriter:
             job.run_id, job.state, job.result, summary["success"], json_safe(summary), csv
         )
         self.store.partial_path(job.run_id).unlink(missing_ok=True)
+        self._write_mcap(job, summary)
         self._emit(
             "run_finished",
             run_id=job.run_id,
@@ -202,6 +209,26 @@ class RunWriter:
             result=job.result,
             success=summary["success"],
         )
+
+    def _write_mcap(self, job: FinishedRun, summary: dict) -> None:
+        """The stored run as MCAP; a failure is reported (health, log, storage_error), never
+        raised: the record is already stored."""
+        rec = job.outcome.recorder
+        if rec is None or not job.outcome.app.recording.mcap:
+            return
+        try:
+            record = self.store.get_run(job.run_id) or {}
+            meta = run_metadata(summary, started_at=record.get("started_at"))
+            path = mcap_path(self.store.path.parent, job.run_id)
+            stats = write_run_mcap(
+                path, Telemetry.from_recorder(rec), job.outcome.app, summary, meta
+            )
+        except Exception as exc:  # disk full, read-only, a bug: the run record stays
+            self._failed("mcap", f"MCAP of run {job.run_id} not written: {exc}")
+        else:
+            log.debug("run %s: %s, %d bytes in %.2f s", job.run_id, stats.path, stats.size_bytes,
+                      stats.write_s)  # fmt: skip
+            self._cleared("mcap")
 
 
 def _csv_bytes(recorder: Recorder | None, tmp_dir: Path) -> bytes | None:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from backends.sim.config import SimConfig
 from controller import config_checks
@@ -16,10 +16,22 @@ from . import CONFIG_DIR, REPO_ROOT
 DEFAULT_CONFIG = CONFIG_DIR / "pipebolt.toml"
 
 
+class RecordingConfig(BaseModel):
+    """What the controller session records besides the run store ([recording])."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    mcap: bool = Field(
+        True,
+        description="write each run as <data-dir>/mcap/run-<id>.mcap on the writer thread "
+        "(docs/mcap.md); false: only the run store (GET .../run.mcap still builds it from the CSV)",
+    )
+
+
 class AppConfig(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
     controller: ControllerConfig = ControllerConfig()
     sim: SimConfig = SimConfig()
+    recording: RecordingConfig = RecordingConfig()
 
 
 def load_config(path: str | Path | None = None) -> AppConfig:

@@ -33,6 +33,7 @@ EXPECTED_ROLES = {
     ("GET", "/runs"): "viewer",
     ("GET", "/runs/{run_id}"): "viewer",
     ("GET", "/runs/{run_id}/telemetry.csv"): "viewer",
+    ("GET", "/runs/{run_id}/run.mcap"): "viewer",
     ("WEBSOCKET", "/telemetry"): "viewer",
     ("GET", "/whoami"): "viewer",
     ("POST", "/session"): "viewer",

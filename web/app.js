@@ -434,10 +434,16 @@ async function loadRuns() {
       dur === "" ? "" : `${(+dur).toFixed(1)} s`];
     for (const v of cells) { const td = document.createElement("td"); td.textContent = v; tr.appendChild(td); }
     if (isFailure(pick(run, ["result"]))) tr.children[2].className = "failed";
-    const td = document.createElement("td"), a = document.createElement("a");
-    a.href = `${API}/runs/${encodeURIComponent(id)}/telemetry.csv`; a.textContent = "telemetry.csv";
-    a.addEventListener("click", (ev) => downloadWithToken(ev, a.href, `run-${id}-telemetry.csv`));
-    td.appendChild(a); tr.appendChild(td); body.appendChild(tr);
+    const td = document.createElement("td");
+    // the telemetry CSV, and the run as MCAP for Foxglove (docs/mcap.md)
+    for (const [file, name] of [["telemetry.csv", `run-${id}-telemetry.csv`], ["run.mcap", `run-${id}.mcap`]]) {
+      const a = document.createElement("a");
+      a.href = `${API}/runs/${encodeURIComponent(id)}/${file}`; a.textContent = file;
+      a.addEventListener("click", (ev) => downloadWithToken(ev, a.href, name));
+      if (td.children.length) td.append(" ");
+      td.appendChild(a);
+    }
+    tr.appendChild(td); body.appendChild(tr);
   }
   if (!body.children.length) body.innerHTML = `<tr><td colspan="5" class="muted">no runs yet</td></tr>`;
 }

@@ -1,14 +1,18 @@
-"""GET /runs, /runs/{id}, /runs/{id}/telemetry.csv: recorded runs, read straight from SQLite
-(pipebolt.runstore), so they answer even when the controller is down."""
+"""GET /runs, /runs/{id}, /runs/{id}/telemetry.csv, /runs/{id}/run.mcap: recorded runs, read
+straight from SQLite (pipebolt.runstore) and the data dir, so they answer even when the
+controller is down."""
 
 from __future__ import annotations
 
 from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Path, Response, status
+from fastapi.responses import FileResponse
 
+from pipebolt.mcap_cache import McapMissingError, run_mcap_file
+from pipebolt.mcap_telemetry import TelemetryError
 from server.auth import Viewer
-from server.deps import RunStoreDep, responses
+from server.deps import RunStoreDep, SettingsDep, responses
 from server.schemas import Detail, Run
 
 router = APIRouter(prefix="/runs", tags=["runs"], dependencies=Viewer)
@@ -66,3 +70,31 @@ def telemetry_csv(run_id: RunId, store: RunStoreDep) -> Response:
         media_type="text/csv",
         headers={"Content-Disposition": f'attachment; filename="run-{run_id}-telemetry.csv"'},
     )
+
+
+@router.get(
+    "/{run_id}/run.mcap",
+    summary="A run as MCAP (opens in Foxglove)",
+    response_class=Response,
+    responses={
+        200: {
+            "content": {"application/octet-stream": {}},
+            "description": "the run's recording, topics and schemas as docs/mcap.md says",
+        },
+        **responses(401),
+        **NOT_FOUND,
+        409: {"description": "the telemetry does not fit the configured robot", "model": Detail},
+    },
+)
+def run_mcap(run_id: RunId, store: RunStoreDep, settings: SettingsDep) -> Response:
+    """The file the controller wrote when the run ended; for a run without one (older,
+    interrupted, or recording off) built from the stored telemetry and summary, then kept."""
+    try:
+        path = run_mcap_file(store, settings.data_dir, run_id)
+    except McapMissingError as exc:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, detail=str(exc)) from None
+    except TelemetryError as exc:  # recorded with another robot than the server's config
+        raise HTTPException(
+            status.HTTP_409_CONFLICT, detail=f"run {run_id}: no MCAP can be built: {exc}"
+        ) from None
+    return FileResponse(path, media_type="application/octet-stream", filename=f"run-{run_id}.mcap")
