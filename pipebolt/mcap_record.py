@@ -31,12 +31,12 @@ from mcap.writer import CompressionType, Writer
 from .mcap_files import write_atomic
 from .mcap_scene import (
     ArmFrames,
-    fit_task_frame,
     hole_pose,
     kinematics_for,
     path_points,
     planned_spiral,
     pose,
+    task_frame,
 )
 from .mcap_schemas import JSON, JSONSCHEMA, TOPICS, schema_bytes
 from .mcap_telemetry import Telemetry, TelemetryError
@@ -155,7 +155,7 @@ def _messages(out: _Channels, tel: Telemetry, app: AppConfig, summary: dict, kin
     out.put("/robot_description", ns[0], {"data": kin.urdf_path.read_text()})
     arm = ArmFrames(kin)
     hole = pose(hole_pose(app))
-    task = fit_task_frame(tel)
+    task = task_frame(tel, kin)
     spiral = _SpiralScene(out, tel, app, task)
     dt_row = float(np.median(np.diff(tel.data[:, 0]))) if len(tel) > 1 else 1.0
     tf_every = max(1, round(1.0 / (TF_HZ * dt_row))) if dt_row > 0 else 1

@@ -6,10 +6,10 @@ the URDF so that Foxglove's URDF layer places the arm; the chain base -> flange 
 tool frame (bolt tip) -> `tool`; `hole` (the configured hole) and `task` (the plane the spiral
 runs in, frozen at contact) under the base.
 
-The task frame is not in the telemetry: it is fitted to it. After contact every row has the
-tip both in the base frame (x, y, z) and in the task frame (spiral_x, spiral_y, axial), so
-p_base = oMtask * p_task over those rows gives oMtask (Kabsch: the rotation and origin that fit
-them best in least squares; exact up to the CSV's rounding)."""
+The task frame is not in the telemetry CSV: it is fitted to it (task_frame). After contact
+every row has the tip both in the base frame (x, y, z) and in the task frame (spiral_x,
+spiral_y, axial), so p_base = oMtask * p_task over those rows gives oMtask (Kabsch: the
+rotation and origin that fit them best in least squares; exact up to the CSV's rounding)."""
 
 from __future__ import annotations
 
@@ -85,16 +85,38 @@ class ArmFrames:
         return out
 
 
-def fit_task_frame(tel: Telemetry) -> tuple[int, pin.SE3] | None:
-    """(first row with a task frame, oMtask), or None when the run never made contact (or
-    moved too little after it to tell the frame's axes)."""
+def task_frame(tel: Telemetry, kin: Kinematics) -> tuple[int, pin.SE3] | None:
+    """(first row with a task frame, oMtask), or None when the run never made contact.
+
+    The controller's own frame when the telemetry carries it (a run recorded by the session);
+    else fitted to the rows after contact (Kabsch), or, when they spread too little to tell
+    the axes (a hole found at once), the tool's orientation there (FK of the commanded q:
+    the frame is the reference pose at contact, which the tool follows to within its
+    admittance correction) with the origin that maps the row's tip onto its task position."""
     task = np.column_stack([tel.col("spiral_x"), tel.col("spiral_y"), tel.col("axial")])
     moved = np.flatnonzero(np.any(task != 0.0, axis=1))
     if not len(moved):
         return None
     first = int(moved[0])
-    p_task = task[first:]
-    p_base = np.column_stack([tel.col("x"), tel.col("y"), tel.col("z")])[first:]
+    if tel.oMtask is not None:
+        return first, tel.oMtask
+    p_base = np.column_stack([tel.col("x"), tel.col("y"), tel.col("z")])
+    fitted = _kabsch(task[first:], p_base[first:])
+    if fitted is not None:
+        return first, fitted
+    q = tel.block("q1", tel.nq)[first]
+    if not (np.isfinite(q).all() and np.isfinite(task[first]).all()):
+        return None
+    data = kin.model.createData()
+    pin.framesForwardKinematics(kin.model, data, q)
+    base_id, tool_id = kin.model.getFrameId(kin.base_frame), kin.model.getFrameId(kin.tool_frame)
+    R = data.oMf[base_id].actInv(data.oMf[tool_id]).rotation
+    return first, pin.SE3(R, p_base[first] - R @ task[first])
+
+
+def _kabsch(p_task: np.ndarray, p_base: np.ndarray) -> pin.SE3 | None:
+    """oMtask with p_base = oMtask * p_task best in least squares, None if the points do not
+    spread MIN_SPREAD_M (RMS) in two directions."""
     ok = np.all(np.isfinite(p_task), axis=1) & np.all(np.isfinite(p_base), axis=1)
     p_task, p_base = p_task[ok], p_base[ok]
     if len(p_task) < 3:
@@ -107,7 +129,7 @@ def fit_task_frame(tel: Telemetry) -> tuple[int, pin.SE3] | None:
     U, _, Vt = np.linalg.svd(A.T @ B)  # B ~ A R^T
     d = np.sign(np.linalg.det(Vt.T @ U.T))
     R = Vt.T @ np.diag([1.0, 1.0, d]) @ U.T
-    return first, pin.SE3(R, c_base - R @ c_task)
+    return pin.SE3(R, c_base - R @ c_task)
 
 
 def hole_pose(app: AppConfig) -> pin.SE3:

@@ -10,6 +10,7 @@ import io
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
 from controller.errors import PipeboltError
 
@@ -32,11 +33,14 @@ class Telemetry:
     columns: list[str]
     data: np.ndarray  # (rows, columns) floats, SI units; the phase column is not used
     phases: list[str]  # the phase of each row
+    oMtask: pin.SE3 | None = None  # the task frame, when known (else fitted: mcap_scene)
 
     @classmethod
-    def from_recorder(cls, rec: Recorder) -> Telemetry:
+    def from_recorder(cls, rec: Recorder, oMtask: pin.SE3 | None = None) -> Telemetry:
+        """A finished run's rows; oMtask: its state machine's task frame (None before contact)."""
         data = rec.array()
-        return cls(list(rec.columns), data, [phase_name(c) for c in data[:, 1].tolist()])
+        phases = [phase_name(c) for c in data[:, 1].tolist()]
+        return cls(list(rec.columns), data, phases, None if oMtask is None else oMtask.copy())
 
     @classmethod
     def from_csv(cls, body: bytes) -> Telemetry:

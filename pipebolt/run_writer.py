@@ -221,7 +221,11 @@ class RunWriter:
             meta = run_metadata(summary, started_at=record.get("started_at"))
             path = mcap_path(self.store.path.parent, job.run_id)
             stats = write_run_mcap(
-                path, Telemetry.from_recorder(rec), job.outcome.app, summary, meta
+                path,
+                Telemetry.from_recorder(rec, job.outcome.sm.oMtask),
+                job.outcome.app,
+                summary,
+                meta,
             )
         except Exception as exc:  # disk full, read-only, a bug: the run record stays
             self._failed("mcap", f"MCAP of run {job.run_id} not written: {exc}")
