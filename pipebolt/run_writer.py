@@ -2,10 +2,11 @@
 running one.
 
 A finished run (its `RunOutcome`, captured on the loop thread) is summarised here and stored
-in the RunStore with its telemetry CSV, then written as MCAP (`<data-dir>/mcap/run-<id>.mcap`,
-docs/mcap.md; unless `[recording] mcap = false`), and a `run_finished` event follows.
-Between jobs the thread appends the running run's new telemetry rows to its partial CSV
-(RunStore.partial_path), so a crash loses at most CHECKPOINT_S of it.
+in the RunStore with its telemetry CSV, and a `run_finished` event follows the stored record;
+then the run is written as MCAP (`<data-dir>/mcap/run-<id>.mcap`, docs/mcap.md) by a child
+process, unless `[recording] mcap = false`. Between jobs the thread appends the running run's
+new telemetry rows to its partial CSV (RunStore.partial_path), so a crash loses at most
+CHECKPOINT_S of it.
 
 When the store cannot be written (disk full, read-only, I/O error) the control loop is not
 affected: a checkpoint that fails is undone (the partial file cut back to its last whole row)
@@ -34,8 +35,9 @@ from pathlib import Path
 from .demo import RunOutcome, summarize
 from .jsonsafe import json_safe
 from .mcap_files import mcap_path
-from .mcap_record import run_metadata, write_run_mcap
+from .mcap_record import run_metadata
 from .mcap_telemetry import Telemetry
+from .mcap_worker import write_in_child
 from .runstore import RunStore, now_iso
 from .telemetry import Recorder
 
@@ -201,7 +203,6 @@ class RunWriter:
             job.run_id, job.state, job.result, summary["success"], json_safe(summary), csv
         )
         self.store.partial_path(job.run_id).unlink(missing_ok=True)
-        self._write_mcap(job, summary)
         self._emit(
             "run_finished",
             run_id=job.run_id,
@@ -209,10 +210,12 @@ class RunWriter:
             result=job.result,
             success=summary["success"],
         )
+        self._write_mcap(job, summary)
 
     def _write_mcap(self, job: FinishedRun, summary: dict) -> None:
-        """The stored run as MCAP; a failure is reported (health, log, storage_error), never
-        raised: the record is already stored."""
+        """The stored run as MCAP, written by a child process (pipebolt.mcap_worker: off this
+        process's GIL, which the loop thread needs every cycle). A failure is reported
+        (health, log, storage_error), never raised: the record is already stored."""
         rec = job.outcome.recorder
         if rec is None or not job.outcome.app.recording.mcap:
             return
@@ -220,13 +223,8 @@ class RunWriter:
             record = self.store.get_run(job.run_id) or {}
             meta = run_metadata(summary, started_at=record.get("started_at"))
             path = mcap_path(self.store.path.parent, job.run_id)
-            stats = write_run_mcap(
-                path,
-                Telemetry.from_recorder(rec, job.outcome.sm.oMtask),
-                job.outcome.app,
-                summary,
-                meta,
-            )
+            tel = Telemetry.from_recorder(rec, job.outcome.sm.oMtask)
+            stats = write_in_child(path, tel, job.outcome.app, summary, meta, self.tmp_dir)
         except Exception as exc:  # disk full, read-only, a bug: the run record stays
             self._failed("mcap", f"MCAP of run {job.run_id} not written: {exc}")
         else:

@@ -1,6 +1,6 @@
 """MCAP recording (docs/mcap.md): read back with the `mcap` reader. The demo's `--mcap` file
-(built from its telemetry.csv), the controller session's file (built from the Recorder on the
-writer thread), a write that fails, and GET /runs/{id}/run.mcap."""
+(built from its telemetry.csv), the controller session's file (built from the Recorder by the
+writer thread's child process), a write that fails, and GET /runs/{id}/run.mcap."""
 
 from __future__ import annotations
 
@@ -186,19 +186,23 @@ def test_session_writes_each_run_and_reports_a_failed_write(app, kin, tmp_path):
     with Session(app, tmp_path, speed=None, priority=False, calibrate_first=False) as s:
         s.start(seed=1)
         wait_finished(s, 1)
-        assert s.status()["storage"]["ok"]
         path = mcap_path(tmp_path, 1)
-        assert path == tmp_path / "mcap" / "run-1.mcap" and path.exists()
+        assert path == tmp_path / "mcap" / "run-1.mcap"
+        assert helpers.wait_for(path.exists, 60)  # after run_finished, by a child process
+        assert s.status()["storage"]["ok"]
         assert not list(path.parent.glob(".*.tmp"))  # written atomically, nothing left over
         # run 2's file cannot be written (a folder in its place): the record is stored anyway
         mcap_path(tmp_path, 2).mkdir()
         s.start(seed=2)
+        assert helpers.wait_for(lambda: s.rig.backend.t > 0.5, 30)
+        s.stop()
         wait_finished(s, 2)
+        assert helpers.wait_for(lambda: not s.status()["storage"]["ok"], 60)
         storage = s.status()["storage"]
-        assert not storage["ok"] and "MCAP of run 2 not written" in storage["error"]
+        assert "MCAP of run 2 not written" in storage["error"], storage
         assert storage["unstored_runs"] == []
-        assert s.store.get_run(2)["state"] == "finished" and s.store.telemetry_csv(2)
-        assert s.state.value == "idle"  # the writer and the loop go on
+        assert s.store.get_run(2)["state"] == "stopped" and s.store.telemetry_csv(2)
+        assert s.state.value == "stopped"
         csv_body = s.store.telemetry_csv(1)
     rows = csv_rows(csv_body)
     f = read_mcap(path)
