@@ -80,6 +80,7 @@ class RunWriter:
         self._unstored: list[FinishedRun] = []  # finished runs the store refused, oldest first
         self._errors: dict[str, str] = {}  # "checkpoint" | "store" | "mcap" -> its last error
         self.error_since: str | None = None
+        self._mcap_due: list[tuple[FinishedRun, dict]] = []  # stored runs to write as MCAP
 
     def open(self) -> None:
         self._thread = threading.Thread(target=self._loop, name="pipebolt-writer", daemon=True)
@@ -133,7 +134,15 @@ class RunWriter:
             self._retry()
 
     def _retry(self) -> None:
-        """Store the finished runs still waiting, oldest first; stop at the first refusal."""
+        """Store the finished runs still waiting, oldest first; stop at the first refusal.
+        Then write the MCAP files of the runs just stored."""
+        try:
+            self._store_waiting()
+        finally:
+            while self._mcap_due:
+                self._write_mcap(*self._mcap_due.pop(0))
+
+    def _store_waiting(self) -> None:
         while self._unstored:
             job = self._unstored[0]
             try:
@@ -210,7 +219,7 @@ class RunWriter:
             result=job.result,
             success=summary["success"],
         )
-        self._write_mcap(job, summary)
+        self._mcap_due.append((job, summary))  # once the store's bookkeeping is done
 
     def _write_mcap(self, job: FinishedRun, summary: dict) -> None:
         """The stored run as MCAP, written by a child process (pipebolt.mcap_worker: off this
