@@ -30,6 +30,7 @@ def write_atomic(path: Path, write: Callable[[IO[bytes]], Any]) -> Any:
             out = write(fh)
             fh.flush()
             os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp's 0600 would hide the file from other users
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):

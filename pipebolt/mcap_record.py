@@ -28,6 +28,7 @@ from typing import IO, Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from . import mcap_messages as m
 from .mcap_files import write_atomic
 from .mcap_scene import (
     ArmFrames,
@@ -46,9 +47,6 @@ TF_HZ = 30.0  # /tf rate [Hz] (every k-th row, k from the row spacing)
 SPIRAL_PERIOD_S = 0.5  # /spiral update period [s of robot time]
 PATH_SPACING_M = 2e-4  # travelled path: a point every 0.2 mm of tip travel
 METADATA = "pipebolt.run"
-INFO, ERROR = 2, 4  # foxglove.Log levels
-PLANNED_RGBA = {"r": 0.35, "g": 0.55, "b": 0.95, "a": 0.9}
-TRAVELLED_RGBA = {"r": 1.0, "g": 0.55, "b": 0.1, "a": 1.0}
 
 
 @dataclass
@@ -86,14 +84,6 @@ def write_run_mcap(
     stats.write_s = time.perf_counter() - t0
     stats.size_bytes = path.stat().st_size
     return stats
-
-
-def _stamp(ns: int) -> dict[str, int]:
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
-
-
-def _xyz(v) -> dict[str, float]:
-    return {"x": v[0], "y": v[1], "z": v[2]}
 
 
 class _Channels:
@@ -161,52 +151,30 @@ def _messages(out: _Channels, tel: Telemetry, app: AppConfig, summary: dict, kin
     tf_every = max(1, round(1.0 / (TF_HZ * dt_row))) if dt_row > 0 else 1
     last_phase = None
     for i, (r, n) in enumerate(zip(rows, ns, strict=True)):
-        ts = _stamp(n)
-        for topic, j in (("/wrench", iw), ("/wrench_desired", iwd)):
-            f, m = r[j : j + 3], r[j + 3 : j + 6]
-            out.put(topic, n, {"timestamp": ts, "frame_id": "tool", "force": _xyz(f),
-                               "torque": _xyz(m)})  # fmt: skip
-        out.put("/joint_states", n, {"timestamp": ts, "name": joints,
-                                     "position": r[iq : iq + nq]})  # fmt: skip
+        ts = m.stamp(n)
+        out.put("/wrench", n, m.wrench(ts, r[iw : iw + 6]))
+        out.put("/wrench_desired", n, m.wrench(ts, r[iwd : iwd + 6]))
+        out.put("/joint_states", n, m.joint_state(ts, joints, r[iq : iq + nq]))
         phase = tel.phases[i]
-        out.put("/task", n, {
-            "timestamp": ts, "phase": phase, "spiral": {"x": r[isp], "y": r[isp + 1]},
-            "axial": r[isp + 2], "turns": r[isp + 3], "tip": _xyz(r[ix : ix + 3]),
-        })  # fmt: skip
+        out.put("/task", n, m.task_state(ts, phase, r[isp : isp + 2], r[isp + 2], r[isp + 3],
+                                         r[ix : ix + 3]))  # fmt: skip
         if phase != last_phase:
-            out.put("/phase", n, _log(ts, INFO, phase, "pipebolt.phase"))
+            out.put("/phase", n, m.log(ts, m.INFO, phase, "pipebolt.phase"))
             last_phase = phase
         if i % tf_every == 0 or i == len(rows) - 1:
-            _tf(out, n, ts, tel.data[i, iq : iq + nq], arm, hole, task, i)
+            fixed = {"hole": hole}
+            if task is not None and i >= task[0]:
+                fixed["task"] = pose(task[1])
+            tf = m.frame_transforms(ts, arm, tel.data[i, iq : iq + nq], fixed)
+            if tf is not None:
+                out.put("/tf", n, tf)
         spiral.at(i, n)
     ok = bool(summary.get("success"))
     text = summary.get("result") or ""
     if summary.get("reason"):
         text += f": {summary['reason']}"
-    out.put("/result", ns[-1], _log(_stamp(ns[-1]), INFO if ok else ERROR, text, "pipebolt.result"))
-
-
-def _log(ts: dict, level: int, message: str, name: str) -> dict:
-    return {"timestamp": ts, "level": level, "message": message, "name": name, "file": "",
-            "line": 0}  # fmt: skip
-
-
-def _transform(ts: dict, parent: str, child: str, p) -> dict:
-    t, q = p.translation, p.rotation
-    rot = {"x": q[0], "y": q[1], "z": q[2], "w": q[3]}
-    return {"timestamp": ts, "parent_frame_id": parent, "child_frame_id": child,
-            "translation": _xyz(t), "rotation": rot}  # fmt: skip
-
-
-def _tf(out, n, ts, q: np.ndarray, arm: ArmFrames, hole, task, i: int) -> None:
-    if not np.isfinite(q).all():
-        return
-    base = arm.kin.base_frame
-    tfs = [_transform(ts, par, child, p) for par, child, p in arm.transforms(q)]
-    tfs.append(_transform(ts, base, "hole", hole))
-    if task is not None and i >= task[0]:
-        tfs.append(_transform(ts, base, "task", pose(task[1])))
-    out.put("/tf", n, {"transforms": tfs})
+    level = m.INFO if ok else m.ERROR
+    out.put("/result", ns[-1], m.log(m.stamp(ns[-1]), level, text, "pipebolt.result"))
 
 
 class _SpiralScene:
@@ -217,7 +185,7 @@ class _SpiralScene:
     def __init__(self, out: _Channels, tel: Telemetry, app: AppConfig, task):
         self.out = out
         xy = planned_spiral(app.controller.search)
-        self.planned = [{"x": round(x, 7), "y": round(y, 7), "z": 0.0} for x, y in xy.tolist()]
+        self.planned = m.points(np.column_stack([xy, np.zeros(len(xy))]))
         self.first = None if task is None else task[0]
         self.kept: np.ndarray = np.zeros(0, dtype=int)
         self.points: list[dict] = []
@@ -225,10 +193,7 @@ class _SpiralScene:
             p_task = np.column_stack([tel.col("spiral_x"), tel.col("spiral_y"), tel.col("axial")])
             p_task = np.nan_to_num(p_task[self.first :])
             self.kept = self.first + path_points(p_task, PATH_SPACING_M)
-            self.points = [
-                {"x": round(x, 7), "y": round(y, 7), "z": round(z, 7)}
-                for x, y, z in p_task.tolist()
-            ]
+            self.points = m.points(p_task)
         self.last_row = len(tel) - 1
         self.next_t: int | None = None
         self.sent = -1  # travelled points in the last update
@@ -236,7 +201,7 @@ class _SpiralScene:
     def at(self, i: int, ns: int) -> None:
         if self.first is None:
             if i == 0:
-                self._send(ns, "hole", [])
+                self.out.put("/spiral", ns, m.spiral_scene(m.stamp(ns), "hole", self.planned, []))
             return
         if i < self.first:
             return
@@ -245,22 +210,6 @@ class _SpiralScene:
         n = int(np.searchsorted(self.kept, i, side="right"))
         if n != self.sent:
             path = [self.points[k - self.first] for k in self.kept[:n].tolist()]
-            self._send(ns, "task", path)
+            self.out.put("/spiral", ns, m.spiral_scene(m.stamp(ns), "task", self.planned, path))
             self.sent = n
         self.next_t = ns + round(SPIRAL_PERIOD_S * 1e9)
-
-    def _send(self, ns: int, frame: str, path: list[dict]) -> None:
-        ts = _stamp(ns)
-        lines = [(self.planned, PLANNED_RGBA, "planned", 4e-4)]
-        if path:
-            lines.append((path, TRAVELLED_RGBA, "travelled", 6e-4))
-        entities = [
-            {"timestamp": ts, "frame_id": frame, "id": name, "lifetime": {"sec": 0, "nsec": 0},
-             "frame_locked": True, "lines": [{
-                 "type": 0, "pose": {"position": _xyz([0.0, 0.0, 0.0]),
-                                     "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}},
-                 "thickness": width, "scale_invariant": False, "points": pts, "color": rgba,
-                 "colors": [], "indices": []}]}
-            for pts, rgba, name, width in lines
-        ]  # fmt: skip
-        self.out.put("/spiral", ns, {"deletions": [], "entities": entities})
