@@ -49,7 +49,23 @@ def register(sub) -> None:
         help="status, runs, telemetry and the 3D view without a token (a trusted network only; "
         "commands still need one). Same as PIPEBOLT_PROTECT_READS=false",
     )
+    add_foxglove_options(p)
     p.set_defaults(func=run)
+
+
+def add_foxglove_options(p) -> None:
+    """--foxglove-port/--foxglove-host: the live Foxglove WebSocket sink (docs/mcap.md)."""
+    p.add_argument(
+        "--foxglove-port",
+        type=int,
+        default=None,
+        help="also serve the live telemetry to Foxglove on this WebSocket port (default: off)",
+    )
+    p.add_argument(
+        "--foxglove-host",
+        default="127.0.0.1",
+        help="address of --foxglove-port (default loopback; it has no authentication)",
+    )
 
 
 def add_tls_options(p) -> None:
@@ -161,6 +177,10 @@ def serve(args, config: Path, on_ready=None) -> int:
     problem = check_ports(host, {"--api-port": args.api_port})
     if problem is None and args.viser_port != 0:  # viser binds loopback, whatever --host says
         problem = check_ports("127.0.0.1", {"--viser-port": args.viser_port})
+    foxglove_port = getattr(args, "foxglove_port", None)
+    foxglove = None if foxglove_port is None else (args.foxglove_host, foxglove_port)
+    if problem is None and foxglove is not None and foxglove_port != 0:
+        problem = check_ports(foxglove[0], {"--foxglove-port": foxglove_port})
     if problem:
         log.error("%s", problem)
         return 2
@@ -211,6 +231,7 @@ def serve(args, config: Path, on_ready=None) -> int:
             args.token,
             protect_reads=False if open_reads else None,
             tls=tls,
+            foxglove=foxglove,
         )
     except KeyboardInterrupt:
         pass

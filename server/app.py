@@ -54,10 +54,13 @@ def create_app(
     *,
     start_view: StartView | None = None,
     host: str = "127.0.0.1",
+    start_foxglove: Callable[[Any], Any] | None = None,
 ) -> FastAPI:
     """The API. link: a pipebolt.link.LinkClient-like object (default: one to
     settings.link_url); runstore: a pipebolt.runstore.RunStore (default: settings.runs_db,
-    opened on first use); start_view: server.viser_view.start_view, started in the lifespan."""
+    opened on first use); start_view: server.viser_view.start_view, started in the lifespan;
+    start_foxglove(subscribe) -> handle with stop(): the live Foxglove sink
+    (server.foxglove_live.start_live), started in the lifespan."""
     env_token = settings.token.get_secret_value() if settings.token else None
     credentials = Credentials(settings.tokens_file, env_token)  # TokensFileError if invalid
     if credentials.count == 0:
@@ -84,9 +87,15 @@ def create_app(
                 start_view, "127.0.0.1", settings.viser_port, hub.subscribe, view_commands
             )
         app.state.view = view
+        foxglove = None
+        if start_foxglove is not None:
+            foxglove = await asyncio.to_thread(start_foxglove, hub.subscribe)
+        app.state.foxglove = foxglove
         try:
             yield
         finally:
+            if foxglove is not None:
+                await asyncio.to_thread(foxglove.stop)
             for t in tasks:
                 t.cancel()
             for t in tasks:
@@ -220,6 +229,7 @@ def run_server(
     *,
     protect_reads: bool | None = None,
     tls: TlsFiles | None = None,
+    foxglove: tuple[str, int] | None = None,
 ) -> None:
     """Serve the API, the dashboard and the 3D view (/view/) on host:api_port until interrupted;
     viser itself listens on 127.0.0.1:viser_port (0: any free port). With `tls` (checked
@@ -248,7 +258,13 @@ def run_server(
     start_view = None
     if importlib.util.find_spec("server.viser_view") is not None:
         from server.viser_view import start_view
-    app = create_app(settings, start_view=start_view, host=host)
+    start_foxglove = None
+    if foxglove is not None:  # (host, port): the live Foxglove WebSocket sink
+        from server.foxglove_live import start_live
+
+        start_foxglove = start_live(*foxglove)
+        print(f"pipebolt Foxglove live on ws://{foxglove[0]}:{foxglove[1]}", flush=True)
+    app = create_app(settings, start_view=start_view, host=host, start_foxglove=start_foxglove)
     scheme = "https" if tls is not None else "http"
     base = f"{scheme}://{host}:{api_port}"
     print(f"pipebolt API on {base}{PREFIX} (docs /docs)", flush=True)
