@@ -7,7 +7,8 @@ thread, which then waits up to the switch interval at every GIL hand-over: ~200 
 deadlines per run were measured that way (bench/bench_mcap.py), 0.4 percentage points of a
 50 s run. In a child process (at a lower CPU priority) the loop only loses the core it never
 needed. The writer thread hands over the run as files in a scratch folder (the rows as .npy,
-the rest as JSON) and waits for the child, which writes the file (atomically, as always).
+the rest as JSON) and goes on with its checkpoints while the child writes the file
+(atomically, as always); it collects the child's outcome between its jobs.
 
     python -m pipebolt.mcap_worker JOB.json     # prints the McapStats as JSON on stdout
 """
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -33,6 +35,70 @@ TIMEOUT_S = 300.0  # a child that has not finished by then is killed (the write 
 NICE = 10  # the child's CPU priority below the controller's threads
 
 
+class ChildWrite:
+    """write_run_mcap(path, ...) running in a child process, started at once; `poll()` says when
+    it is done, `result()` gives its McapStats or raises RuntimeError with the child's last
+    error line. The job's files go to a scratch folder of tmp_dir, which the child removes once
+    it has read them: a child its parent stops waiting for still finishes the file."""
+
+    def __init__(
+        self,
+        path: Path,
+        tel: Telemetry,
+        app: AppConfig,
+        summary: dict,
+        metadata: dict[str, str],
+        tmp_dir: Path,
+    ):
+        self.path = path
+        tmp_dir.mkdir(parents=True, exist_ok=True)
+        d = Path(tempfile.mkdtemp(dir=tmp_dir, prefix="mcap-job-"))
+        try:
+            np.save(d / "rows.npy", tel.data)
+            task = None if tel.oMtask is None else tel.oMtask.homogeneous.tolist()
+            job = {
+                "path": str(path),
+                "columns": tel.columns,
+                "phases": tel.phases,
+                "oMtask": task,
+                "app": app.model_dump(mode="json"),
+                "summary": json_safe(summary),
+                "metadata": metadata,
+            }
+            (d / "job.json").write_text(json.dumps(job))
+            self._proc = subprocess.Popen(  # a line on stdout, a traceback at most on stderr
+                [sys.executable, "-m", "pipebolt.mcap_worker", str(d / "job.json")],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                stdin=subprocess.DEVNULL,
+                text=True,
+            )
+        except BaseException:
+            shutil.rmtree(d, ignore_errors=True)
+            raise
+
+    def poll(self) -> bool:
+        return self._proc.poll() is not None
+
+    def wait(self, timeout_s: float = TIMEOUT_S) -> McapStats:
+        """Block until the child is done (killed after timeout_s), then result()."""
+        try:
+            self._proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            self._proc.kill()
+        return self.result()
+
+    def result(self) -> McapStats:
+        out, err = self._proc.communicate()
+        code = self._proc.returncode
+        if code != 0:
+            lines = [ln for ln in err.splitlines() if ln.strip()]
+            reason = lines[-1] if lines else f"killed (signal {-code})" if code < 0 else ""
+            raise RuntimeError(reason or f"the MCAP writer exited {code}")
+        res = json.loads(out)
+        return McapStats(Path(res["path"]), res["size_bytes"], res["write_s"], res["messages"])
+
+
 def write_in_child(
     path: Path,
     tel: Telemetry,
@@ -42,43 +108,14 @@ def write_in_child(
     tmp_dir: Path,
     timeout_s: float = TIMEOUT_S,
 ) -> McapStats:
-    """write_run_mcap in a child process. Raises RuntimeError with the child's last error line
-    when it fails (or OSError when it cannot be started)."""
-    tmp_dir.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=tmp_dir, prefix="mcap-job-") as d:
-        job = Path(d) / "job.json"
-        np.save(Path(d) / "rows.npy", tel.data)
-        task = None if tel.oMtask is None else tel.oMtask.homogeneous.tolist()
-        job.write_text(
-            json.dumps(
-                {
-                    "path": str(path),
-                    "columns": tel.columns,
-                    "phases": tel.phases,
-                    "oMtask": task,
-                    "app": app.model_dump(mode="json"),
-                    "summary": json_safe(summary),
-                    "metadata": metadata,
-                }
-            )
-        )
-        proc = subprocess.run(
-            [sys.executable, "-m", "pipebolt.mcap_worker", str(job)],
-            capture_output=True,
-            text=True,
-            timeout=timeout_s,
-            check=False,
-        )
-    if proc.returncode != 0:
-        lines = [ln for ln in proc.stderr.strip().splitlines() if ln.strip()]
-        raise RuntimeError(lines[-1] if lines else f"MCAP writer exited {proc.returncode}")
-    out = json.loads(proc.stdout)
-    return McapStats(Path(out["path"]), out["size_bytes"], out["write_s"], out["messages"])
+    """ChildWrite, waited for."""
+    return ChildWrite(path, tel, app, summary, metadata, tmp_dir).wait(timeout_s)
 
 
 def run_job(job_file: Path) -> McapStats:
     job = json.loads(job_file.read_text())
     rows = np.load(job_file.parent / "rows.npy")
+    shutil.rmtree(job_file.parent, ignore_errors=True)  # read: the job folder is ours to remove
     task = job["oMtask"]
     tel = Telemetry(
         job["columns"], rows, job["phases"], None if task is None else pin.SE3(np.array(task))

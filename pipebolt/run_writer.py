@@ -4,7 +4,8 @@ running one.
 A finished run (its `RunOutcome`, captured on the loop thread) is summarised here and stored
 in the RunStore with its telemetry CSV, and a `run_finished` event follows the stored record;
 then the run is written as MCAP (`<data-dir>/mcap/run-<id>.mcap`, docs/mcap.md) by a child
-process, unless `[recording] mcap = false`. Between jobs the thread appends the running run's
+process, unless `[recording] mcap = false` (the thread checkpoints on meanwhile and collects
+the outcome within MCAP_POLL_S). Between jobs the thread appends the running run's
 new telemetry rows to its partial CSV (RunStore.partial_path), so a crash loses at most
 CHECKPOINT_S of it.
 
@@ -37,13 +38,14 @@ from .jsonsafe import json_safe
 from .mcap_files import mcap_path
 from .mcap_record import run_metadata
 from .mcap_telemetry import Telemetry
-from .mcap_worker import write_in_child
+from .mcap_worker import ChildWrite
 from .runstore import RunStore, now_iso
 from .telemetry import Recorder
 
 log = logging.getLogger("pipebolt.session")
 
 CHECKPOINT_S = 1.0  # telemetry of a running run reaches the disk at least this often
+MCAP_POLL_S = 0.1  # how often the thread looks at MCAP writes under way [s]
 
 
 @dataclass(frozen=True)
@@ -81,6 +83,7 @@ class RunWriter:
         self._errors: dict[str, str] = {}  # "checkpoint" | "store" | "mcap" -> its last error
         self.error_since: str | None = None
         self._mcap_due: list[tuple[FinishedRun, dict]] = []  # stored runs to write as MCAP
+        self._children: list[tuple[int, ChildWrite]] = []  # MCAP writes under way (run id)
 
     def open(self) -> None:
         self._thread = threading.Thread(target=self._loop, name="pipebolt-writer", daemon=True)
@@ -120,15 +123,24 @@ class RunWriter:
     def _loop(self) -> None:
         due = time.monotonic() + CHECKPOINT_S  # absolute: a slow checkpoint does not delay the next
         while True:
+            wait = max(0.0, due - time.monotonic())
+            if self._children:  # MCAP writes under way: look at them often
+                wait = min(wait, MCAP_POLL_S)
             try:
-                job = self._jobs.get(timeout=max(0.0, due - time.monotonic()))
+                job = self._jobs.get(timeout=wait)
             except queue.Empty:
+                self._reap()
+                if time.monotonic() < due:
+                    continue
                 due = max(due + CHECKPOINT_S, time.monotonic() + 0.1 * CHECKPOINT_S)
                 self._retry()
                 self._checkpoint()
                 continue
             if job is None:
                 self._retry()
+                self._reap()
+                for run_id, _ in self._children:  # not waited for: they finish their files
+                    log.info("run %s: its MCAP file is still being written", run_id)
                 return
             self._unstored.append(job)
             self._retry()
@@ -221,10 +233,24 @@ class RunWriter:
         )
         self._mcap_due.append((job, summary))  # once the store's bookkeeping is done
 
+    def _reap(self) -> None:
+        """Collect the MCAP writes that are done; report each like the other storage errors."""
+        for run_id, child in [c for c in self._children if c[1].poll()]:
+            self._children.remove((run_id, child))
+            try:
+                stats = child.result()
+            except Exception as exc:  # the child's error: the run record stays
+                self._failed("mcap", f"MCAP of run {run_id} not written: {exc}")
+            else:
+                log.debug("run %s: %s, %d bytes in %.2f s", run_id, stats.path,
+                          stats.size_bytes, stats.write_s)  # fmt: skip
+                self._cleared("mcap")
+
     def _write_mcap(self, job: FinishedRun, summary: dict) -> None:
-        """The stored run as MCAP, written by a child process (pipebolt.mcap_worker: off this
-        process's GIL, which the loop thread needs every cycle). A failure is reported
-        (health, log, storage_error), never raised: the record is already stored."""
+        """Start writing the stored run as MCAP in a child process (pipebolt.mcap_worker: off
+        this process's GIL, which the loop thread needs every cycle); `_reap` collects it. A
+        failure is reported (health, log, storage_error), never raised: the record is
+        already stored."""
         rec = job.outcome.recorder
         if rec is None or not job.outcome.app.recording.mcap:
             return
@@ -233,13 +259,11 @@ class RunWriter:
             meta = run_metadata(summary, started_at=record.get("started_at"))
             path = mcap_path(self.store.path.parent, job.run_id)
             tel = Telemetry.from_recorder(rec, job.outcome.sm.oMtask)
-            stats = write_in_child(path, tel, job.outcome.app, summary, meta, self.tmp_dir)
-        except Exception as exc:  # disk full, read-only, a bug: the run record stays
+            child = ChildWrite(path, tel, job.outcome.app, summary, meta, self.tmp_dir)
+        except Exception as exc:  # disk full, read-only, no process: the run record stays
             self._failed("mcap", f"MCAP of run {job.run_id} not written: {exc}")
         else:
-            log.debug("run %s: %s, %d bytes in %.2f s", job.run_id, stats.path, stats.size_bytes,
-                      stats.write_s)  # fmt: skip
-            self._cleared("mcap")
+            self._children.append((job.run_id, child))
 
 
 def _csv_bytes(recorder: Recorder | None, tmp_dir: Path) -> bytes | None:

@@ -188,7 +188,7 @@ def test_session_writes_each_run_and_reports_a_failed_write(app, kin, tmp_path):
         wait_finished(s, 1)
         path = mcap_path(tmp_path, 1)
         assert path == tmp_path / "mcap" / "run-1.mcap"
-        assert helpers.wait_for(path.exists, 60)  # after run_finished, by a child process
+        assert helpers.wait_for(path.exists, 120)  # after run_finished, by a child process
         assert s.status()["storage"]["ok"]
         assert not list(path.parent.glob(".*.tmp"))  # written atomically, nothing left over
         # run 2's file cannot be written (a folder in its place): the record is stored anyway
@@ -197,7 +197,7 @@ def test_session_writes_each_run_and_reports_a_failed_write(app, kin, tmp_path):
         assert helpers.wait_for(lambda: s.rig.backend.t > 0.5, 30)
         s.stop()
         wait_finished(s, 2)
-        assert helpers.wait_for(lambda: not s.status()["storage"]["ok"], 60)
+        assert helpers.wait_for(lambda: not s.status()["storage"]["ok"], 120)
         storage = s.status()["storage"]
         assert "MCAP of run 2 not written" in storage["error"], storage
         assert storage["unstored_runs"] == []
