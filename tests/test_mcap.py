@@ -229,7 +229,9 @@ def test_recording_switch_off_writes_no_file(app, tmp_path):
         s.stop()
         helpers.wait_for(lambda: (s.store.get_run(1) or {}).get("state") == "stopped", 10)
         wait_finished(s, 1)
-    assert not mcap_path(tmp_path, 1).exists() and not (tmp_path / "mcap").exists()
+    # the writer thread has ended: any MCAP write it started would still be listed
+    assert s.runs.writer._children == []
+    assert not (tmp_path / "mcap").exists() and not list(tmp_path.glob("mcap-job-*"))
 
 
 # ---- GET /runs/{id}/run.mcap -------------------------------------------------------------------
