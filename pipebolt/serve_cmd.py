@@ -56,6 +56,7 @@ def register(sub) -> None:
         help="GET /metrics (Prometheus) without a token (a trusted network only). Same as "
         "PIPEBOLT_OPEN_METRICS=true",
     )
+    add_foxglove_options(p)
     p.set_defaults(func=run)
 
 
@@ -95,6 +96,21 @@ def opcua_settings(args):
         port=args.opcua_port,
         anonymous_viewer=args.opcua_anonymous_viewer,
         trusted_clients=args.opcua_trust_dir,
+    )
+
+
+def add_foxglove_options(p) -> None:
+    """--foxglove-port/--foxglove-host: the live Foxglove WebSocket sink (docs/mcap.md)."""
+    p.add_argument(
+        "--foxglove-port",
+        type=int,
+        default=None,
+        help="also serve the live telemetry to Foxglove on this WebSocket port (default: off)",
+    )
+    p.add_argument(
+        "--foxglove-host",
+        default="127.0.0.1",
+        help="address of --foxglove-port (default loopback; it has no authentication)",
     )
 
 
@@ -214,6 +230,10 @@ def serve(args, config: Path, on_ready=None) -> int:
         return 2
     if problem is None and opcua is not None:
         problem = check_ports(opcua.host, {"--opcua-port": opcua.port})
+    foxglove_port = getattr(args, "foxglove_port", None)
+    foxglove = None if foxglove_port is None else (args.foxglove_host, foxglove_port)
+    if problem is None and foxglove is not None and foxglove_port != 0:
+        problem = check_ports(foxglove[0], {"--foxglove-port": foxglove_port})
     if problem:
         log.error("%s", problem)
         return 2
@@ -266,6 +286,7 @@ def serve(args, config: Path, on_ready=None) -> int:
             open_metrics=getattr(args, "open_metrics", False),
             tls=tls,
             opcua=opcua,
+            foxglove=foxglove,
         )
     except KeyboardInterrupt:
         pass
