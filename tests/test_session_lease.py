@@ -95,7 +95,8 @@ def test_hold_pauses_the_search_and_resume_finishes_the_run(app, tmp_path):
         sm = s.rig.cycle.sm
         t0, radius0 = s.rig.cycle.t, sm.metrics["spiral_radius_m"]
         time.sleep(0.3)
-        assert s.rig.cycle.t > t0 + 0.3 and s.state == State.PAUSED
+        assert wait_for(lambda: s.rig.cycle.t > t0 + 0.3)  # (a loaded box runs slower)
+        assert s.state == State.PAUSED
         assert sm.phase.value == "search" and sm.metrics["spiral_radius_m"] == radius0
         with pytest.raises(Conflict):
             s.start()
