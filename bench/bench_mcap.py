@@ -7,7 +7,7 @@
 2. The controller session's 1 kHz loop on the simulator, in real time, holding between runs
    (as the console's controller after a run): missed deadlines over windows of WINDOW_S,
    interleaved: no write; the demo's MCAP written as the writer thread does it at the end of
-   every run (a child process, pipebolt/mcap_worker.py); and the same write on a thread of the
+   every run (a child process, pipebolt/recording/worker.py); and the same write on a thread of the
    loop's process, which shares the GIL with the loop (why the child). The cost per run: the
    extra misses of one write over the cycles of a 50 s run. [target: <= 0.1 pp]
 3. With --full N: N pairs of whole runs on a real-time session (calibration, assembly, and the
@@ -32,9 +32,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from backends.sim.warmup import compile_kernels
 from pipebolt.demo import capture, summarize
-from pipebolt.mcap_record import run_metadata, write_run_mcap
-from pipebolt.mcap_telemetry import Telemetry
-from pipebolt.mcap_worker import write_in_child
+from pipebolt.recording.record import run_metadata, write_run_mcap
+from pipebolt.recording.recorded import Telemetry
+from pipebolt.recording.worker import write_in_child
 from pipebolt.rig import assemble, build_rig, calibrate
 from pipebolt.session import Session
 from pipebolt.settings import load_config

@@ -28,9 +28,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 from helpers import CHROMIUM, launch_chromium  # noqa: E402
 from replay_fixtures import record_run  # noqa: E402
 
-from pipebolt.replay_load import load  # noqa: E402
-from pipebolt.replay_player import Frames, Playhead  # noqa: E402
-from pipebolt.replay_view import RATE_HZ, ReplayView  # noqa: E402
+from pipebolt.replay.load import load  # noqa: E402
+from pipebolt.replay.player import Frames, Playhead  # noqa: E402
+from pipebolt.replay.view import RATE_HZ, ReplayView  # noqa: E402
 from pipebolt.rig import load_kinematics  # noqa: E402
 from pipebolt.settings import load_config, resolve  # noqa: E402
 

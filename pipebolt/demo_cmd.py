@@ -182,8 +182,8 @@ def write_demo_mcap(app, out: Path, summary: dict, started_at: str) -> Path:
     """OUT/run.mcap from the demo's telemetry.csv and summary (the same path as a stored run's
     file built by GET /runs/{id}/run.mcap), after the other outputs, which it leaves as they
     are."""
-    from .mcap_record import run_metadata, write_run_mcap
-    from .mcap_telemetry import Telemetry
+    from .recording.record import run_metadata, write_run_mcap
+    from .recording.recorded import Telemetry
 
     tel = Telemetry.from_csv((out / "telemetry.csv").read_bytes())
     meta = run_metadata(summary, run_id="demo", state="finished", started_at=started_at)

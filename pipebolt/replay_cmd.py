@@ -10,8 +10,8 @@ from pathlib import Path
 
 from controller.errors import PipeboltError
 
-from .replay_player import MAX_SPEED, MIN_SPEED, Frames, Playhead, check_speed
-from .replay_track import ReplayError, Track
+from .replay.player import MAX_SPEED, MIN_SPEED, Frames, Playhead, check_speed
+from .replay.track import ReplayError, Track
 from .settings import DEFAULT_CONFIG, load_config, resolve
 
 log = logging.getLogger("pipebolt.replay")
@@ -52,7 +52,7 @@ def register(sub) -> None:
 
 def prepare(args) -> tuple[Track, Frames, Playhead, object, Path]:
     """Everything the replay needs, or ReplayError / ConfigError with one line of why."""
-    from .replay_load import load
+    from .replay.load import load
     from .rig import load_kinematics
 
     check_speed(args.speed)
@@ -74,7 +74,7 @@ def prepare(args) -> tuple[Track, Frames, Playhead, object, Path]:
 
 
 def run(args) -> int:
-    from .replay_view import ReplayView
+    from .replay.view import ReplayView
 
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())  # before the port opens

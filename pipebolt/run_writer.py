@@ -35,10 +35,10 @@ from pathlib import Path
 
 from .demo import RunOutcome, summarize
 from .jsonsafe import json_safe
-from .mcap_files import mcap_path
-from .mcap_record import run_metadata
-from .mcap_telemetry import Telemetry
-from .mcap_worker import ChildWrite
+from .recording.files import mcap_path
+from .recording.record import run_metadata
+from .recording.recorded import Telemetry
+from .recording.worker import ChildWrite
 from .runstore import RunStore, now_iso
 from .telemetry import Recorder
 
@@ -247,7 +247,7 @@ class RunWriter:
                 self._cleared("mcap")
 
     def _write_mcap(self, job: FinishedRun, summary: dict) -> None:
-        """Start writing the stored run as MCAP in a child process (pipebolt.mcap_worker: off
+        """Start writing the stored run as MCAP in a child process (pipebolt.recording.worker: off
         this process's GIL, which the loop thread needs every cycle); `_reap` collects it. A
         failure is reported (health, log, storage_error), never raised: the record is
         already stored."""

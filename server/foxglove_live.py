@@ -21,9 +21,16 @@ from typing import Any
 
 import numpy as np
 
-from pipebolt import mcap_messages as m
-from pipebolt.mcap_scene import ArmFrames, Pose, hole_pose, kinematics_for, planned_spiral, pose
-from pipebolt.mcap_schemas import JSON, JSONSCHEMA, TOPICS, schema_bytes
+from pipebolt.recording import messages as m
+from pipebolt.recording.scene import (
+    ArmFrames,
+    Pose,
+    hole_pose,
+    kinematics_for,
+    planned_spiral,
+    pose,
+)
+from pipebolt.recording.schemas import JSON, JSONSCHEMA, TOPICS, schema_bytes
 from pipebolt.settings import AppConfig, load_config
 
 TF_PERIOD_S = 1 / 30  # /tf at most 30 Hz

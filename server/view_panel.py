@@ -73,7 +73,7 @@ class Panel:
     """The GUI handles of one standalone client (``gui`` is its ``client.gui``); built on connect.
 
     Stop is there for every role; Start, Calibrate and Reset only from the operator role up (and
-    the click checks the role again). ``commands`` None (a replay, pipebolt/replay_view.py):
+    the click checks the role again). ``commands`` None (a replay, pipebolt/replay/view.py):
     no command buttons at all. The camera buttons call ``on_camera(preset)``; the arrow
     scales are shared by all clients (the scene is), ``scales`` holds them.
     """

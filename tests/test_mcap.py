@@ -17,10 +17,10 @@ from mcap.reader import make_reader
 from test_server_api import API, AUTH, FakeLink, make_client
 
 from pipebolt.cli import main
-from pipebolt.mcap_files import mcap_path
-from pipebolt.mcap_scene import task_frame
-from pipebolt.mcap_schemas import TOPICS
-from pipebolt.mcap_telemetry import Telemetry
+from pipebolt.recording.files import mcap_path
+from pipebolt.recording.recorded import Telemetry
+from pipebolt.recording.scene import task_frame
+from pipebolt.recording.schemas import TOPICS
 from pipebolt.runstore import RunStore
 from pipebolt.session import Session
 

@@ -15,8 +15,8 @@ import websockets
 from fastapi.testclient import TestClient
 from test_server_api import TOKEN, FakeLink, make_client
 
-from pipebolt.mcap_schemas import TOPICS
 from pipebolt.pacing import LoopStats
+from pipebolt.recording.schemas import TOPICS
 from pipebolt.rig import step
 from pipebolt.serve_cmd import register
 from pipebolt.snapshot import telemetry_snapshot

@@ -21,9 +21,9 @@ import pytest
 from replay_fixtures import record_run, rows_close, urdf_joint_names, write_contract_mcap
 
 from pipebolt.cli import main
-from pipebolt.replay_load import load
-from pipebolt.replay_player import Frames, Playhead, check_speed
-from pipebolt.replay_track import ReplayError, located_hole, phase_spans, task_frame
+from pipebolt.replay.load import load
+from pipebolt.replay.player import Frames, Playhead, check_speed
+from pipebolt.replay.track import ReplayError, located_hole, phase_spans, task_frame
 from pipebolt.runstore import RunStore
 from pipebolt.serve_cmd import free_port
 from pipebolt.settings import resolve
@@ -294,7 +294,7 @@ def test_cli_serves_the_view_and_stops_on_sigterm(recorded):
 
 # ---- end to end: the scene at a seeked time --------------------------------------------------
 def test_replay_scene_shows_the_recorded_q_at_a_seeked_time(app, track, frames):
-    from pipebolt.replay_view import ReplayView
+    from pipebolt.replay.view import ReplayView
 
     urdf = resolve(app.controller.robot.dir) / "robot.urdf"
     playhead = Playhead(track.t0, track.t1, start=track.t0)

@@ -9,8 +9,8 @@ from typing import Annotated
 from fastapi import APIRouter, HTTPException, Path, Response, status
 from fastapi.responses import FileResponse
 
-from pipebolt.mcap_cache import McapMissingError, run_mcap_file
-from pipebolt.mcap_telemetry import TelemetryError
+from pipebolt.recording.cache import McapMissingError, run_mcap_file
+from pipebolt.recording.recorded import TelemetryError
 from server.auth import Viewer
 from server.deps import RunStoreDep, SettingsDep, responses
 from server.schemas import Detail, Run

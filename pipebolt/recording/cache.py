@@ -11,10 +11,10 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from .mcap_files import mcap_path
-from .mcap_record import run_metadata, write_run_mcap
-from .mcap_telemetry import Telemetry
-from .settings import AppConfig, load_config
+from ..settings import AppConfig, load_config
+from .files import mcap_path
+from .record import run_metadata, write_run_mcap
+from .recorded import Telemetry
 
 log = logging.getLogger("pipebolt.mcap")
 

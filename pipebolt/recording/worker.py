@@ -10,7 +10,7 @@ needed. The writer thread hands over the run as files in a scratch folder (the r
 the rest as JSON) and goes on with its checkpoints while the child writes the file
 (atomically, as always); it collects the child's outcome between its jobs.
 
-    python -m pipebolt.mcap_worker JOB.json     # prints the McapStats as JSON on stdout
+    python -m pipebolt.recording.worker JOB.json     # prints the McapStats as JSON on stdout
 """
 
 from __future__ import annotations
@@ -26,10 +26,10 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from .jsonsafe import json_safe
-from .mcap_record import McapStats, write_run_mcap
-from .mcap_telemetry import Telemetry
-from .settings import AppConfig
+from ..jsonsafe import json_safe
+from ..settings import AppConfig
+from .record import McapStats, write_run_mcap
+from .recorded import Telemetry
 
 TIMEOUT_S = 300.0  # a child that has not finished by then is killed (the write fails)
 NICE = 10  # the child's CPU priority below the controller's threads
@@ -67,7 +67,7 @@ class ChildWrite:
             }
             (d / "job.json").write_text(json.dumps(job))
             self._proc = subprocess.Popen(  # a line on stdout, a traceback at most on stderr
-                [sys.executable, "-m", "pipebolt.mcap_worker", str(d / "job.json")],
+                [sys.executable, "-m", "pipebolt.recording.worker", str(d / "job.json")],
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
                 stdin=subprocess.DEVNULL,
@@ -126,7 +126,7 @@ def run_job(job_file: Path) -> McapStats:
 
 def main(argv: list[str]) -> int:
     if len(argv) != 1:
-        print("usage: python -m pipebolt.mcap_worker JOB.json", file=sys.stderr)
+        print("usage: python -m pipebolt.recording.worker JOB.json", file=sys.stderr)
         return 2
     if hasattr(os, "nice"):
         os.nice(NICE)

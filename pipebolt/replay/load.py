@@ -1,4 +1,4 @@
-"""Read a recorded run into a Track (pipebolt/replay_track.py), from any of its three forms:
+"""Read a recorded run into a Track (pipebolt/replay/track.py), from any of its three forms:
 
 - a run id: the telemetry CSV BLOB and the summary of ``<data-dir>/runs.sqlite`` (runstore.py);
 - a ``.mcap`` file, per the MCAP contract of docs/mcap.md: /joint_states, /wrench,
@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from .replay_track import ReplayError, RunInfo, Track, from_columns, make_track
+from .track import ReplayError, RunInfo, Track, from_columns, make_track
 
 MCAP_TOPICS = ("/joint_states", "/wrench", "/wrench_desired", "/task")
 
@@ -42,7 +42,7 @@ def load(source: str, data_dir: Path) -> Track:
 
 # ---- the run store -------------------------------------------------------------------------
 def load_run(db_path: Path, run_id: int) -> Track:
-    from .runstore import RunStore
+    from ..runstore import RunStore
 
     if not db_path.is_file():
         raise ReplayError(f"run {run_id}: no run store at {db_path} (see --data-dir)")

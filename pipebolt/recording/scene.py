@@ -26,9 +26,9 @@ from controller.kinematics import Kinematics
 from controller.spiral import ConstantSpeedSpiral, planned_path
 from controller.task import hole_frame
 
-from .mcap_telemetry import Telemetry
-from .rig import load_kinematics
-from .settings import AppConfig
+from ..rig import load_kinematics
+from ..settings import AppConfig
+from .recorded import Telemetry
 
 MIN_SPREAD_M = 1e-4  # the task rows must spread this much (RMS) in two directions to fit a frame
 

@@ -14,7 +14,7 @@ import pinocchio as pin
 
 from controller.errors import PipeboltError
 
-from .telemetry import CAL_CODE, PHASE_NAMES, Recorder
+from ..telemetry import CAL_CODE, PHASE_NAMES, Recorder
 
 REQUIRED = ("t", "phase", "fx", "fz", "tz", "fx_des", "x", "y", "z", "spiral_x", "axial", "turns")
 
@@ -33,7 +33,7 @@ class Telemetry:
     columns: list[str]
     data: np.ndarray  # (rows, columns) floats, SI units; the phase column is not used
     phases: list[str]  # the phase of each row
-    oMtask: pin.SE3 | None = None  # the task frame, when known (else fitted: mcap_scene)
+    oMtask: pin.SE3 | None = None  # the task frame, when known (else fitted: recording.scene)
 
     @classmethod
     def from_recorder(cls, rec: Recorder, oMtask: pin.SE3 | None = None) -> Telemetry:

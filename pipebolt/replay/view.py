@@ -4,7 +4,7 @@ panel (play / pause, speed, time slider, readout).
 
 No controller behind it: the per-client panel has no command buttons (Panel with commands
 None). One thread: the view's viz thread calls ``ReplayView._before_tick`` at the top of
-every tick, which feeds the frame of the playhead's time (pipebolt/replay_player.py) to the
+every tick, which feeds the frame of the playhead's time (pipebolt/replay/player.py) to the
 view, so every tick while playing is a scene update; after a seek (or a loop) it first rebuilds
 the travelled path and the plot history up to that time. The replay panel is on the server's
 GUI (``server.gui``): every browser shares one playhead and sees the same controls.
@@ -23,8 +23,8 @@ import viser
 from controller.config import ControllerConfig
 from server.viser_view import LOOPBACK, Telemetry, ViewConfig, ViewHandle
 
-from .replay_player import SPEEDS, Frames, Playhead
-from .replay_track import Track, phase_spans
+from .player import SPEEDS, Frames, Playhead
+from .track import Track, phase_spans
 
 RATE_HZ = 60.0  # the replay's scene update cap [Hz] (the target: 30 Hz or more at 1x)
 READOUT_HZ = 5.0  # slider and readout refresh while playing [Hz]

@@ -1,5 +1,5 @@
 """The messages of the MCAP topics (docs/mcap.md) as JSON-ready dicts: one builder per schema of
-pipebolt.mcap_schemas, shared by the files (mcap_record) and the live Foxglove sink."""
+pipebolt.recording.schemas, shared by the files (recording.record) and the live Foxglove sink."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from .mcap_scene import ArmFrames, Pose
+from .scene import ArmFrames, Pose
 
 INFO, ERROR = 2, 4  # foxglove.Log levels
 PLANNED_RGBA = {"r": 0.35, "g": 0.55, "b": 0.95, "a": 0.9}

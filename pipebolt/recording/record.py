@@ -28,9 +28,11 @@ from typing import IO, Any
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
-from . import mcap_messages as m
-from .mcap_files import write_atomic
-from .mcap_scene import (
+from ..settings import AppConfig
+from . import messages as m
+from .files import write_atomic
+from .recorded import Telemetry, TelemetryError
+from .scene import (
     ArmFrames,
     hole_pose,
     kinematics_for,
@@ -39,9 +41,7 @@ from .mcap_scene import (
     pose,
     task_frame,
 )
-from .mcap_schemas import JSON, JSONSCHEMA, TOPICS, schema_bytes
-from .mcap_telemetry import Telemetry, TelemetryError
-from .settings import AppConfig
+from .schemas import JSON, JSONSCHEMA, TOPICS, schema_bytes
 
 TF_HZ = 30.0  # /tf rate [Hz] (every k-th row, k from the row spacing)
 SPIRAL_PERIOD_S = 0.5  # /spiral update period [s of robot time]

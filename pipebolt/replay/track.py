@@ -1,4 +1,4 @@
-"""A recorded run in memory, whatever it was read from (pipebolt/replay_load.py): one row per
+"""A recorded run in memory, whatever it was read from (pipebolt/replay/load.py): one row per
 telemetry sample (100 Hz, the Recorder's columns, pipebolt/telemetry.py) as numpy arrays.
 
 Pure: building a track from columns, and what the replay derives from the rows (the task frame,

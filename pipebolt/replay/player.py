@@ -1,4 +1,4 @@
-"""The replay's clock and its frames, apart from viser (pipebolt/replay_view.py draws them).
+"""The replay's clock and its frames, apart from viser (pipebolt/replay/view.py draws them).
 
 ``Playhead``: robot time as a function of wall time, with play / pause, speed and seek; the
 wall clock is passed in (``clock() -> s``), so it is tested with a fake one.
@@ -6,7 +6,7 @@ wall clock is passed in (``clock() -> s``), so it is tested with a fake one.
 track at any robot time, interpolated between the 100 Hz rows, so that a slow replay still
 moves at the view's rate. The tool orientation is forward kinematics of the recorded q (the
 CSV records the tip position only); task frame and located hole come from the rows
-(replay_track.task_frame, located_hole).
+(replay.track.task_frame, located_hole).
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from .replay_track import ReplayError, Track, located_hole, task_frame
-from .snapshot import wxyz
+from ..snapshot import wxyz
+from .track import ReplayError, Track, located_hole, task_frame
 
 MIN_SPEED, MAX_SPEED = 0.05, 16.0
 SPEEDS = (0.25, 0.5, 1.0, 2.0, 4.0, 8.0)  # the panel's choices
