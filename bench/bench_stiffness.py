@@ -1,15 +1,26 @@
-"""Robustness to the contact stiffness: the full assembly (calibration skipped: the controller is
-given the true payload) with the plate and thread stiffness swept from the simulator's default
-2e4 N/m up to 1e6 N/m (a stiff arm on a steel flange). Prints, per stiffness, the result, the
-largest contact force and the contact overshoot (largest Fz in the contact phase / 5 N), the Fz
-RMS error while searching, the controller's touch-down stiffness estimate, and the ratio of the
-peak force to the baseline (the default stiffness, same run). Several seeds; medians.
+"""Robustness to the contact stiffness: the per-stiffness table of issue 11.
 
-Run: python bench/bench_stiffness.py [--seeds 5]. Prints figures; asserts nothing.
+The full assembly (calibration skipped: the controller is given the true payload) with the plate
+and thread stiffness set to each of 2e4 (the simulator's default), 1e5, 3e5 and 1e6 N/m (a stiff
+arm on a steel flange), several seeds each. Per stiffness, medians over the seeds:
+- success (ok / trials, the other results named);
+- peak contact force: the largest |force| of the run (filtered, as the demo's peak_force_N);
+- touch-down peak: the largest Fz in the contact phase (filtered; the target is < 2 x 5 N);
+- search Fz RMS: the RMS error of Fz against 5 N while sliding on the plate (as the demo's
+  search_fz_rms_error_N; target <= 0.5 N);
+- contact time: contact phase duration; the controller's stiffness estimate;
+- screwing time: screw_in + end_of_screwing in the configured mode (the paper's one turn by
+  default; the time to 5 turns once `screw.mode = "fasten"` exists);
+and the ratio of each median to the 2e4 row.
+
+Run: python bench/bench_stiffness.py [--seeds 8] [--stiffness 2e4,1e6]
+     [--set contact.seek_speed_mps=0.002 ...]  (controller config overrides, to compare options)
+Prints figures; asserts nothing.
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
@@ -20,11 +31,23 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from backends.sim.warmup import compile_kernels
 from controller.assembly import Phase
 from pipebolt.demo import quality_metrics
-from pipebolt.rig import assemble, build_rig, give_true_payload, sim_config_for
+from pipebolt.rig import build_rig, give_true_payload, paced_step, sim_config_for
 from pipebolt.settings import load_config
-from pipebolt.telemetry import phase_code
 
-STIFFNESS_N_M = (2e4, 5e4, 1e5, 2e5, 3e5, 1e6)
+STIFFNESS_N_M = (2e4, 1e5, 3e5, 1e6)
+
+
+def with_controller(app, overrides: list[str]):
+    """A copy of app with controller fields 'section.field=value' replaced (validated)."""
+    if not overrides:
+        return app
+    data = app.controller.model_dump()
+    for item in overrides:
+        key, _, value = item.partition("=")
+        section, _, field = key.partition(".")
+        data[section][field] = float(value)
+    ctrl = type(app.controller).model_validate(data)
+    return app.model_copy(update={"controller": ctrl})
 
 
 def trial(app, k: float, seed: int) -> dict:
@@ -35,44 +58,67 @@ def trial(app, k: float, seed: int) -> dict:
     )
     rig = build_rig(a, record=True)
     give_true_payload(rig)
-    assemble(rig)
-    rec = rig.recorder
-    data, cols = rec.array(), rec.columns
-    fz, ph = data[:, cols.index("fz")], data[:, cols.index("phase")]
-    contact = fz[ph == phase_code(Phase.CONTACT)]
-    fz_goal = app.controller.gains.desired_wrench[2]
-    sm = rig.cycle.sm
+    cyc = rig.cycle
+    sm = cyc.sm
+    cyc.start_assembly()
+    paced_step(rig)  # the first cycle's filtered wrench is not a contact force (rig.assemble)
+    rig.track_peaks = True
+    touch = 0.0
+    t_end = rig.backend.t + 400.0
+    while not sm.finished and rig.backend.t < t_end:
+        paced_step(rig)
+        if sm.phase == Phase.CONTACT:
+            touch = max(touch, float(cyc.wrench_tool[2]))
+    rig.track_peaks = False
+    spans = {p["name"]: (p["t_end"] or p["t_start"]) - p["t_start"] for p in sm.phases()}
     return {
         "result": sm.result.value,
         "peak_N": rig.peak_force,
-        "overshoot": float(contact.max() / fz_goal) if len(contact) else float("nan"),
+        "touch_N": touch,
         "fz_rms": quality_metrics(rig).get("search_fz_rms_error_N"),
+        "contact_s": spans.get("contact", float("nan")),
+        "search_s": sm.metrics.get("search_time_s", float("nan")),
+        "screw_s": spans.get("screw_in", float("nan")) + spans.get("end_of_screwing", 0.0),
         "k_est": sm.metrics.get("contact_stiffness_N_m", float("nan")),
     }
 
 
+def _median(rows: list[dict], key: str) -> float:
+    vals = [r[key] for r in rows if r[key] is not None]
+    return float(np.nanmedian(vals)) if vals else float("nan")
+
+
+COLUMNS = ("peak_N", "touch_N", "fz_rms", "contact_s", "search_s", "screw_s")
+
+
 def main() -> None:
-    seeds = 5
-    if "--seeds" in sys.argv:
-        seeds = int(sys.argv[sys.argv.index("--seeds") + 1])
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=8)
+    ap.add_argument("--stiffness", default=",".join(f"{k:g}" for k in STIFFNESS_N_M))
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE")
+    args = ap.parse_args()
     compile_kernels()
-    app = load_config()
-    base_peak = None
-    for k in STIFFNESS_N_M:
-        rows = [trial(app, k, seed) for seed in range(1, seeds + 1)]
-        peak = float(np.median([r["peak_N"] for r in rows]))
-        base_peak = base_peak or peak
-        over = np.nanmedian([r["overshoot"] for r in rows])
-        rms = [r["fz_rms"] for r in rows if r["fz_rms"] is not None]
-        k_est = float(np.nanmedian([r["k_est"] for r in rows]))
+    app = with_controller(load_config(), args.set)
+    base: dict[str, float] | None = None
+    print(
+        f"{'k [N/m]':>9} {'success':<22} {'peak [N]':>13} {'touch-down [N]':>15} "
+        f"{'search Fz rms [N]':>18} {'contact [s]':>12} {'search [s]':>12} {'screwing [s]':>13} "
+        f"{'k estimate':>11}"
+    )
+    for k in (float(s) for s in args.stiffness.split(",")):
+        rows = [trial(app, k, seed) for seed in range(1, args.seeds + 1)]
+        med = {c: _median(rows, c) for c in COLUMNS}
+        base = base or med
         n_ok = sum(r["result"] == "ok" for r in rows)
         others = sorted({r["result"] for r in rows} - {"ok"})
-        results = f"ok {n_ok}/{len(rows)}" + (f" ({', '.join(others)})" if others else "")
+        results = f"{n_ok}/{len(rows)}" + (f" ({', '.join(others)})" if others else "")
+        cells = [f"{med[c]:6.3g} ({med[c] / base[c]:4.2f}x)" for c in COLUMNS]
+        print(f"{k:9.3g} {results:<22} " + " ".join(f"{c:>15}" for c in cells), end="")
+        print(f" {_median(rows, 'k_est'):11.3g}")
+        worst = max(rows, key=lambda r: r["touch_N"])
         print(
-            f"k = {k:8.0f} N/m: {results:<28} peak force median {peak:5.1f} N "
-            f"({peak / base_peak:4.2f} x baseline)  contact overshoot {over:4.2f} x 5 N  "
-            f"search Fz rms {np.median(rms) if rms else float('nan'):.3f} N  "
-            f"estimated stiffness {k_est:8.0f} N/m"
+            f"{'':9} worst touch-down {worst['touch_N']:.2f} N, "
+            f"max search Fz rms {max((r['fz_rms'] or 0.0) for r in rows):.3f} N"
         )
 
 
