@@ -202,10 +202,25 @@ class ContactConfig(Strict):
     hold_s: Positive = Field(0.2, description="... held for this long [s]")
     max_travel_m: Positive = Field(0.03, description="no contact within this travel: timeout [m]")
     seek_speed_mps: Positive = Field(
-        0.005,
+        0.01,
         description=(
             "speed towards the plate while seeking contact: z mass and damping are raised until "
             "the contact force over the damping gives this speed (never lowered) [m/s]"
+        ),
+    )
+    slow_zone_m: NonNegative = Field(
+        1.0e-3,
+        description=(
+            "the seek slows to touch_speed_mps this far above the nominal plate surface "
+            "(measured along the nominal plate normal; 0: no slow zone) [m]"
+        ),
+    )
+    touch_speed_mps: Positive = Field(
+        1.0e-3,
+        description=(
+            "speed towards the plate inside the slow zone: the touch-down's force overshoot "
+            "grows with contact stiffness * this (1e6 N/m: ~3 N over 5 N at 1 mm/s, 5.5 N at "
+            "1.5 mm/s, 20 N at 5 mm/s) [m/s]"
         ),
     )
     design_stiffness_N_m: Positive = Field(
@@ -235,6 +250,26 @@ class SearchConfig(Strict):
     drop_m: Positive = Field(0.4e-3, description="hole found when z drops by this much ... [m]")
     hold_s: Positive = Field(0.15, description="... for this long [s]")
     lateral_force_cap_N: Positive = Field(15.0, description="abort (force_limit) above [N]")
+    contact_guard_fraction: float = Field(
+        0.7,
+        ge=0.0,
+        lt=1.0,
+        description=(
+            "on a contact stiffer than contact.design_stiffness_N_m the spiral waits while fz is "
+            "below this * the contact force: the slowed z loop cannot follow a floor falling "
+            "away (the countersink's edge) and the spiral waits until it touches again (0: off)"
+        ),
+    )
+    lateral_scale_exponent: float = Field(
+        1.0,
+        ge=0.0,
+        le=1.0,
+        description=(
+            "on a contact stiffer than contact.design_stiffness_N_m x and y mass and damping are "
+            "scaled by (z mass and damping scale) ** this while searching: the countersink's "
+            "edge pulls the bolt in more slowly than the slowed z loop follows the floor down"
+        ),
+    )
     stiffness_slowdown_exponent: float = Field(
         0.5,
         ge=0.0,

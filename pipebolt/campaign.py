@@ -2,7 +2,10 @@
 
 Each trial draws, from its own seed: the hole offset (uniform in a disc), the hole tilt, the tool
 mass error and the sensor noise level; a configurable fraction of trials gets cross-threading
-injected, which must be detected (result cross_thread) and never reported as success.
+injected, which must be detected (result cross_thread) and never reported as success. The
+contact stiffness is the config's, or one value for all trials, or log-uniform in a range per
+trial, drawn from a separate stream of the trial's seed (so the other draws stay those of a
+campaign without it).
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ class CampaignSpec:
     mass_error: float = 0.10
     noise_scale: tuple[float, float] = (0.5, 1.5)
     cross_thread_fraction: float = 0.0
+    contact_stiffness_N_m: float | None = None  # every trial's; None: the config's
+    contact_stiffness_range: tuple[float, float] | None = None  # log-uniform per trial [N/m]
 
 
 def trial_overrides(spec: CampaignSpec, i: int, base_noise: tuple[float, float]) -> dict:
@@ -48,7 +53,21 @@ def trial_overrides(spec: CampaignSpec, i: int, base_noise: tuple[float, float])
             "noise_torque_Nm": base_noise[1] * noise,
         },
         "faults": {"cross_thread": cross},
+        **_stiffness(spec, i),
     }
+
+
+def _stiffness(spec: CampaignSpec, i: int) -> dict:
+    """The trial's contact stiffness overrides (none: the config's). The range draws from its
+    own stream, [seed, i, 1]: the trial's other draws are those of a campaign without it."""
+    from .cell_options import stiffness_overrides
+
+    k = spec.contact_stiffness_N_m
+    if spec.contact_stiffness_range is not None:
+        lo, hi = spec.contact_stiffness_range
+        rng = np.random.default_rng([spec.seed, i, 1])
+        k = math.exp(rng.uniform(math.log(lo), math.log(hi)))
+    return {} if k is None else stiffness_overrides(k)
 
 
 def run_trial(app_json: str, overrides: dict) -> dict:
@@ -65,6 +84,8 @@ def run_trial(app_json: str, overrides: dict) -> dict:
         "search_time_s": s["search_time_s"],
         "peak_force_N": s["peak_force_N"],
         "injected_cross_thread": overrides["faults"]["cross_thread"],
+        "contact_stiffness_N_m": app.sim.contact.plate_stiffness_N_m,
+        "search_fz_rms_error_N": s.get("search_fz_rms_error_N"),
         "hole_offset_mm": s["hole_offset_mm"],
         "wall_time_s": s["wall_time_s"],
         "sim_time_s": s["sim_time_s"],
@@ -85,12 +106,20 @@ def aggregate(rows: list[dict], wall_time_s: float) -> dict:
             "p95": float(np.percentile(times, 95)) if times else None,
         },
         "peak_force_N_max": max((r["peak_force_N"] for r in rows), default=None),
+        "search_fz_rms_error_N_max": max(
+            (r["search_fz_rms_error_N"] for r in rows if r["search_fz_rms_error_N"] is not None),
+            default=None,
+        ),
+        "contact_stiffness_N_m": {
+            "min": min((r["contact_stiffness_N_m"] for r in rows), default=None),
+            "max": max((r["contact_stiffness_N_m"] for r in rows), default=None),
+        },
         "wall_time_s": wall_time_s,
         "injected_cross_thread": len(injected),
         "cross_thread_detected": sum(r["result"] == "cross_thread" for r in injected),
         "cross_thread_reported_success": sum(r["success"] for r in injected),
         "failures": [
-            {k: r[k] for k in ("result", "reason", "hole_offset_mm")}
+            {k: r[k] for k in ("result", "reason", "hole_offset_mm", "contact_stiffness_N_m")}
             for r in clean
             if not r["success"]
         ][:20],
@@ -115,4 +144,27 @@ def run_campaign(
             rows.append(fut.result())
             if progress is not None:
                 progress(len(rows), spec.trials, rows[-1])
-    return aggregate(rows, time.perf_counter() - wall0)
+    report = aggregate(rows, time.perf_counter() - wall0)
+    report["rows"] = rows  # per trial (the command writes them to --csv, not to the report)
+    return report
+
+
+def write_rows_csv(path, rows: list[dict]) -> None:
+    """One line per trial: result, stiffness, search time, peak force, Fz RMS, offset."""
+    import csv
+
+    cols = (
+        "result",
+        "contact_stiffness_N_m",
+        "search_time_s",
+        "peak_force_N",
+        "search_fz_rms_error_N",
+        "injected_cross_thread",
+        "hole_offset_mm",
+        "reason",
+    )
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for r in rows:
+            w.writerow([r.get(c) for c in cols])

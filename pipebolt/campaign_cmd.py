@@ -8,6 +8,7 @@ from pathlib import Path
 
 from controller.errors import PipeboltError
 
+from .cell_options import parse_stiffness, parse_stiffness_range
 from .settings import DEFAULT_CONFIG, load_config
 
 log = logging.getLogger("pipebolt.campaign")
@@ -35,6 +36,21 @@ def register(sub) -> None:
         default=0.0,
         help="fraction of trials with cross-threading injected (must be detected)",
     )
+    p.add_argument(
+        "--contact-stiffness",
+        type=parse_stiffness,
+        default=None,
+        metavar="N_PER_M",
+        help="every trial's contact stiffness (plate and thread axial) [N/m]",
+    )
+    p.add_argument(
+        "--contact-stiffness-range",
+        type=parse_stiffness_range,
+        default=None,
+        metavar="LO,HI",
+        help="contact stiffness log-uniform in [LO, HI] per trial [N/m], e.g. 2e4,1e6",
+    )
+    p.add_argument("--csv", type=Path, default=None, help="write one line per trial here")
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--json", type=Path, default=None, help="also write the report here")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
@@ -83,6 +99,9 @@ def run(args) -> int:
     if not 0 <= args.cross_thread_fraction <= 1:
         log.error("--cross-thread-fraction must be in [0, 1]")
         return 2
+    if args.contact_stiffness is not None and args.contact_stiffness_range is not None:
+        log.error("give --contact-stiffness or --contact-stiffness-range, not both")
+        return 2
     try:
         app = load_config(args.config)
     except PipeboltError as exc:
@@ -95,10 +114,18 @@ def run(args) -> int:
         max_tilt_deg=args.max_tilt_deg,
         mass_error=args.mass_error,
         cross_thread_fraction=args.cross_thread_fraction,
+        contact_stiffness_N_m=args.contact_stiffness,
+        contact_stiffness_range=args.contact_stiffness_range,
     )
     bar, on_trial = trial_bar(spec.trials)
     with bar:
         report = run_campaign(app, spec, args.workers, on_trial)
+    rows = report.pop("rows")
+    if args.csv is not None:
+        from .campaign import write_rows_csv
+
+        args.csv.parent.mkdir(parents=True, exist_ok=True)
+        write_rows_csv(args.csv, rows)
     text = json.dumps(report, indent=2)
     print(text)
     if args.json is not None:

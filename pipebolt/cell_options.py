@@ -22,7 +22,53 @@ SIM_OPTIONS = {
     "fault": "--fault",
     "fault_at": "--fault-at",
     "fault_delay": "--fault-delay",
+    "contact_stiffness": "--contact-stiffness",
 }
+
+
+def parse_stiffness(text: str, flag: str = "--contact-stiffness") -> float:
+    """A contact stiffness [N/m]: a finite number > 0."""
+    try:
+        k = float(text)
+    except ValueError:
+        k = float("nan")
+    if not (k > 0.0 and k != float("inf")):
+        raise argparse.ArgumentTypeError(
+            f"{flag} takes a stiffness in N/m, a finite number > 0 like 1e6; got {text!r}"
+        )
+    return k
+
+
+def parse_stiffness_range(text: str) -> tuple[float, float]:
+    """LO,HI [N/m]: both > 0 and LO <= HI."""
+    flag = "--contact-stiffness-range"
+    parts = text.split(",")
+    if len(parts) != 2:
+        raise argparse.ArgumentTypeError(
+            f"{flag} takes two stiffnesses in N/m separated by a comma, like 2e4,1e6; got {text!r}"
+        )
+    lo, hi = (parse_stiffness(v, flag) for v in parts)
+    if lo > hi:
+        raise argparse.ArgumentTypeError(f"{flag} {text}: LO must be <= HI, got {lo:g} > {hi:g}")
+    return lo, hi
+
+
+def stiffness_overrides(k: float) -> dict:
+    """The simulator's contact stiffness set to k [N/m]: the plate's, and the thread's axial
+    stiffness follows it (a stiff flange is stiff in its thread too; the default config has
+    both at 2e4)."""
+    return {"contact": {"plate_stiffness_N_m": k, "thread_axial_stiffness_N_m": k}}
+
+
+def add_stiffness_option(p: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    p.add_argument(
+        "--contact-stiffness",
+        type=parse_stiffness,
+        default=None,
+        metavar="N_PER_M",
+        help="simulator contact stiffness of the plate and the thread's axial stiffness [N/m] "
+        "(default: the config's, 2e4)",
+    )
 
 
 def parse_offset_mm(text: str) -> list[float]:

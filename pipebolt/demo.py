@@ -67,13 +67,22 @@ def quality_metrics(rig: Rig | RunOutcome) -> dict:
     out: dict[str, float | None] = {}
     search = phase_rows(data, Phase.SEARCH)
     goal = rig.app.controller.gains.desired_wrench[2]
+    search_cfg = rig.app.controller.search
     # judged while sliding on the plate: from 0.2 s after contact (transient) until the drop
-    # into the hole starts (the last hold_s of the phase is the drop being confirmed)
+    # into the hole starts: the last hold_s + 0.1 s of the phase (the drop being confirmed),
+    # or earlier, from the last row at the plate level (within drop_m / 20) on: on a stiff
+    # contact the slowed z slides down the countersink for longer than that, with less force
+    # (B_z * its speed): the hole, not the tracking of the plate
     per_row = rig.app.controller.dt * rec.decimation
     skip = int(0.2 / per_row)
     tail = int((rig.app.controller.search.hold_s + 0.1) / per_row)
-    if len(search) > skip + tail + 2:
-        e = search[skip:-tail, fz] - goal
+    end = len(search) - tail
+    if len(search):
+        axial = search[:, cols.index("axial")]
+        level = np.flatnonzero(axial - np.minimum.accumulate(axial) <= 0.05 * search_cfg.drop_m)
+        end = min(end, int(level[-1]) + 1)
+    if end > skip + 2:
+        e = search[skip:end, fz] - goal
         out["search_fz_rms_error_N"] = float(np.sqrt(np.mean(e * e)))
     else:
         out["search_fz_rms_error_N"] = None

@@ -12,7 +12,7 @@ from pathlib import Path
 from controller.errors import ConfigError, PipeboltError
 
 from .backend_factory import add_backend_options, backend_options
-from .cell_options import SIM_OPTIONS, add_cell_options
+from .cell_options import SIM_OPTIONS, add_cell_options, add_stiffness_option, stiffness_overrides
 from .serve_cmd import add_tls_options
 from .settings import DEFAULT_CONFIG, load_config
 
@@ -25,6 +25,7 @@ def register(sub) -> None:
     )
     p.add_argument("--headless", action="store_true", help="no console: write files and exit")
     add_cell_options(p)
+    add_stiffness_option(p)
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration file")
     add_backend_options(p)
@@ -65,6 +66,8 @@ def sim_overrides(args) -> dict:
         faults["fault_delay_s"] = args.fault_delay
     if faults:
         upd["faults"] = faults
+    if getattr(args, "contact_stiffness", None) is not None:
+        upd.update(stiffness_overrides(args.contact_stiffness))
     return upd
 
 

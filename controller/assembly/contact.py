@@ -1,5 +1,7 @@
-"""Contact: seek the contact force along tool z at a capped speed, estimate the contact
-stiffness on touch-down, and freeze the task frame once the force has held."""
+"""Contact: seek the contact force along tool z at a capped speed, slower in the last
+millimetre above the nominal plate (the touch-down's overshoot grows with stiffness * speed),
+estimate the contact stiffness on touch-down, and freeze the task frame once the force has
+held."""
 
 from __future__ import annotations
 
@@ -23,6 +25,7 @@ class ContactState:
     start: list[float]  # the commanded tip position when the seek began [m]
     axis: list[float]  # tool z at that moment, towards the plate (base axes)
     first: tuple[float, float] | None = None  # (travel [m], fz [N]): first sample in contact
+    slow: bool = False  # inside the slow zone above the nominal plate: touch_speed_mps
     touch: Hold = field(default_factory=Hold)  # the contact force held
 
 
@@ -31,16 +34,30 @@ def enter_contact(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> Contact
     fz_goal = sm.cfg.gains.desired_wrench[2]
     sm.out.modes = SEEK
     sm.out.wrench_desired = push(fz_goal)
-    # guarded seek: free-space speed = fz_goal / B_z, capped at seek_speed_mps
-    seek = fz_goal / (c.seek_speed_mps * sm.cfg.gains.damping[2])
-    sm.out.inertia_scale = z_scale(min(max(seek, 1.0), c.max_stiffness_scale))
+    sm.out.inertia_scale = z_scale(_seek_scale(sm, c.seek_speed_mps))
     return ContactState(oMcmd.translation.tolist(), oMcmd.rotation[:, 2].tolist())
+
+
+def _seek_scale(sm: AssemblyStateMachine, speed_mps: float) -> float:
+    """Guarded seek: z mass and damping scale giving the free-space speed fz_goal / B_z =
+    speed_mps (>= 1: never faster than the base gains; capped)."""
+    seek = sm.cfg.gains.desired_wrench[2] / (speed_mps * sm.cfg.gains.damping[2])
+    return min(max(seek, 1.0), sm.cfg.contact.max_stiffness_scale)
+
+
+def height_above_plate(sm: AssemblyStateMachine, oMtool: pin.SE3) -> float:
+    """The tip's height above the nominal plate surface, along its normal [m]."""
+    n, o, p = sm.oMhole.rotation[:, 2], sm.oMhole.translation, oMtool.translation
+    return float(n[0] * (p[0] - o[0]) + n[1] * (p[1] - o[1]) + n[2] * (p[2] - o[2]))
 
 
 def update_contact(sm: AssemblyStateMachine, st: ContactState, r: Reading) -> Step:
     c = sm.cfg.contact
     fz_goal = sm.cfg.gains.desired_wrench[2]
     if math.isnan(sm.metrics["contact_stiffness_N_m"]):
+        if not st.slow and height_above_plate(sm, r.oMtool) <= c.slow_zone_m:
+            st.slow = True
+            sm.out.inertia_scale = z_scale(_seek_scale(sm, c.touch_speed_mps))
         _estimate_stiffness(sm, st, r, fz_goal)
     if st.touch.held(r.wrench[2] >= c.detect_fraction * fz_goal, r.t, c.hold_s):
         sm.oMtask = pin.SE3(sm.out.oMref.rotation, r.oMtool.translation.copy())

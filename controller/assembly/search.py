@@ -55,7 +55,8 @@ def enter_search(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> SearchSt
     oMtask = sm.oMtask
     assert oMtask is not None  # contact froze it
     sm.out.modes = SEEK
-    sm.out.inertia_scale = z_scale(sm.z_scale)
+    lateral = sm.z_scale**sm.cfg.search.lateral_scale_exponent
+    sm.out.inertia_scale = (lateral, lateral, sm.z_scale, 1.0, 1.0, 1.0)
     sm.out.wrench_desired = push(sm.cfg.gains.desired_wrench[2])
     sm.out.oMref = oMtask.copy()
     # a stiff contact slows the z loop (z_scale): the spiral slows so that z can follow
@@ -76,6 +77,8 @@ def update_search(sm: AssemblyStateMachine, st: SearchState, r: Reading) -> Step
         st.backwards = st.went_back = True  # touched down in the hole: go back
     dt = (r.t - st.t_last) * st.rate
     st.t_last = r.t
+    if sm.z_scale > 1.0 and r.wrench[2] < s.contact_guard_fraction * sm.cfg.gains.desired_wrench[2]:
+        dt = 0.0  # stiff contact: the spiral waits until the slow z loop touches again
     if drop <= s.drop_m:  # the spiral waits while a drop is being confirmed
         st.tau += -dt if st.backwards else dt
         if st.tau < 0.0:
