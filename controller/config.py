@@ -209,10 +209,11 @@ class ContactConfig(Strict):
         ),
     )
     slow_zone_m: NonNegative = Field(
-        1.0e-3,
+        0.5e-3,
         description=(
             "the seek slows to touch_speed_mps this far above the nominal plate surface "
-            "(measured along the nominal plate normal; 0: no slow zone) [m]"
+            "(along the nominal plate normal; it must cover the plate's position uncertainty: "
+            "a tilt of 2.5 deg at 7 mm offset is 0.3 mm; 0: no slow zone) [m]"
         ),
     )
     touch_speed_mps: Positive = Field(

@@ -69,7 +69,7 @@ def test_stiffness_range_is_log_uniform_from_its_own_stream():
         assert a == b  # the other draws of the trial do not move
         ks.append(k)
     logk = np.log(ks)
-    assert 2e4 <= min(ks) and max(ks) <= 1e6
+    assert min(ks) >= 2e4 and max(ks) <= 1e6
     # log-uniform: the log's mean is the middle of the log range, its quartiles evenly spread
     lo, hi = math.log(2e4), math.log(1e6)
     assert abs(logk.mean() - (lo + hi) / 2) < 0.1 * (hi - lo)

@@ -71,7 +71,8 @@ def _estimate_stiffness(
     sm: AssemblyStateMachine, st: ContactState, r: Reading, fz_goal: float
 ) -> None:
     """Contact stiffness from two samples of the unfiltered force in contact (above 10 % of
-    the contact force) at least 2 um of travel apart: k = df / dx, with no need to know
+    the contact force) at least 2 um of travel and 30 % of the contact force apart (well above
+    the sensor noise at the slow touch-down speed): k = df / dx, with no need to know
     where the touch happened. Then z mass and damping are scaled by stiffness /
     design_stiffness (>= 1) for the rest of the assembly, so that the force loop gain k / B
     stays where the base gains were tuned."""
@@ -85,7 +86,7 @@ def _estimate_stiffness(
         st.first = (travel, f)
         return
     x1, f1 = st.first
-    if abs(travel - x1) < 2e-6:
+    if abs(travel - x1) < 2e-6 or f - f1 < 0.3 * fz_goal:
         return
     k = (f - f1) / (travel - x1)
     if k <= 0.0:  # noise or a bounce between the samples: start again from this one
