@@ -192,6 +192,26 @@ def test_contact_is_sought_at_the_capped_speed():
     assert sm.out.inertia_scale == (1.0, 1.0, pytest.approx(scale), 1.0, 1.0, 1.0)
 
 
+def test_contact_slows_to_the_touch_speed_near_the_nominal_plate():
+    sm = make()
+    d = Driver(sm)
+    d.run(20, until=lambda: sm.phase == Phase.CONTACT)
+    c, g = sm.cfg.contact, sm.cfg.gains
+    fast = g.desired_wrench[2] / (c.seek_speed_mps * g.damping[2])
+    slow = g.desired_wrench[2] / (c.touch_speed_mps * g.damping[2])
+    n = sm.oMhole.rotation[:, 2]
+    plate = sm.oMhole.translation
+    # free space, 2 mm above the nominal plate: still the seek speed
+    d.pose.translation = plate + n * (c.slow_zone_m + 2e-3)
+    d.run(0.01)
+    assert sm.out.inertia_scale[2] == pytest.approx(max(fast, 1.0))
+    # inside the slow zone: the touch-down speed, until the stiffness estimate sets the gains
+    d.pose.translation = plate + n * (0.5 * c.slow_zone_m)
+    d.run(0.002)
+    assert sm.out.inertia_scale == (1.0, 1.0, pytest.approx(slow), 1.0, 1.0, 1.0)
+    assert slow > fast  # slower: more damping
+
+
 @pytest.mark.parametrize("k", [1.0e5, 4.0e5])
 def test_stiff_touch_down_scales_z_mass_and_damping_and_slows_the_spiral(k):
     sm = make()
@@ -201,7 +221,10 @@ def test_stiff_touch_down_scales_z_mass_and_damping_and_slows_the_spiral(k):
     assert sm.metrics["contact_stiffness_N_m"] == pytest.approx(k, rel=1e-6)
     scale = k / sm.cfg.contact.design_stiffness_N_m
     assert sm.z_scale == pytest.approx(scale)
-    assert sm.out.inertia_scale == (1.0, 1.0, pytest.approx(scale), 1.0, 1.0, 1.0)
+    # x, y scaled too (search.lateral_scale_exponent 1): the countersink's pull-in no faster
+    # than the slowed z follows the floor down
+    s = pytest.approx(scale)
+    assert sm.out.inertia_scale == (s, s, s, 1.0, 1.0, 1.0)
     d.run(2.0)  # the spiral runs at 1 / sqrt(scale) of its speed
     want = sm.spiral.radius(2.0 * scale**-0.5)
     assert sm.metrics["spiral_radius_m"] == pytest.approx(want, rel=0.02)
