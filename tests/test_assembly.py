@@ -205,10 +205,12 @@ def test_contact_slows_to_the_touch_speed_near_the_nominal_plate():
     d.pose.translation = plate + n * (c.slow_zone_m + 2e-3)
     d.run(0.01)
     assert sm.out.inertia_scale[2] == pytest.approx(max(fast, 1.0))
-    # inside the slow zone: the touch-down speed, until the stiffness estimate sets the gains
+    # inside the slow zone: the touch-down speed, until the stiffness estimate sets the gains;
+    # x and y scaled alike (a touch-down on the countersink's cone pulls in no faster)
     d.pose.translation = plate + n * (0.5 * c.slow_zone_m)
     d.run(0.002)
-    assert sm.out.inertia_scale == (1.0, 1.0, pytest.approx(slow), 1.0, 1.0, 1.0)
+    s = pytest.approx(slow)
+    assert sm.out.inertia_scale == (s, s, s, 1.0, 1.0, 1.0)
     assert slow > fast  # slower: more damping
 
 

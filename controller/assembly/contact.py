@@ -45,6 +45,14 @@ def _seek_scale(sm: AssemblyStateMachine, speed_mps: float) -> float:
     return min(max(seek, 1.0), sm.cfg.contact.max_stiffness_scale)
 
 
+def stiff_scale(sm: AssemblyStateMachine, s: float) -> tuple[float, ...]:
+    """Inertia scale s on z and s ** search.lateral_scale_exponent on x and y: a stiff contact
+    on the countersink's cone pulls the bolt in sideways no faster than the slowed z follows
+    the floor down (so the touch-down estimate and the search see the floor's stiffness)."""
+    lateral = s**sm.cfg.search.lateral_scale_exponent
+    return (lateral, lateral, s, 1.0, 1.0, 1.0)
+
+
 def height_above_plate(sm: AssemblyStateMachine, oMtool: pin.SE3) -> float:
     """The tip's height above the nominal plate surface, along its normal [m]."""
     n, o, p = sm.oMhole.rotation[:, 2], sm.oMhole.translation, oMtool.translation
@@ -57,7 +65,7 @@ def update_contact(sm: AssemblyStateMachine, st: ContactState, r: Reading) -> St
     if math.isnan(sm.metrics["contact_stiffness_N_m"]):
         if not st.slow and height_above_plate(sm, r.oMtool) <= c.slow_zone_m:
             st.slow = True
-            sm.out.inertia_scale = z_scale(_seek_scale(sm, c.touch_speed_mps))
+            sm.out.inertia_scale = stiff_scale(sm, _seek_scale(sm, c.touch_speed_mps))
         _estimate_stiffness(sm, st, r, fz_goal)
     if st.touch.held(r.wrench[2] >= c.detect_fraction * fz_goal, r.t, c.hold_s):
         sm.oMtask = pin.SE3(sm.out.oMref.rotation, r.oMtool.translation.copy())
@@ -94,4 +102,4 @@ def _estimate_stiffness(
         return
     sm.metrics["contact_stiffness_N_m"] = k
     sm.z_scale = min(max(k / c.design_stiffness_N_m, 1.0), c.max_stiffness_scale)
-    sm.out.inertia_scale = z_scale(sm.z_scale)
+    sm.out.inertia_scale = stiff_scale(sm, sm.z_scale)

@@ -14,6 +14,7 @@ import pinocchio as pin
 from ..config import SearchConfig
 from ..spiral import ArchimedeanSpiral, ConstantSpeedSpiral, Spiral, check_pitch
 from .codes import Abort, Next, Phase, Result, Step
+from .contact import stiff_scale
 from .hold import Hold
 from .output import CENTRE, SEEK, push, z_scale
 from .reading import Reading
@@ -55,8 +56,7 @@ def enter_search(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> SearchSt
     oMtask = sm.oMtask
     assert oMtask is not None  # contact froze it
     sm.out.modes = SEEK
-    lateral = sm.z_scale**sm.cfg.search.lateral_scale_exponent
-    sm.out.inertia_scale = (lateral, lateral, sm.z_scale, 1.0, 1.0, 1.0)
+    sm.out.inertia_scale = stiff_scale(sm, sm.z_scale)
     sm.out.wrench_desired = push(sm.cfg.gains.desired_wrench[2])
     sm.out.oMref = oMtask.copy()
     # a stiff contact slows the z loop (z_scale): the spiral slows so that z can follow
