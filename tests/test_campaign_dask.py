@@ -25,7 +25,9 @@ CLUSTER = {
 
 
 def _without_wall_times(report: dict) -> dict:
-    return {k: v for k, v in report.items() if k != "wall_time_s"}
+    out = {k: v for k, v in report.items() if k not in ("wall_time_s", "rows")}
+    out["rows"] = [{k: v for k, v in r.items() if k != "wall_time_s"} for r in report["rows"]]
+    return out
 
 
 @pytest.mark.slow

@@ -1,5 +1,7 @@
-"""Contact: seek the contact force along tool z at a capped speed, estimate the contact
-stiffness on touch-down, and freeze the task frame once the force has held."""
+"""Contact: seek the contact force along tool z at a capped speed, slower in the last
+millimetre above the nominal plate (the touch-down's overshoot grows with stiffness * speed),
+estimate the contact stiffness on touch-down, and freeze the task frame once the force has
+held."""
 
 from __future__ import annotations
 
@@ -23,6 +25,7 @@ class ContactState:
     start: list[float]  # the commanded tip position when the seek began [m]
     axis: list[float]  # tool z at that moment, towards the plate (base axes)
     first: tuple[float, float] | None = None  # (travel [m], fz [N]): first sample in contact
+    slow: bool = False  # inside the slow zone above the nominal plate: touch_speed_mps
     touch: Hold = field(default_factory=Hold)  # the contact force held
 
 
@@ -31,16 +34,38 @@ def enter_contact(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> Contact
     fz_goal = sm.cfg.gains.desired_wrench[2]
     sm.out.modes = SEEK
     sm.out.wrench_desired = push(fz_goal)
-    # guarded seek: free-space speed = fz_goal / B_z, capped at seek_speed_mps
-    seek = fz_goal / (c.seek_speed_mps * sm.cfg.gains.damping[2])
-    sm.out.inertia_scale = z_scale(min(max(seek, 1.0), c.max_stiffness_scale))
+    sm.out.inertia_scale = z_scale(_seek_scale(sm, c.seek_speed_mps))
     return ContactState(oMcmd.translation.tolist(), oMcmd.rotation[:, 2].tolist())
+
+
+def _seek_scale(sm: AssemblyStateMachine, speed_mps: float) -> float:
+    """Guarded seek: z mass and damping scale giving the free-space speed fz_goal / B_z =
+    speed_mps (>= 1: never faster than the base gains; capped)."""
+    seek = sm.cfg.gains.desired_wrench[2] / (speed_mps * sm.cfg.gains.damping[2])
+    return min(max(seek, 1.0), sm.cfg.contact.max_stiffness_scale)
+
+
+def stiff_scale(sm: AssemblyStateMachine, s: float) -> tuple[float, ...]:
+    """Inertia scale s on z and s ** search.lateral_scale_exponent on x and y: a stiff contact
+    on the countersink's cone pulls the bolt in sideways no faster than the slowed z follows
+    the floor down (so the touch-down estimate and the search see the floor's stiffness)."""
+    lateral = s**sm.cfg.search.lateral_scale_exponent
+    return (lateral, lateral, s, 1.0, 1.0, 1.0)
+
+
+def height_above_plate(sm: AssemblyStateMachine, oMtool: pin.SE3) -> float:
+    """The tip's height above the nominal plate surface, along its normal [m]."""
+    n, o, p = sm.oMhole.rotation[:, 2], sm.oMhole.translation, oMtool.translation
+    return float(n[0] * (p[0] - o[0]) + n[1] * (p[1] - o[1]) + n[2] * (p[2] - o[2]))
 
 
 def update_contact(sm: AssemblyStateMachine, st: ContactState, r: Reading) -> Step:
     c = sm.cfg.contact
     fz_goal = sm.cfg.gains.desired_wrench[2]
     if math.isnan(sm.metrics["contact_stiffness_N_m"]):
+        if not st.slow and height_above_plate(sm, r.oMtool) <= c.slow_zone_m:
+            st.slow = True
+            sm.out.inertia_scale = stiff_scale(sm, _seek_scale(sm, c.touch_speed_mps))
         _estimate_stiffness(sm, st, r, fz_goal)
     if st.touch.held(r.wrench[2] >= c.detect_fraction * fz_goal, r.t, c.hold_s):
         sm.oMtask = pin.SE3(sm.out.oMref.rotation, r.oMtool.translation.copy())
@@ -54,7 +79,8 @@ def _estimate_stiffness(
     sm: AssemblyStateMachine, st: ContactState, r: Reading, fz_goal: float
 ) -> None:
     """Contact stiffness from two samples of the unfiltered force in contact (above 10 % of
-    the contact force) at least 2 um of travel apart: k = df / dx, with no need to know
+    the contact force) at least 2 um of travel and 30 % of the contact force apart (well above
+    the sensor noise at the slow touch-down speed): k = df / dx, with no need to know
     where the touch happened. Then z mass and damping are scaled by stiffness /
     design_stiffness (>= 1) for the rest of the assembly, so that the force loop gain k / B
     stays where the base gains were tuned."""
@@ -68,7 +94,7 @@ def _estimate_stiffness(
         st.first = (travel, f)
         return
     x1, f1 = st.first
-    if abs(travel - x1) < 2e-6:
+    if abs(travel - x1) < 2e-6 or f - f1 < 0.3 * fz_goal:
         return
     k = (f - f1) / (travel - x1)
     if k <= 0.0:  # noise or a bounce between the samples: start again from this one
@@ -76,4 +102,4 @@ def _estimate_stiffness(
         return
     sm.metrics["contact_stiffness_N_m"] = k
     sm.z_scale = min(max(k / c.design_stiffness_N_m, 1.0), c.max_stiffness_scale)
-    sm.out.inertia_scale = z_scale(sm.z_scale)
+    sm.out.inertia_scale = stiff_scale(sm, sm.z_scale)
