@@ -253,7 +253,7 @@ def test_round_trip_kinds_and_close(served):
             assert "start" in entry.panel.buttons
         # closed by the browser: viser's client is gone, the ticket revoked
         assert wait_for(lambda: view.client_list() == [])
-        assert view.tickets.lookup(path) is None
+        assert wait_for(lambda: view.tickets.lookup(path) is None)  # the relay's finally: later
 
         async with websockets.connect(
             ws_url(served, "/view/embed/abcdef012345"), subprotocols=[PROTOCOL], max_size=None
