@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from controller.config import NonNegative, Positive, Strict, Vec3
 
@@ -82,6 +83,46 @@ class ContactModel(Strict):
     rotation_speed_rad_s: Positive = Field(0.05, description="tanh smoothing of thread friction")
 
 
+class ThreadStart(Strict):
+    """Where the hole's thread starts relative to the bolt's when the bolt first sits on the
+    crest of the first internal thread (anchors 3-4: it rides the crest until the starts meet,
+    then drops into the groove: the click)."""
+
+    start_phase: float | Literal["random"] = Field(
+        0.0,
+        description=(
+            "forward turn from the first seat to the thread start [rad], in [0, 2 pi); 0: "
+            "catches at once, after engage_turn_rad (the paper's demo); random: uniform over a "
+            "turn from the seed (its own stream: the other draws do not move)"
+        ),
+    )
+    click_depth_m: Positive = Field(
+        3e-4, description="axial drop when the starts meet, forward or backward [m]"
+    )
+    click_ramp_rad: Positive = Field(
+        0.3,
+        description=(
+            "turned back past the start, the bolt rides back up onto the crest over this angle "
+            "[rad], then the thread lets go"
+        ),
+    )
+
+    @field_validator("start_phase")
+    @classmethod
+    def _in_a_turn(cls, v: float | str) -> float | str:
+        if isinstance(v, float) and not 0.0 <= v < 2 * math.pi:
+            raise ValueError(f"start_phase = {v}: must be in [0, 2 pi) rad or 'random'")
+        return v
+
+
+class Gripper(Strict):
+    """The gripper at the tool flange that holds the bolt (open, close, holding force)."""
+
+    close_time_s: NonNegative = Field(0.3, description="from the close command to closed [s]")
+    open_time_s: NonNegative = Field(0.2, description="from the open command to open [s]")
+    holding_force_N: Positive = Field(200.0, description="grip force when closed [N]")
+
+
 class Uncertainty(Strict):
     hole_offset_m: Vec3 | None = Field(
         None,
@@ -142,4 +183,6 @@ class SimConfig(Strict):
     contact: ContactModel = ContactModel()
     uncertainty: Uncertainty = Uncertainty()
     faults: Faults = Faults()
+    thread: ThreadStart = ThreadStart()
+    gripper: Gripper = Gripper()
     start: Literal["home"] = "home"

@@ -26,6 +26,11 @@ Regimes:
    force and the tilt moment (so Fx, Fy, Tx, Ty appear and decay as the compliance aligns the
    bolt, as in the paper's Fig. 11) + the cross-threading or jam terms when injected.
    Turning back past theta_e releases the thread.
+   The thread start (ThreadStart.start_phase): 0 catches after engage_turn_rad of forward
+   turning from the seat. A phase puts the meeting of the bolt's start and the thread's at
+   theta_seat + phase (mod 2 pi): until then the bolt rides the crest, forward turning makes no
+   axial progress; where the starts meet, turning either way, the bolt drops by click_depth
+   (the click fitters feel when they turn a bolt backwards) and the thread holds it.
 
 The model runs once per simulated millisecond, so it is written as numba kernels over a
 parameter vector and a state vector (layouts below; `contact_params` packs the former from the
@@ -41,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .config import ContactModel, Faults, HoleGeometry
+from .config import ContactModel, Faults, HoleGeometry, ThreadStart
 
 SQRT_HALF = math.sqrt(0.5)
 
@@ -74,7 +79,11 @@ JAM = 24  # 1.0: the thread seizes
 JAM_AFTER = 25  # ... after this much turning [rad]
 JAM_K = 26  # stiffness of the seized thread as a stop [N*m/rad]
 FACE_TILT = 27  # tilt over which the tip's centre of pressure moves from centre to rim [rad]
-N_PARAMS = 28
+PHASED = 28  # 1.0: the thread start has a phase (else it catches after ENGAGE_TURN, as before)
+START_PHASE = 29  # forward turn from the first seat to the thread start [rad]
+CLICK = 30  # axial drop when the bolt's start passes the thread's start [m]
+CLICK_RAMP = 31  # turned back past the start, the bolt rides up onto the crest over [rad]
+N_PARAMS = 32
 
 # ---- state vector layout ----------------------------------------------------------------------
 ENGAGED = 0  # 1.0 while the thread holds the bolt
@@ -84,14 +93,24 @@ Z_ENGAGE = 3  # tip height when the thread caught [m]
 REGIME = 4  # index into REGIMES
 THREAD_DEPTH = 5  # thread engagement depth [m]
 THETA_SEATED = 6  # lowest bolt angle since it sat on the thread crest; NaN: not seated
-N_STATE = 7
+THETA_START = 7  # bolt angle at which its start meets the thread's (mod 2 pi); NaN: unseated
+THETA_PREV = 8  # bolt angle of the last seated step on the crest [rad]
+N_STATE = 9
 
 REGIMES = ("free", "plate", "countersink", "threaded", "cross_threaded")
 _FREE, _PLATE, _COUNTERSINK, _THREADED, _CROSS_THREADED = range(5)
 
 
-def contact_params(geometry: HoleGeometry, contact: ContactModel, faults: Faults) -> np.ndarray:
-    """The parameter vector of the kernels, from the validated configuration."""
+def contact_params(
+    geometry: HoleGeometry,
+    contact: ContactModel,
+    faults: Faults,
+    thread: ThreadStart | None = None,
+    start_phase: float = 0.0,
+) -> np.ndarray:
+    """The parameter vector of the kernels, from the validated configuration. start_phase:
+    the thread start [rad] (ThreadStart.start_phase resolved: "random" drawn by the caller);
+    0 keeps the catch-at-once model."""
     P = np.zeros(N_PARAMS)
     r_tip = geometry.bolt_tip_diameter_m / 2
     d2 = geometry.pitch_diameter_m
@@ -128,12 +147,18 @@ def contact_params(geometry: HoleGeometry, contact: ContactModel, faults: Faults
     P[JAM_AFTER] = faults.jam_after_rad
     P[JAM_K] = faults.jam_stiffness_Nm_rad
     P[FACE_TILT] = contact.tip_face_tilt_rad
+    t = thread if thread is not None else ThreadStart()
+    P[PHASED] = 1.0 if start_phase != 0.0 else 0.0
+    P[START_PHASE] = start_phase
+    P[CLICK] = t.click_depth_m
+    P[CLICK_RAMP] = t.click_ramp_rad
     return P
 
 
 def initial_state() -> np.ndarray:
     S = np.zeros(N_STATE)
     S[THETA_SEATED] = np.nan
+    S[THETA_START] = np.nan
     return S
 
 
@@ -171,8 +196,10 @@ def contact_step(P, S, x, y, z, vx, vy, vz, ax, ay, az, theta, omega, w):
     (tool z, head to tip); theta: bolt rotation about its axis, accumulated [rad]; omega: its
     rate [rad/s]. Updates the state vector S.
     """
-    if S[ENGAGED] != 0.0 and theta < S[THETA_ENGAGE] - 0.05:
+    back = P[CLICK_RAMP] if P[PHASED] != 0.0 else 0.05
+    if S[ENGAGED] != 0.0 and theta < S[THETA_ENGAGE] - back:
         S[ENGAGED] = 0.0  # turned back past the start of the thread: released
+        S[THETA_PREV] = theta
     if S[ENGAGED] != 0.0:
         _threaded(P, S, x, y, z, vx, vy, vz, ax, ay, az, theta, omega, w)
     else:
@@ -232,6 +259,10 @@ def _maybe_engage(P, S, x, y, z, theta, load):
     seated = P[NO_HOLE] == 0.0 and e <= e_b + P[BLEND] and z <= e_b - P[R_C] + 2e-4
     if not seated:
         S[THETA_SEATED] = np.nan
+        S[THETA_PREV] = theta
+        return
+    if P[PHASED] != 0.0:
+        _maybe_click(P, S, z, theta, load)
         return
     if math.isnan(S[THETA_SEATED]) or theta < S[THETA_SEATED]:
         S[THETA_SEATED] = theta
@@ -246,12 +277,37 @@ def _maybe_engage(P, S, x, y, z, theta, load):
 
 
 @njit(cache=True)
+def _maybe_click(P, S, z, theta, load):
+    """The phased thread start: the seated bolt rides the crest (no axial progress) until its
+    start passes the thread's start, at THETA_START + 2 pi k, whichever way it turns; there it
+    drops by CLICK into the groove and the thread holds it (turned back further it rides back
+    up over CLICK_RAMP and lets go, see _threaded)."""
+    if math.isnan(S[THETA_START]):  # the first seat fixes where the starts meet
+        S[THETA_START] = theta + P[START_PHASE]
+        S[THETA_PREV] = theta
+    a = S[THETA_START]
+    k_prev = math.floor((S[THETA_PREV] - a) / (2 * math.pi))
+    k = math.floor((theta - a) / (2 * math.pi))
+    S[THETA_PREV] = theta
+    if k == k_prev:
+        return
+    S[ENGAGED] = 1.0
+    S[CROSS_THREADED] = P[CROSS]
+    S[THETA_ENGAGE] = a + 2 * math.pi * max(k, k_prev)  # where the starts met
+    S[Z_ENGAGE] = z - P[CLICK] + load / P[AX_K]
+    S[THREAD_DEPTH] = 0.0
+    S[THETA_SEATED] = np.nan
+
+
+@njit(cache=True)
 def _threaded(P, S, x, y, z, vx, vy, vz, ax, ay, az, theta, omega, w):
     cross = S[CROSS_THREADED] != 0.0
     turned = theta - S[THETA_ENGAGE]
     lead = P[PITCH] * (P[CROSS_LEAD] if cross else 1.0)
     z_engage = S[Z_ENGAGE]
     z_helix = z_engage - lead * turned / (2 * math.pi)
+    if P[PHASED] != 0.0 and turned < 0.0:  # behind the start: back up the ramp to the crest
+        z_helix = z_engage + P[CLICK] * min(1.0, -turned / P[CLICK_RAMP])
     d = z - z_helix
     play = P[AX_PLAY]
     k_ax = P[AX_K]
@@ -318,8 +374,15 @@ class HoleContact:
     """The contact model with its own state, stepped from Python (the simulator's plant kernel
     calls `contact_step` directly on `params` and `vector`)."""
 
-    def __init__(self, geometry: HoleGeometry, contact: ContactModel, faults: Faults):
-        self.params = contact_params(geometry, contact, faults)
+    def __init__(
+        self,
+        geometry: HoleGeometry,
+        contact: ContactModel,
+        faults: Faults,
+        thread: ThreadStart | None = None,
+        start_phase: float = 0.0,
+    ):
+        self.params = contact_params(geometry, contact, faults, thread, start_phase)
         self.vector = initial_state()
         self._w = np.zeros(6)
 
