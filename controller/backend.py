@@ -10,6 +10,10 @@ in `read()`; pacing is the runner's job, except that a fieldbus backend may wait
 distributed clock there. A `realtime` backend (hardware) must be stepped at its period dt; a
 lockstep one (the simulator) advances one period per `write()` at whatever pace it is stepped.
 
+The gripper that holds the bolt (`grip(closed)`, Measurement.gripper_closed and
+gripper_force_N) is part of every backend: the simulator models it; the EtherCAT backend maps it
+to a digital output (valve) and input (closed sensor) of an I/O terminal when configured.
+
 Optional capabilities, checked with `isinstance(backend, ...)`: `GroundTruth` (the simulator's
 true hole and payload, for tests, plots and summaries; never control input) and `SensorBias`
 (a hardware tare of the F/T sensor).
@@ -18,6 +22,7 @@ true hole and payload, for tests, plots and summaries; never control input) and 
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
@@ -43,6 +48,8 @@ class Measurement:
     wrench_fresh: bool = True  # a new sensor sample arrived since the last read
     ok: bool = True  # drives enabled and sensor healthy
     fault: str = ""  # reason when not ok
+    gripper_closed: bool = True  # the gripper holds the bolt (a backend without one: always)
+    gripper_force_N: float = math.nan  # its holding force; NaN: not measured
 
 
 @runtime_checkable
@@ -60,6 +67,13 @@ class Backend(Protocol):
     def read(self) -> Measurement: ...
 
     def write(self, q_cmd: np.ndarray) -> None: ...
+
+    def grip(self, closed: bool) -> None:
+        """Command the gripper at the tool flange: close (hold the bolt) or open (let go of it,
+        it stays in the thread). Takes effect over the gripper's travel time; read() reports
+        gripper_closed once it is closed. Raises BackendError when the backend has no gripper
+        configured."""
+        ...
 
     def deactivate(self) -> None: ...
 

@@ -59,6 +59,9 @@ class CellLike:
     def write(self, q_cmd) -> None:
         self._sim.write(q_cmd)
 
+    def grip(self, closed: bool) -> None:
+        self._sim.grip(closed)
+
     def deactivate(self) -> None:
         self._sim.deactivate()
 

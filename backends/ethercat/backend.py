@@ -241,6 +241,19 @@ class EtherCATBackend:
             fault=self.fault,
         )
 
+    def grip(self, closed: bool) -> None:
+        """The bolt gripper is not on this cell's bus yet (config/ethercat.toml lists no I/O
+        terminal): refused. It will map to one digital output (the gripper valve, e.g. bit 0
+        of an EL2008, RxPDO 0x1600 entry 0x7000:01) and one digital input (the closed sensor,
+        e.g. bit 0 of an EL1008, TxPDO 0x1A00 entry 0x6000:01); Measurement.gripper_closed
+        then reads that input."""
+        raise BackendError(
+            f"grip(closed={bool(closed)}): the EtherCAT cell has no gripper: "
+            "config/ethercat.toml has no I/O terminal with a gripper output (valve) and input "
+            "(closed sensor); use screw.mode = 'one_turn' (the bolt stays gripped) or the "
+            "simulator"
+        )
+
     def write(self, q_cmd: np.ndarray) -> None:
         if self.state not in (BackendState.ACTIVE, BackendState.FAULT):
             raise BackendError(f"write() needs state active, not {self.state.value}")

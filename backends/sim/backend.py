@@ -17,7 +17,7 @@ from controller.errors import BackendError
 from controller.gravity import PayloadParams
 from controller.kinematics import Kinematics
 
-from .config import SimConfig
+from .config import Gripper, SimConfig
 from .hole import HoleContact
 from .injection import FaultInjection, injected
 from .joints import ServoJoints
@@ -48,6 +48,44 @@ def draw_hole(nominal: pin.SE3, cfg: SimConfig, rng: np.random.Generator) -> Hol
     tilt_rot = pin.exp3(np.array([math.cos(tilt_axis), math.sin(tilt_axis), 0.0]) * tilt)
     oMhole = nominal * pin.SE3(tilt_rot, np.array([dx, dy, dz]))
     return HoleTruth(oMhole, (dx, dy), tilt)
+
+
+def thread_start_phase(cfg: SimConfig) -> float:
+    """The thread start [rad]: the configured one, or uniform over a turn from the seed, drawn
+    from a stream of its own so that the hole, bias and noise draws stay as they were."""
+    phase = cfg.thread.start_phase
+    if phase == "random":
+        return float(np.random.default_rng([cfg.seed, 11]).uniform(0.0, 2 * math.pi))
+    return float(phase)
+
+
+class SimGripper:
+    """A gripper with a travel time: commanded open or closed, it is there after open_time_s
+    or close_time_s; its holding force while closed (0 otherwise)."""
+
+    def __init__(self, cfg: Gripper):
+        self.cfg = cfg
+        self.closed = True
+        self._cmd = True
+        self._t_cmd = 0.0
+
+    @property
+    def force_N(self) -> float:
+        return self.cfg.holding_force_N if self.closed else 0.0
+
+    def command(self, closed: bool, t: float) -> None:
+        if closed != self._cmd:
+            self._cmd, self._t_cmd = closed, t
+
+    def step(self, t: float) -> bool | None:
+        """Advance to robot time t; the new state when it changed (True: closed), else None."""
+        if self._cmd == self.closed:
+            return None
+        travel = self.cfg.close_time_s if self._cmd else self.cfg.open_time_s
+        if t - self._t_cmd + 1e-9 < travel:
+            return None
+        self.closed = self._cmd
+        return self.closed
 
 
 class SimBackend:
@@ -96,7 +134,10 @@ class SimBackend:
             gravity_dir_base=g_dir,
         )
         self.sensor = FTSensorModel(cfg.sensor, self.payload_true, rng)
-        self.contact = HoleContact(cfg.hole, cfg.contact, cfg.faults)
+        self.thread_start_phase = thread_start_phase(cfg)
+        self.contact = HoleContact(
+            cfg.hole, cfg.contact, cfg.faults, cfg.thread, self.thread_start_phase
+        )
         k = self.kin
         self.joints = ServoJoints(
             self.q_start,
@@ -114,8 +155,14 @@ class SimBackend:
         self._sMt = np.ascontiguousarray(self.sMt.homogeneous)
         self._plant = plant_initial_state()
         self._rot_prev = np.eye(3)
+        self._sMb_free = self._sMt  # unused while open (nothing reaches the sensor)
         self._contact_params = self.contact.params
         self._contact_state = self.contact.vector
+        self.gripper = SimGripper(cfg.gripper)
+        self._tMb: pin.SE3 | None = (
+            None  # bolt in the tool frame once re-gripped (None: at the tip)
+        )
+        self._oMbolt_free: pin.SE3 | None = None  # where the bolt stays while the gripper is open
         self.t = 0.0
         self._update_world()
         self.state = BackendState.INACTIVE
@@ -144,6 +191,8 @@ class SimBackend:
             dq=self.joints.dq,
             wrench_raw=self.sensor.reading,
             wrench_fresh=self.sensor.fresh,
+            gripper_closed=self.gripper.closed,
+            gripper_force_N=self.gripper.force_N,
         )
         return m if self.injection is None else self.injection.measure(m)
 
@@ -167,6 +216,24 @@ class SimBackend:
             self.t += self.dt
             self._update_world()
 
+    def grip(self, closed: bool) -> None:
+        """Close or open the gripper; it gets there after its close or open time."""
+        self.gripper.command(bool(closed), self.t)
+
+    def _gripper_step(self, oMtool: pin.SE3) -> None:
+        """The gripper's travel; opened, the bolt stays where it is (held by the thread); closed
+        again, it is held where the tool meets it."""
+        change = self.gripper.step(self.t)
+        if change is None:
+            return
+        if not change:  # opened: the bolt stays where it was
+            self._oMbolt_free = self.oMbolt.copy()
+        else:  # closed: held at its pose relative to the tool
+            assert self._oMbolt_free is not None
+            self._tMb = oMtool.actInv(self._oMbolt_free)
+            self._sMb = np.ascontiguousarray((self.sMt * self._tMb).homogeneous)
+            self._oMbolt_free = None
+
     def note_phase(self, phase: str) -> None:
         """The controller's assembly phase this cycle: the injected faults' trigger (a test
         harness hook of the simulator, called by the rig only when a fault is armed)."""
@@ -177,12 +244,20 @@ class SimBackend:
         """The world after the joints moved: forward kinematics (Pinocchio, shared with the
         controller's next cycle), then the compiled plant kernel (contact, sensor)."""
         oMtool, oMsensor, _ = self.kin.tool_state(self.joints.q)
+        self._gripper_step(oMtool)
+        held = self._oMbolt_free is None
+        if not held:
+            oMbolt, sMb = self._oMbolt_free, self._sMb_free
+        elif self._tMb is None:
+            oMbolt, sMb = oMtool, self._sMt
+        else:
+            oMbolt, sMb = oMtool * self._tMb, self._sMb
         sensor = self.sensor
         i = sensor.noise_row()
         reading = np.empty(6)  # a new array per sample: a Measurement may hold the previous one
         fresh = plant_step(
             self._hMo,
-            self._sMt,
+            sMb,
             self.dt,
             self._plant,
             self._rot_prev,
@@ -190,15 +265,17 @@ class SimBackend:
             self._contact_state,
             sensor.consts,
             sensor.clock,
-            oMtool.rotation,
-            oMtool.translation,
+            oMbolt.rotation,
+            oMbolt.translation,
             oMsensor.rotation,
             self.t,
             sensor.noise[i],
             reading,
+            held,
         )
         sensor.took(fresh, reading)
         self.oMtool = oMtool
+        self.oMbolt = oMbolt
 
     @property
     def theta(self) -> float:
@@ -218,6 +295,8 @@ class SimBackend:
             "thread_depth_m": s.depth,
             "wrench_on_bolt_hole": self._plant[WRENCH : WRENCH + 6].copy(),
             "bolt_theta_rad": self.theta,
+            "gripper_closed": self.gripper.closed,
+            "thread_start_phase_rad": self.thread_start_phase,
             "payload": self.payload_true,
             "bias": self.sensor.bias(self.t),
         }

@@ -57,14 +57,18 @@ def rotation_z_rate(R_prev, R, inv_dt):
 
 
 @njit(cache=True)
-def plant_step(hMo, sMt, dt, S, R_prev, P, Sc, K, Ks, R_tool, p_tool, R_sensor, t, noise, reading):
+def plant_step(
+    hMo, sMt, dt, S, R_prev, P, Sc, K, Ks, R_tool, p_tool, R_sensor, t, noise, reading, held=True
+):
     """Advance the world by one period at robot time t; return True if the sensor took a new
     sample (written to `reading`).
 
     hMo, sMt: (4, 4) homogeneous base-in-hole and tool-in-sensor transforms. S: plant state
     (layout above); R_prev: (3, 3) tool orientation of the previous step (updated). P, Sc: the
     contact model's parameters and state; K, Ks: the sensor's constants and state.
-    R_tool, p_tool: oMtool; R_sensor: rotation of oMsensor. noise: (6,) this sample's noise.
+    R_tool, p_tool: the bolt's pose (oMtool while the gripper holds it); R_sensor: rotation of
+    oMsensor. noise: (6,) this sample's noise. held: False while the gripper is open: the
+    sensor no longer feels the contact (only the tool's weight).
     """
     # 1. tip pose in the hole frame, R = hMo.R @ R_tool, p = hMo.R @ p_tool + hMo.p
     R = np.empty((3, 3))
@@ -90,7 +94,9 @@ def plant_step(hMo, sMt, dt, S, R_prev, P, Sc, K, Ks, R_tool, p_tool, R_sensor, 
     contact_step(P, Sc, p[0], p[1], p[2], vx, vy, vz, R[0, 2], R[1, 2], R[2, 2], S[THETA], omega, w)
     # 3. env-on-bolt wrench at the tip: to the tool frame (R^T) and on to the sensor (sMt.act)
     reaction = np.zeros(6)
-    if w[0] != 0.0 or w[1] != 0.0 or w[2] != 0.0 or w[3] != 0.0 or w[4] != 0.0 or w[5] != 0.0:
+    if held and (
+        w[0] != 0.0 or w[1] != 0.0 or w[2] != 0.0 or w[3] != 0.0 or w[4] != 0.0 or w[5] != 0.0
+    ):
         ft = np.empty(3)
         mt = np.empty(3)
         for j in range(3):
