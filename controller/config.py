@@ -193,6 +193,9 @@ class PhaseTimeouts(Strict):
     end_of_screwing_s: Positive = 2.0
     screw_out_s: Positive = 60.0
     retract_s: Positive = 10.0
+    backspin_s: Positive = 60.0  # fasten mode: turning back to the click, re-grips excluded
+    regrip_s: Positive = 15.0  # fasten mode: one re-grip (open, turn the wrist back, close)
+    release_s: Positive = 5.0  # fasten mode: opening the gripper to leave the bolt
 
 
 class ContactConfig(Strict):
@@ -254,6 +257,15 @@ class HoleFoundConfig(Strict):
 
 
 class ScrewConfig(Strict):
+    mode: Literal["one_turn", "fasten"] = Field(
+        "one_turn",
+        description=(
+            "one_turn: the paper's: screw in to the wrist limit (or target_turns), then out; "
+            "fasten: find the thread start by turning back to the click, then screw in to "
+            "target_turns engaged, re-gripping whenever the wrist nears its limit, and leave "
+            "the bolt in"
+        ),
+    )
     thread_pitch_m: Positive = Field(1.75e-3, description="thread lead per turn (M12x1.75) [m]")
     target_turns: Positive = Field(1.0, description="screw_in ends after this many turns")
     min_turns: Positive = Field(
@@ -285,6 +297,35 @@ class ScrewConfig(Strict):
     )
     reverse_turn_margin: float = Field(
         0.5, ge=0, description="screw_out may turn back this many turns past the turned angle"
+    )
+    # fasten mode
+    seat_torque_Nm: Positive = Field(
+        0.8, description="fasten: torque above this after seat_after_turns ends it: seated [N*m]"
+    )
+    seat_after_turns: NonNegative = Field(
+        4.0, description="fasten: the seating torque ends it only past this many turns"
+    )
+    backspin_torque_Nm: Positive = Field(
+        0.1, description="fasten: torque turning the bolt back to find the thread start [N*m]"
+    )
+    backspin_force_N: Positive = Field(
+        3.0, description="fasten: the light push while turning back [N]"
+    )
+    click_drop_m: Positive = Field(
+        1.5e-4, description="fasten: an axial drop this large while turning back is the click [m]"
+    )
+    click_hold_s: Positive = Field(0.05, description="fasten: ... held this long [s]")
+    max_backspin_turns: Positive = Field(
+        1.3, description="fasten: no click within this many turns back: no thread start"
+    )
+    regrip_speed_rad_s: Positive = Field(
+        1.5, description="fasten: the wrist turns back at this speed with the gripper open"
+    )
+    regrip_room_rad: Positive = Field(
+        0.15, description="fasten: a re-grip leaves the wrist this far from the other limit"
+    )
+    grip_settle_s: NonNegative = Field(
+        0.1, description="fasten: wait after the gripper reports opened or closed [s]"
     )
 
 

@@ -308,7 +308,9 @@ class ControlCycle:
 
     def _assemble(self, m: Measurement, oMtool: pin.SE3, oMsensor: pin.SE3) -> np.ndarray:
         sm = self.sm
-        out = sm.update(m.t, oMtool, self.oMcmd, self.wrench_tool, m.q, self.wrench_raw_tool)
+        out = sm.update(
+            m.t, oMtool, self.oMcmd, self.wrench_tool, m.q, self.wrench_raw_tool, m.gripper_closed
+        )
         if out.tare:
             if m.wrench_fresh:
                 self._tare.add(m.wrench_raw, oMsensor.rotation, self.payload)

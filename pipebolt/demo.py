@@ -120,7 +120,24 @@ def summarize(run: RunOutcome, wall_time_s: float, calibration: dict | None) -> 
     if run.truth is not None:
         summary.update(simulated_truth(run.app, run.truth))
     summary.update(quality_metrics(run))
+    if sm.cfg.screw.mode == "fasten":
+        summary.update(fasten_summary(sm, run.truth))
     return summary
+
+
+def fasten_summary(sm: AssemblyStateMachine, truth: dict | None) -> dict:
+    """Fasten mode (issue 11): the re-grips, how far it turned back to the click, the turns
+    engaged; with a simulated cell, where the thread really started."""
+    backspin = sm.metrics.get("thread_start_backspin_deg", float("nan"))
+    out = {
+        "screw_mode": "fasten",
+        "regrips": int(sm.metrics.get("regrips", 0)),
+        "thread_start_backspin_deg": None if math.isnan(backspin) else backspin,
+        "engaged_turns": sm.metrics.get("engaged_turns", 0.0),
+    }
+    if truth is not None and "thread_start_phase_rad" in truth:
+        out["thread_start_phase_deg"] = math.degrees(truth["thread_start_phase_rad"])
+    return out
 
 
 def simulated_truth(app: AppConfig, truth: dict) -> dict:

@@ -28,6 +28,7 @@ def register(sub) -> None:
     p.add_argument("--out", type=Path, default=Path("out/demo"), help="output folder")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG, help="configuration file")
     add_backend_options(p)
+    add_fasten_options(p)
     console = p.add_argument_group("console (without --headless)")
     console.add_argument("--host", default="127.0.0.1", help="address the API and 3D view bind to")
     console.add_argument("--api-port", type=int, default=8000, help="REST API and dashboard port")
@@ -43,6 +44,47 @@ def register(sub) -> None:
         "--token", default=None, help="API bearer token (default: $PIPEBOLT_TOKEN, else generated)"
     )
     p.set_defaults(func=run)
+
+
+def add_fasten_options(p) -> None:
+    """--screw-mode, --target-turns, --thread-start (issue 11: the whole bolt run down)."""
+    g = p.add_argument_group("fastening")
+    g.add_argument(
+        "--screw-mode",
+        choices=("one_turn", "fasten"),
+        default=None,
+        help="one_turn: the paper's (in to the wrist limit, then out); fasten: backspin to the "
+        "click, screw in to --target-turns re-gripping at the wrist limit, leave the bolt in",
+    )
+    g.add_argument(
+        "--target-turns", type=float, default=None, help="turns engaged to end screwing at"
+    )
+    g.add_argument(
+        "--thread-start",
+        default=None,
+        metavar="RAD|random",
+        help="simulated thread-start phase: radians in [0, 2 pi), or random (from the seed)",
+    )
+
+
+def parse_thread_start(text: str) -> float | str:
+    if text == "random":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(
+            f"--thread-start takes radians in [0, 2 pi) or 'random', got {text!r}"
+        ) from None
+
+
+def controller_overrides(args) -> dict:
+    screw: dict = {}
+    if getattr(args, "screw_mode", None) is not None:
+        screw["mode"] = args.screw_mode
+    if getattr(args, "target_turns", None) is not None:
+        screw["target_turns"] = args.target_turns
+    return {"screw": screw} if screw else {}
 
 
 def sim_overrides(args) -> dict:
@@ -65,6 +107,8 @@ def sim_overrides(args) -> dict:
         faults["fault_delay_s"] = args.fault_delay
     if faults:
         upd["faults"] = faults
+    if getattr(args, "thread_start", None) is not None:
+        upd["thread"] = {"start_phase": parse_thread_start(args.thread_start)}
     return upd
 
 
@@ -123,6 +167,9 @@ def run(args) -> int:
             )
         app = load_config(args.config)
         app = app.model_copy(update={"sim": with_updates(app.sim, sim_overrides(args))})
+        ctl = controller_overrides(args)
+        if ctl:
+            app = app.model_copy(update={"controller": with_updates(app.controller, ctl)})
     except PipeboltError as exc:
         log.error("%s", exc)
         return 2

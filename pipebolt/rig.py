@@ -49,6 +49,7 @@ class Rig:
     # the simulator's injected-fault trigger (SimBackend.note_phase), None when none is armed
     note_phase: Callable[[str], None] | None = None
     wall_prev: float = 0.0  # a real-time backend: perf_counter time of the previous step
+    gripper_sent: bool = True  # the last gripper command given to the backend (True: closed)
 
     @property
     def peak_force(self) -> float:
@@ -108,6 +109,10 @@ def step(rig: Rig) -> Measurement:
     q_cmd = rig.cycle.update(m)
     rig.backend.write(q_cmd)
     cyc = rig.cycle
+    grip = cyc.sm.gripper_cmd
+    if grip != rig.gripper_sent:  # fasten mode's re-grips (never sent in one-turn mode)
+        rig.backend.grip(grip)
+        rig.gripper_sent = grip
     if rig.note_phase is not None and cyc.mode == Mode.ASSEMBLE:
         rig.note_phase(cyc.sm.phase.value)
     if rig.track_peaks:

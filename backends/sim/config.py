@@ -152,6 +152,11 @@ class Faults(Strict):
     no_hole: bool = Field(False, description="blind plate: there is no hole to find")
     cross_thread_lead_ratio: float = Field(0.15, gt=0, lt=1)
     cross_thread_torque_Nm_rad: Positive = Field(0.1, description="resisting torque growth")
+    cross_thread_after_rad: NonNegative = Field(
+        0.0,
+        description="the thread runs true for this much turning, then cross-threads (a damaged "
+        "thread further in); 0: wrong groove from the start",
+    )
     # sensor, drive and loop faults (backends/sim/injection.py), all off by default
     sensor_stale: bool = Field(False, description="the F/T sample stops updating")
     sensor_nan: bool = Field(False, description="the F/T reading of fault_axis is NaN")

@@ -83,7 +83,8 @@ PHASED = 28  # 1.0: the thread start has a phase (else it catches after ENGAGE_T
 START_PHASE = 29  # forward turn from the first seat to the thread start [rad]
 CLICK = 30  # axial drop when the bolt's start passes the thread's start [m]
 CLICK_RAMP = 31  # turned back past the start, the bolt rides up onto the crest over [rad]
-N_PARAMS = 32
+CROSS_AFTER = 32  # cross-threading begins after this much turning (0: from the start) [rad]
+N_PARAMS = 33
 
 # ---- state vector layout ----------------------------------------------------------------------
 ENGAGED = 0  # 1.0 while the thread holds the bolt
@@ -143,6 +144,7 @@ def contact_params(
     P[CROSS] = float(faults.cross_thread)
     P[CROSS_LEAD] = faults.cross_thread_lead_ratio
     P[CROSS_TORQUE] = faults.cross_thread_torque_Nm_rad
+    P[CROSS_AFTER] = faults.cross_thread_after_rad
     P[JAM] = float(faults.jam)
     P[JAM_AFTER] = faults.jam_after_rad
     P[JAM_K] = faults.jam_stiffness_Nm_rad
@@ -306,6 +308,15 @@ def _threaded(P, S, x, y, z, vx, vy, vz, ax, ay, az, theta, omega, w):
     lead = P[PITCH] * (P[CROSS_LEAD] if cross else 1.0)
     z_engage = S[Z_ENGAGE]
     z_helix = z_engage - lead * turned / (2 * math.pi)
+    cross_turned = turned
+    after = P[CROSS_AFTER]
+    if cross and after > 0.0:  # runs true for `after`, then climbs out of the groove
+        cross_turned = turned - after
+        if cross_turned <= 0.0:
+            cross = False
+            z_helix = z_engage - P[PITCH] * turned / (2 * math.pi)
+        else:
+            z_helix = z_engage - P[PITCH] * (after + P[CROSS_LEAD] * cross_turned) / (2 * math.pi)
     if P[PHASED] != 0.0 and turned < 0.0:  # behind the start: back up the ramp to the crest
         z_helix = z_engage + P[CLICK] * min(1.0, -turned / P[CLICK_RAMP])
     d = z - z_helix
@@ -334,7 +345,7 @@ def _threaded(P, S, x, y, z, vx, vy, vz, ax, ay, az, theta, omega, w):
     m_tilt = math.hypot(mx, my)
     resist = abs(fz) * P[THREAD_T_PER_N] + P[BINDING] * (P[R_M] * f_lat + m_tilt)
     if cross:
-        resist += P[CROSS_TORQUE] * max(0.0, turned)
+        resist += P[CROSS_TORQUE] * max(0.0, cross_turned)
     t_axis = -resist * math.tanh(omega / P[ROT_SPEED])
     if P[JAM] != 0.0 and turned > P[JAM_AFTER]:  # seized: a stiff rotational stop
         t_axis -= P[JAM_K] * (turned - P[JAM_AFTER]) + 0.05 * omega

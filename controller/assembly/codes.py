@@ -20,6 +20,10 @@ class Phase(enum.StrEnum):
     SCREW_OUT = "screw_out"
     RETRACT = "retract"
     DONE = "done"
+    # fasten mode (screw.mode = "fasten"); after done, so the older phase codes stay
+    BACKSPIN = "backspin"  # turn back under a light push until the click: the thread start
+    REGRIP = "regrip"  # open the gripper, turn the wrist back, close again
+    RELEASE = "release"  # open the gripper and leave the bolt in the thread
 
 
 PHASE_CODES = {p: i for i, p in enumerate(Phase)}
@@ -27,7 +31,7 @@ PHASE_CODES = {p: i for i, p in enumerate(Phase)}
 # the bolt is in the thread: a failure backs it out (screw_out) before the retract
 THREADED = (Phase.SCREW_IN, Phase.END_OF_SCREWING)
 # the wrist turns the bolt: the machine integrates the rotation about tool z every cycle
-TURNING = (Phase.SCREW_IN, Phase.END_OF_SCREWING, Phase.SCREW_OUT)
+TURNING = (Phase.SCREW_IN, Phase.END_OF_SCREWING, Phase.SCREW_OUT, Phase.BACKSPIN)
 
 
 class Result(enum.StrEnum):
@@ -45,6 +49,7 @@ class Result(enum.StrEnum):
     WORKSPACE_LIMIT = "workspace_limit"
     STOPPED = "stopped"
     LINK_LOST = "link_lost"  # the operator link was lost and on_link_loss = "retract"
+    NO_THREAD_START = "no_thread_start"  # fasten: no click turning back (no thread there)
 
 
 class Next(NamedTuple):

@@ -18,6 +18,7 @@ import pinocchio as pin
 
 from ..config import ControllerConfig
 from .codes import THREADED, TURNING, Abort, Phase, Result, Step
+from .fasten import FastenProgress, leaves_bolt, route
 from .output import PhaseOutput
 from .pause import PauseClock
 from .reading import Reading
@@ -64,6 +65,8 @@ class AssemblyStateMachine:
         self.metrics: dict[str, float] = {}
         self.z_scale = 1.0  # z mass and damping scale for the estimated contact stiffness
         self.thread = ThreadState()
+        self.fasten = FastenProgress()  # fasten mode: the click, the re-grips
+        self.gripper_cmd = True  # the gripper command the backend is given (True: closed)
         self._task: TaskFrame | None = None  # frozen at contact
         self._active = ActivePhase(PHASES[Phase.IDLE], None, 0.0, None)
         self._reading = Reading()  # refilled every cycle
@@ -107,16 +110,26 @@ class AssemblyStateMachine:
             "spiral_radius_m": 0.0,
             "contact_stiffness_N_m": float("nan"),
         }
+        if self.cfg.screw.mode == "fasten":
+            self.metrics.update(
+                regrips=0.0, thread_start_backspin_deg=float("nan"), engaged_turns=0.0
+            )
         self.z_scale = 1.0
         self.oMtask = None
         self.thread = ThreadState()
+        self.fasten = FastenProgress()
+        self.gripper_cmd = True
         self._enter(Phase.APPROACH, t, oMtool)
 
     def abort(self, t: float, result: Result, reason: str, oMcmd: pin.SE3) -> None:
         """Fail with `result`; the bolt is backed out of the thread first, then retracted."""
         if not self._fail(result, reason):
             return
-        if self.phase in THREADED and abs(self.thread.turned) > 0.05:
+        if leaves_bolt(self):  # fasten: open the gripper and leave the bolt in the thread
+            self._enter(Phase.RELEASE, t, oMcmd)
+        elif self.phase == Phase.RELEASE:
+            self._enter(Phase.RETRACT, t, oMcmd)
+        elif self.phase in THREADED and abs(self.thread.turned) > 0.05:
             self._enter(Phase.SCREW_OUT, t, oMcmd)
         elif self.phase != Phase.RETRACT:
             self._enter(Phase.RETRACT, t, oMcmd)
@@ -191,6 +204,7 @@ class AssemblyStateMachine:
         wrench: np.ndarray,
         q: np.ndarray,
         wrench_raw: np.ndarray | None = None,
+        gripper_closed: bool = True,
     ) -> PhaseOutput:
         """One cycle. wrench: compensated, filtered, tool frame, applied convention. wrench_raw:
         the same before the filter (the touch-down stiffness estimate needs it unlagged; the
@@ -210,6 +224,7 @@ class AssemblyStateMachine:
         r.t, r.elapsed, r.oMtool, r.oMcmd, r.q = clock, elapsed, oMtool, oMcmd, q
         r.wrench = wrench.tolist()
         r.wrench_raw = wrench if wrench_raw is None else wrench_raw
+        r.gripper_closed = gripper_closed
         step = a.spec.update(self, a.state, r)
         if step is not None:
             self._take(step, t, oMcmd)
@@ -234,6 +249,7 @@ class AssemblyStateMachine:
         return True
 
     def _enter(self, phase: Phase, t: float, oMcmd: pin.SE3) -> None:
+        phase = route(self, phase)
         if self._pause.since is not None:  # a failure or a stop ends the pause
             self._pause.end(t)
         if self.history and self.history[-1].t_end is None:

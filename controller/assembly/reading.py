@@ -20,3 +20,4 @@ class Reading:
     wrench: list[float] = field(default_factory=lambda: [0.0] * 6)
     q: np.ndarray = field(default_factory=lambda: np.zeros(6))  # measured joints [rad]
     wrench_raw: np.ndarray = field(default_factory=lambda: np.zeros(6))  # before the filter
+    gripper_closed: bool = True  # the backend's gripper holds the bolt

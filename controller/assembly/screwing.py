@@ -12,6 +12,7 @@ import numpy as np
 import pinocchio as pin
 
 from .codes import Abort, Next, Phase, Result, Step
+from .fasten import regrip
 from .hold import Hold
 from .output import SCREW, push
 from .reading import Reading
@@ -43,32 +44,58 @@ def _stalled(sm: AssemblyStateMachine, stall: Hold, t: float) -> bool:
 class ScrewInState:
     next_check: float  # the turned angle of the next progress check [rad]
     stall: Hold = field(default_factory=Hold)
+    # fasten mode: (turned, axial position) at each check, progress judged over the last turn
+    marks: list[tuple[float, float]] = field(default_factory=list)
 
 
 def enter_screw_in(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> ScrewInState:
     w = np.asarray(sm.cfg.gains.desired_wrench, dtype=float)
     _enter_screwing(sm, w.copy())
+    fp = sm.fasten
+    if fp.screw is not None and fp.resume == Phase.SCREW_IN:  # back from a re-grip
+        fp.resume = None
+        return fp.screw
     sm.thread = ThreadState()
-    return ScrewInState(sm.cfg.screw.progress_check_rad)
+    st = ScrewInState(sm.cfg.screw.progress_check_rad)
+    if sm.cfg.screw.mode == "fasten":
+        fp.screw = st
+    return st
+
+
+def _progress_window(st: ScrewInState, turned: float, s: float, s_seat: float):
+    """Fasten mode: the (turned, position) one turn back, or the seat; records this check."""
+    t0, s0 = 0.0, s_seat
+    for tm, sm_ in st.marks:
+        if tm >= turned - TWO_PI - 1e-9:
+            t0, s0 = tm, sm_
+            break
+    st.marks.append((turned, s))
+    if len(st.marks) > 64:
+        del st.marks[0]
+    return t0, s0
 
 
 def update_screw_in(sm: AssemblyStateMachine, st: ScrewInState, r: Reading) -> Step:
     sc, th = sm.cfg.screw, sm.thread
+    fasten = sc.mode == "fasten"
     s = sm.axial(r.oMtool)
     if th.s_seat is None:
         th.s_seat = s
     turns = th.turned / TWO_PI
     if th.turned >= st.next_check:
         st.next_check += sc.progress_check_rad
-        expected = sc.thread_pitch_m * th.turned / TWO_PI
-        advance = s - th.s_seat
+        t0, s0 = _progress_window(st, th.turned, s, th.s_seat) if fasten else (0.0, th.s_seat)
+        expected = sc.thread_pitch_m * (th.turned - t0) / TWO_PI
+        advance = s - s0
         sm.metrics["advance_ratio"] = advance / expected
         if advance < sc.min_progress_ratio * expected:
             return Abort(
                 Result.CROSS_THREAD,
-                f"advanced {advance * 1e3:.2f} mm in {turns:.2f} turns, "
+                f"advanced {advance * 1e3:.2f} mm in {turns - t0 / TWO_PI:.2f} turns, "
                 f"expected {expected * 1e3:.2f} mm",
             )
+    if fasten:
+        return _fasten_checks(sm, st, r, turns)
     if th.turned >= sc.target_turns * TWO_PI:
         th.end_reason = "target_turns"
         return Next(Phase.END_OF_SCREWING)
@@ -90,6 +117,54 @@ def update_screw_in(sm: AssemblyStateMachine, st: ScrewInState, r: Reading) -> S
     if _stalled(sm, st.stall, r.t):
         return Abort(Result.JAM, f"rotation stalled after {turns:.2f} turns with torque applied")
     return None
+
+
+def _fasten_checks(sm: AssemblyStateMachine, st: ScrewInState, r: Reading, turns: float) -> Step:
+    """Fasten mode: ends on target_turns engaged or the seating torque; a re-grip when the
+    wrist nears its limit; the torque and stall checks as in one-turn mode."""
+    sc, th = sm.cfg.screw, sm.thread
+    sm.metrics["engaged_turns"] = turns
+    if th.turned >= sc.target_turns * TWO_PI:
+        th.end_reason = "target_turns"
+        return Next(Phase.RELEASE)
+    torque = abs(r.wrench[5])
+    if torque > sc.seat_torque_Nm and turns >= sc.seat_after_turns:
+        th.end_reason = "seated"
+        return Next(Phase.RELEASE)
+    if torque > sc.jam_torque_Nm:
+        return _stopped(
+            sm,
+            st,
+            r,
+            f"thread torque {torque:.2f} N*m above {sc.jam_torque_Nm:g} N*m "
+            f"after {turns:.2f} turns",
+        )
+    if _stalled(sm, st.stall, r.t):
+        return _stopped(sm, st, r, f"rotation stalled after {turns:.2f} turns with torque applied")
+    lo, hi = sm.wrist_limits
+    if r.q[-1] >= hi - sc.wrist_margin_rad:
+        return regrip(sm, Phase.SCREW_IN, float(r.q[-1]), lo + sc.regrip_room_rad)
+    return None
+
+
+def _stopped(sm: AssemblyStateMachine, st: ScrewInState, r: Reading, why: str) -> Abort:
+    """Fasten mode: the bolt stopped turning. Since the last progress check, did it still
+    advance as the thread leads? Then it seized (jam); if it turned with too little advance it
+    climbed out of the groove (cross_thread, caught between checks: a cross-threading bolt
+    stalls within a fraction of a turn)."""
+    sc, th = sm.cfg.screw, sm.thread
+    t0, s0 = st.marks[-1] if st.marks else (0.0, th.s_seat if th.s_seat is not None else 0.0)
+    turned = th.turned - t0
+    if turned > 0.1:
+        expected = sc.thread_pitch_m * turned / TWO_PI
+        advance = sm.axial(r.oMtool) - s0
+        if advance < sc.min_progress_ratio * expected:
+            return Abort(
+                Result.CROSS_THREAD,
+                f"{why}; advanced {advance * 1e3:.2f} mm in the last {turned:.2f} rad, "
+                f"expected {expected * 1e3:.2f} mm",
+            )
+    return Abort(Result.JAM, why)
 
 
 # ---- end of screwing: torque off, keep the push, then reverse ---------------------------------

@@ -23,6 +23,14 @@ import pinocchio as pin
 from ..config import PhaseTimeouts
 from .codes import Phase, Result, Step
 from .contact import enter_contact, update_contact
+from .fasten import (
+    enter_backspin,
+    enter_regrip,
+    enter_release,
+    update_backspin,
+    update_regrip,
+    update_release,
+)
 from .moves import enter_approach, enter_retract, update_approach, update_retract
 from .output import ALL_POSITION, PhaseOutput
 from .pause import hold_still, hold_thread
@@ -99,4 +107,10 @@ PHASES: dict[Phase, PhaseSpec] = {
     ),
     Phase.RETRACT: PhaseSpec(enter_retract, update_retract, lambda to: to.retract_s, hold_still),
     Phase.DONE: PhaseSpec(_enter_done, _update_done, None),
+    # fasten mode
+    Phase.BACKSPIN: PhaseSpec(
+        enter_backspin, update_backspin, lambda to: to.backspin_s, hold_thread
+    ),
+    Phase.REGRIP: PhaseSpec(enter_regrip, update_regrip, lambda to: to.regrip_s, hold_still),
+    Phase.RELEASE: PhaseSpec(enter_release, update_release, lambda to: to.release_s, hold_still),
 }
