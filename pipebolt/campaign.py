@@ -68,6 +68,28 @@ def run_trial(app_json: str, overrides: dict) -> dict:
         "hole_offset_mm": s["hole_offset_mm"],
         "wall_time_s": s["wall_time_s"],
         "sim_time_s": s["sim_time_s"],
+        **{k: s[k] for k in FASTEN_KEYS if k in s},  # fasten mode
+    }
+
+
+FASTEN_KEYS = ("regrips", "thread_start_backspin_deg", "engaged_turns")
+
+
+def fasten_aggregate(rows: list[dict]) -> dict | None:
+    """Fasten mode: engaged turns, re-grips and backspin over the trials (None otherwise)."""
+    rows = [r for r in rows if "regrips" in r]
+    if not rows:
+        return None
+    ok = [r for r in rows if r["success"]]
+    back = [r["thread_start_backspin_deg"] for r in rows if r["thread_start_backspin_deg"]]
+
+    def stats(v):
+        return {"min": min(v), "median": float(np.median(v)), "max": max(v)} if v else None
+
+    return {
+        "engaged_turns_ok": stats([r["engaged_turns"] for r in ok]),
+        "regrips": stats([r["regrips"] for r in rows]),
+        "thread_start_backspin_deg": stats(back),
     }
 
 
@@ -95,6 +117,9 @@ def aggregate(rows: list[dict], wall_time_s: float) -> dict:
             if not r["success"]
         ][:20],
     }
+    fasten = fasten_aggregate(rows)
+    if fasten is not None:
+        out["fasten"] = fasten
     return out
 
 

@@ -38,6 +38,9 @@ def register(sub) -> None:
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--json", type=Path, default=None, help="also write the report here")
     p.add_argument("--config", type=Path, default=DEFAULT_CONFIG)
+    from .demo_cmd import add_fasten_options
+
+    add_fasten_options(p)
     p.set_defaults(func=run)
 
 
@@ -74,6 +77,21 @@ def trial_bar(trials: int):
     return bar, on_trial
 
 
+def with_fasten_options(app, args):
+    """--screw-mode, --target-turns, --thread-start on every trial (a random thread start
+    is drawn from each trial's own seed)."""
+    from .demo_cmd import controller_overrides, parse_thread_start
+    from .settings import with_updates
+
+    ctl = controller_overrides(args)
+    if ctl:
+        app = app.model_copy(update={"controller": with_updates(app.controller, ctl)})
+    if args.thread_start is not None:
+        thread = {"thread": {"start_phase": parse_thread_start(args.thread_start)}}
+        app = app.model_copy(update={"sim": with_updates(app.sim, thread)})
+    return app
+
+
 def run(args) -> int:
     from .campaign import CampaignSpec, run_campaign
 
@@ -85,8 +103,12 @@ def run(args) -> int:
         return 2
     try:
         app = load_config(args.config)
+        app = with_fasten_options(app, args)
     except PipeboltError as exc:
         log.error("%s", exc)
+        return 2
+    except ValueError as exc:
+        log.error("invalid option: %s", exc)
         return 2
     spec = CampaignSpec(
         trials=args.trials,

@@ -17,6 +17,7 @@ from .serve_cmd import add_tls_options
 from .settings import DEFAULT_CONFIG, load_config
 
 log = logging.getLogger("pipebolt.demo")
+FASTEN_KEYS = ("regrips", "thread_start_backspin_deg", "engaged_turns")  # fasten mode only
 
 
 def register(sub) -> None:
@@ -204,7 +205,9 @@ def run(args) -> int:
                     "turns",
                     "sim_time_s",
                     "wall_time_s",
+                    *FASTEN_KEYS,
                 )
+                if k in summary
             },
             indent=2,
         )
