@@ -30,7 +30,17 @@ CLOSE_UP_TILT_DEG = 40.0
 OVERVIEW_FOV_DEG = 50.0
 FOLLOW_STEP_M = 0.2e-3  # the close-up camera moves with the tip once it has moved this much
 CLOSE_UP_PHASES = frozenset(
-    ("contact", "search", "hole_found", "screw_in", "end_of_screwing", "screw_out")
+    (
+        "contact",
+        "search",
+        "hole_found",
+        "screw_in",
+        "end_of_screwing",
+        "screw_out",
+        "backspin",
+        "regrip",
+        "release",
+    )
 )
 PRESETS = ("auto", "overview", "close_up")
 

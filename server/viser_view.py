@@ -47,6 +47,7 @@ from controller.config import ControllerConfig
 from server.auth import Role
 from server.view_camera import FOLLOW_STEP_M, ClientCamera, close_up, overview
 from server.view_clients import LOCAL, Tickets, ViewClient, connection_path
+from server.view_marks import EventMarks
 from server.view_panel import Panel, PlotBuffer, status_markdown
 from server.view_path import TravelledPath
 from server.view_scene import Scene
@@ -115,6 +116,7 @@ class ViewHandle:
 
         self.scene = Scene(server, config, urdf_path, view)
         self.path = TravelledPath(server, view)
+        self.marks = EventMarks(server)  # fasten mode: the click and the re-grips
         self.hole_normal = np.asarray(config.task.hole_normal_base, dtype=float)
         cam = server.initial_camera
         self.overview = overview(cam.position, cam.look_at)
@@ -241,6 +243,7 @@ class ViewHandle:
             self.scene.update_robot(msg, self.scales[0], self.scales[1])
             self.scene.update_task(msg)
             self.path.update(msg, now)
+            self.marks.update(msg)
             self._set_status(status_markdown(msg), panels)
             if plot is not None and now >= self._next_plot:
                 self._next_plot = now + 1.0 / self.cfg.plot_rate_hz

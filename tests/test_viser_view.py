@@ -269,3 +269,15 @@ def test_taken_port_fails_loudly():
         port = s.getsockname()[1]
         with pytest.raises(RuntimeError, match="taken"):
             start_view("127.0.0.1", port, FakeSource().subscribe, FakeCommands())
+
+
+def test_fasten_click_and_regrips_are_marked(view):
+    handle, source, _ = view
+    for i, phase in enumerate(("backspin", "regrip", "backspin", "screw_in", "regrip"), 10):
+        n = handle.update_count
+        source.publish(source.message(i, phase=phase))
+        assert wait_for(lambda n=n: handle.update_count > n)
+    scene = handle.server.scene
+    for name in ("/marks/click", "/marks/regrip1", "/marks/regrip2"):
+        assert scene.get_handle_by_name(name) is not None, name
+    assert handle.marks.regrips == 2
