@@ -262,7 +262,8 @@ def test_a_scripted_assembly_goes_through_every_phase_in_order():
     d = Driver(sm)
     scripted(d, until=lambda: sm.finished)
     assert sm.result == Result.OK, sm.reason
-    assert [p["name"] for p in sm.phases()] == [p.value for p in Phase if p != Phase.IDLE]
+    fasten_only = (Phase.IDLE, Phase.BACKSPIN, Phase.REGRIP, Phase.RELEASE)
+    assert [p["name"] for p in sm.phases()] == [p.value for p in Phase if p not in fasten_only]
     assert sm.end_reason == "target_turns"
     assert sm.metrics["turns"] == pytest.approx(1.0, abs=0.01)
     assert sm.metrics["advance_ratio"] == pytest.approx(1.0, abs=0.01)
@@ -272,7 +273,7 @@ def test_a_scripted_assembly_goes_through_every_phase_in_order():
 def test_no_phase_adds_an_attribute_to_the_machine():
     sm = make()
     before = set(vars(sm))
-    assert len(before) <= 16  # 15 and the pause clock
+    assert len(before) <= 17  # 15, the pause clock and the fasten progress
     assert sm.end_reason == "" and sm.turned == 0.0  # readable before any run
     d = Driver(sm)
     scripted(d, until=lambda: sm.finished)

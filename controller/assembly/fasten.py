@@ -40,6 +40,7 @@ class FastenProgress:
     regrip_delta: float = 0.0  # the wrist turn of that re-grip [rad]
     backspin: Any = None  # the BackspinState kept across a re-grip
     screw: Any = None  # the ScrewInState kept across a re-grip
+    gripper_closed: bool = True  # the gripper command (machine.gripper_cmd)
 
 
 def fasten(sm: AssemblyStateMachine) -> bool:

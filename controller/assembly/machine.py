@@ -65,8 +65,7 @@ class AssemblyStateMachine:
         self.metrics: dict[str, float] = {}
         self.z_scale = 1.0  # z mass and damping scale for the estimated contact stiffness
         self.thread = ThreadState()
-        self.fasten = FastenProgress()  # fasten mode: the click, the re-grips
-        self.gripper_cmd = True  # the gripper command the backend is given (True: closed)
+        self.fasten = FastenProgress()  # fasten mode: the click, the re-grips, the gripper
         self._task: TaskFrame | None = None  # frozen at contact
         self._active = ActivePhase(PHASES[Phase.IDLE], None, 0.0, None)
         self._reading = Reading()  # refilled every cycle
@@ -90,6 +89,15 @@ class AssemblyStateMachine:
     def end_reason(self) -> str:
         """Why screwing ended well ("target_turns", "wrist_limit"); "" before that."""
         return self.thread.end_reason
+
+    @property
+    def gripper_cmd(self) -> bool:
+        """The gripper command the backend is given (True: closed); only fasten mode opens it."""
+        return self.fasten.gripper_closed
+
+    @gripper_cmd.setter
+    def gripper_cmd(self, closed: bool) -> None:
+        self.fasten.gripper_closed = closed
 
     @property
     def paused(self) -> bool:
@@ -118,7 +126,6 @@ class AssemblyStateMachine:
         self.oMtask = None
         self.thread = ThreadState()
         self.fasten = FastenProgress()
-        self.gripper_cmd = True
         self._enter(Phase.APPROACH, t, oMtool)
 
     def abort(self, t: float, result: Result, reason: str, oMcmd: pin.SE3) -> None:
