@@ -36,6 +36,7 @@ from pipebolt.settings import AppConfig, load_config
 TF_PERIOD_S = 1 / 30  # /tf at most 30 Hz
 SPIRAL_PERIOD_S = 0.5
 DESCRIPTION_PERIOD_S = 2.0  # /robot_description again for clients that joined since
+PHASE_PERIOD_S = 2.0  # the current phase again on /phase, for the same reason
 PATH_SPACING_M = 2e-4
 MOVING = ("calibrating", "running")
 
@@ -117,9 +118,10 @@ class FoxgloveLive:
         phase = snap.get("phase") or ""
         task = m.task_state(ts, phase, xy, snap.get("axial"), snap.get("turns"), tip)
         self._log("/task", task, ns)
-        if phase != st.phase:
+        if phase != st.phase or ns >= st.next_phase:
             self._log("/phase", m.log(ts, m.INFO, phase, "pipebolt.phase"), ns)
             st.phase = phase
+            st.next_phase = ns + round(PHASE_PERIOD_S * 1e9)
         result = snap.get("result")
         if result != st.result and result:
             self._log("/result", m.log(ts, m.INFO if result == "ok" else m.ERROR, result,
@@ -155,7 +157,7 @@ class _Progress:
         self.state: str | None = None
         self.path: list[dict[str, float]] = []
         self._last: np.ndarray | None = None
-        self.next_description = self.next_tf = self.next_spiral = 0
+        self.next_description = self.next_tf = self.next_spiral = self.next_phase = 0
 
     def observe(self, snap: dict) -> None:
         state = snap.get("state")
