@@ -46,6 +46,7 @@ log = logging.getLogger("pipebolt.session")
 
 CHECKPOINT_S = 1.0  # telemetry of a running run reaches the disk at least this often
 MCAP_POLL_S = 0.1  # how often the thread looks at MCAP writes under way [s]
+MCAP_CHILDREN = 1  # MCAP files written at once (each by a child process)
 
 
 @dataclass(frozen=True)
@@ -124,7 +125,7 @@ class RunWriter:
         due = time.monotonic() + CHECKPOINT_S  # absolute: a slow checkpoint does not delay the next
         while True:
             wait = max(0.0, due - time.monotonic())
-            if self._children:  # MCAP writes under way: look at them often
+            if self._children or self._mcap_due:  # MCAP writes under way: look at them often
                 wait = min(wait, MCAP_POLL_S)
             try:
                 job = self._jobs.get(timeout=wait)
@@ -141,6 +142,9 @@ class RunWriter:
                 self._reap()
                 for run_id, _ in self._children:  # not waited for: they finish their files
                     log.info("run %s: its MCAP file is still being written", run_id)
+                for job, _ in self._mcap_due:
+                    log.info("run %s: no MCAP file written (GET /runs/%s/run.mcap builds it)",
+                             job.run_id, job.run_id)  # fmt: skip
                 return
             self._unstored.append(job)
             self._retry()
@@ -151,8 +155,13 @@ class RunWriter:
         try:
             self._store_waiting()
         finally:
-            while self._mcap_due:
-                self._write_mcap(*self._mcap_due.pop(0))
+            self._start_mcap()
+
+    def _start_mcap(self) -> None:
+        """Start the MCAP writes due, at most MCAP_CHILDREN at once: back-to-back short runs
+        (a stop 0.1 s into each) must not fork a process each, all at the same time."""
+        while self._mcap_due and len(self._children) < MCAP_CHILDREN:
+            self._write_mcap(*self._mcap_due.pop(0))
 
     def _store_waiting(self) -> None:
         while self._unstored:
@@ -245,6 +254,7 @@ class RunWriter:
                 log.debug("run %s: %s, %d bytes in %.2f s", run_id, stats.path,
                           stats.size_bytes, stats.write_s)  # fmt: skip
                 self._cleared("mcap")
+        self._start_mcap()
 
     def _write_mcap(self, job: FinishedRun, summary: dict) -> None:
         """Start writing the stored run as MCAP in a child process (pipebolt.recording.worker: off
