@@ -13,7 +13,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from helpers import CHROMIUM, REPO, SERVE, Served, launch_chromium
+from helpers import CHROMIUM, REPO, SERVE, Served, launch_chromium, wait_for
 
 from pipebolt.linkem import control_sync
 
@@ -52,12 +52,9 @@ class Linkem:
 
 def wait(pred, timeout: float, every: float = 0.05, show=None):
     """pred()'s first true value within timeout [s]; show(): what to say when it never is."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        value = pred()
-        if value:
-            return value
-        time.sleep(every)
+    value = wait_for(pred, timeout, every)
+    if value:
+        return value
     raise AssertionError(f"not within {timeout} s: {show() if show else ''}")
 
 
