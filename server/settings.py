@@ -38,7 +38,9 @@ class ServerSettings(BaseSettings):
     link_url: str = Field(
         "ws://127.0.0.1:8766", description="websocket URL of the controller process"
     )
-    data_dir: Path = Field(Path("data"), description="folder with runs.sqlite")
+    data_dir: Path = Field(
+        Path("var"), description="folder with runs.sqlite (serve's --data-dir default)"
+    )
     viser_port: int = Field(8080, ge=0, le=65535, description="port of the viser 3D view")
     telemetry_rate_hz: float = Field(
         30.0,
