@@ -179,7 +179,7 @@ def window(served: Served, seconds: float, frames: FrameTimes | None) -> dict:
                 page = browser.new_page()
                 # logged in as the dashboard is after its token was entered (reads need one)
                 page.add_init_script(f"localStorage.setItem('pipebolt.token', '{TOKEN}')")
-                page.goto(f"{served.url}/")
+                page.goto(f"{served.url}/#view3d=on")  # drawn, also in software WebGL
                 page.wait_for_timeout(3000)  # the dashboard connects, the 3D view loads
                 browser_note = "one Chromium on the dashboard (3D view embedded)"
                 out = _measure(served, seconds, frames)

@@ -110,7 +110,7 @@ def test_dashboard_start_view_stop(serve, browser):
     page.set_default_timeout(60_000)  # software WebGL on a busy 2-core box is slow to settle
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
-    page.goto(f"http://127.0.0.1:{api_port}/")
+    page.goto(f"http://127.0.0.1:{api_port}/#view3d=on")  # drawn even in software WebGL
 
     page.fill("#token", TOKEN)
     page.press("#token", "Enter")  # Enter applies it, as Save does

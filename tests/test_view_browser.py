@@ -65,7 +65,7 @@ def test_embedded_view_has_no_panel_and_takes_camera_presets(served, browser):
     page.set_default_timeout(120_000)  # software WebGL on a loaded 2-core box
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
-    page.goto(served.url + "/")
+    page.goto(served.url + "/#view3d=on")  # drawn even in software WebGL (else paused)
     page.fill("#token", TOKEN)
     page.click("#token-form button[type=submit]")
     page.wait_for_function(
@@ -113,3 +113,45 @@ def test_view_without_credential_is_refused(served, browser):
     page = browser.new_page()
     response = page.goto(f"{served.url}/view/")
     assert response is not None and response.status == 401
+
+
+def test_software_webgl_starts_the_embedded_view_paused(served, browser):
+    """Headless Chromium with --disable-gpu draws WebGL with SwiftShader: the dashboard starts
+    its 3D view paused (a same-origin iframe drawn on the CPU stalls the page's Stop button and
+    its lease renewals), says why, and Resume 3D draws it; the choice is kept per browser."""
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    page.set_default_timeout(120_000)
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(served.url + "/")
+    page.fill("#token", TOKEN)
+    page.click("#token-form button[type=submit]")
+    page.wait_for_function("() => (document.querySelector('input[name=mass]')?.value ?? '') !== ''")
+    renderer = page.evaluate("view3d.renderer()")
+    assert page.evaluate("name => view3d.software(name)", renderer), renderer
+    assert page.evaluate("view3d.mode()") == "auto"
+    assert page.locator("#viser").get_attribute("src") == "about:blank"
+    note = page.locator("#view-note")
+    assert note.is_visible() and renderer in (note.text_content() or ""), note.text_content()
+    assert page.locator("#view-toggle").text_content() == "Resume 3D"
+
+    page.click("#view-toggle")  # an explicit choice: drawn, and kept
+    assert (page.locator("#viser").get_attribute("src") or "").startswith("/view/embed/")
+    assert note.is_hidden() and page.locator("#view-toggle").text_content() == "Pause 3D"
+    assert page.evaluate("view3d.mode()") == "on"
+    page.reload()
+    page.wait_for_function(
+        "() => (document.getElementById('viser').getAttribute('src') || '')"
+        ".includes('/view/embed/')"
+    )
+    page.click("#view-toggle")
+    assert page.locator("#viser").get_attribute("src") == "about:blank"
+    assert page.evaluate("view3d.mode()") == "off"
+    assert "your choice" in (note.text_content() or "")
+    # the address's fragment sets the mode too, and leaves the address bar clean
+    page.goto("about:blank")  # (a fragment alone would not load the page again)
+    page.goto(served.url + "/#view3d=auto")
+    page.wait_for_function("() => location.hash === ''")
+    assert page.evaluate("view3d.mode()") == "auto"
+    assert page.locator("#viser").get_attribute("src") == "about:blank"
+    assert not errors, errors

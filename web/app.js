@@ -31,7 +31,9 @@ function token() { return localStorage.getItem(TOKEN_KEY) || ""; }
 // `pipebolt demo` prints the dashboard's address with #token=...: the fragment never reaches
 // the server (nor its logs); keep the token and drop it from the address bar
 const fromUrl = new URLSearchParams(location.hash.slice(1)).get("token");
-if (fromUrl) { localStorage.setItem(TOKEN_KEY, fromUrl); history.replaceState(null, "", location.pathname); }
+const view3dFromUrl = new URLSearchParams(location.hash.slice(1)).get("view3d");
+if (["auto", "on", "off"].includes(view3dFromUrl)) view3d.setMode(view3dFromUrl);
+if (fromUrl || view3dFromUrl) { if (fromUrl) localStorage.setItem(TOKEN_KEY, fromUrl); history.replaceState(null, "", location.pathname); }
 ui.token.value = token();
 function applyToken(ev) {
   if (ev) ev.preventDefault();
@@ -62,7 +64,7 @@ async function login() {
   }
   document.dispatchEvent(new CustomEvent("pipebolt:login", { detail: whoami }));
   telemetry.reconnectNow();
-  if (viserUrl) ui.viser.src = viserUrl = view3d.url();  // the cookie changed: reload the view
+  if (viserUrl) { viserUrl = view3d.url(); if (view3dOn) ui.viser.src = viserUrl; }  // the cookie changed: reload the view
   if (!gainSpec) loadConfig(); else loadGains();
   loadRuns();
 }
@@ -461,20 +463,30 @@ $("runs-reload").addEventListener("click", loadRuns);
 
 // ---- 3D view ---------------------------------------------------------------------------------------------
 let viserUrl = null;
+const view3dStart = view3d.initial();  // web/view.js: paused on a software renderer
+let view3dOn = view3dStart.draw;
+function showView3d(on, note) {
+  view3dOn = on;
+  ui.viser.src = on && viserUrl ? viserUrl : "about:blank";
+  $("view-toggle").textContent = on ? "Pause 3D" : "Resume 3D";
+  $("view-note").textContent = on ? "" : note;
+  $("view-note").hidden = on || !note;
+}
+showView3d(view3dOn, view3dStart.note);
 let configRetry = null;
 async function loadConfig() {
   clearTimeout(configRetry);
   const r = await api("GET", "/config");
   if (!r.ok) { configRetry = setTimeout(loadConfig, 3000); return; }
   viserUrl = view3d.url();  // web/view.js: /view/ of this server, scene only
-  ui.viser.src = viserUrl;
+  showView3d(view3dOn, view3dOn ? "" : view3dStart.note);
   buildGainsEditor(r.data);
   loadGains();
 }
-$("view-toggle").addEventListener("click", (ev) => {
-  const on = ui.viser.getAttribute("src") === null || ui.viser.getAttribute("src") === "about:blank";
-  ui.viser.src = on && viserUrl ? viserUrl : "about:blank";
-  ev.target.textContent = on ? "Pause 3D" : "Resume 3D";
+$("view-toggle").addEventListener("click", () => {
+  const on = !view3dOn;
+  view3d.setMode(on ? "on" : "off");  // an explicit choice: kept for this browser
+  showView3d(on, "3D view paused (your choice)");
 });
 
 // ---- start ----------------------------------------------------------------------------------------------
