@@ -148,6 +148,10 @@ def test_software_webgl_starts_the_embedded_view_paused(served, browser):
     assert page.locator("#viser").get_attribute("src") == "about:blank"
     assert page.evaluate("view3d.mode()") == "off"
     assert "your choice" in (note.text_content() or "")
+    page.evaluate("document.getElementById('whoami').textContent = ''")
+    page.click("#token-form button[type=submit]")  # a new login reloads a drawn view only
+    page.wait_for_function("() => document.getElementById('whoami').textContent !== ''")
+    assert page.locator("#viser").get_attribute("src") == "about:blank"
     # the address's fragment sets the mode too, and leaves the address bar clean
     page.goto("about:blank")  # (a fragment alone would not load the page again)
     page.goto(served.url + "/#view3d=auto")
