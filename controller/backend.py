@@ -37,6 +37,15 @@ class BackendState(enum.Enum):
     CLOSED = "closed"
 
 
+class FaultKind(enum.StrEnum):
+    """What failed when a Measurement is not ok; the controller's result code follows it."""
+
+    SENSOR = "sensor"  # the F/T sensor (its status, stale or clipped data): sensor_fault
+    DRIVE = "drive"  # a joint drive (fault, left operation enabled, following error): drive_fault
+    BUS = "bus"  # the fieldbus (working counter, lost frames, a slave out of OP): bus_fault
+    GRIPPER = "gripper"  # the gripper's closed sensor did not follow its valve: gripper_fault
+
+
 @dataclass
 class Measurement:
     """One cycle's input. Arrays are owned by the backend and may be reused next cycle."""
@@ -48,6 +57,7 @@ class Measurement:
     wrench_fresh: bool = True  # a new sensor sample arrived since the last read
     ok: bool = True  # drives enabled and sensor healthy
     fault: str = ""  # reason when not ok
+    fault_kind: FaultKind = FaultKind.SENSOR  # what failed, when not ok
     gripper_closed: bool = True  # the gripper holds the bolt (a backend without one: always)
     gripper_force_N: float = math.nan  # its holding force; NaN: not measured
 

@@ -20,7 +20,7 @@ import pinocchio as pin
 
 from .admittance import AdmittanceGains, AdmittanceRule, check_stability
 from .assembly import FORCE, POSITION, AssemblyStateMachine, Modes, Phase, Result
-from .backend import Measurement
+from .backend import FaultKind, Measurement
 from .calibration_routine import CalibrationRoutine
 from .config import ControllerConfig, GainsConfig
 from .filters import LowPass
@@ -31,6 +31,15 @@ from .tare import Tare
 
 # the wrist turns the bolt in these phases: its own limit is the state machine's to judge
 _WRIST_TURNS = (Phase.SCREW_IN, Phase.SCREW_OUT)
+
+
+# a backend's Measurement(ok=False): the result code by what failed (all of them hold)
+BACKEND_FAULT_RESULTS = {
+    FaultKind.SENSOR: Result.SENSOR_FAULT,
+    FaultKind.DRIVE: Result.DRIVE_FAULT,
+    FaultKind.BUS: Result.BUS_FAULT,
+    FaultKind.GRIPPER: Result.GRIPPER_FAULT,
+}
 
 
 class Mode(enum.StrEnum):
@@ -229,7 +238,7 @@ class ControlCycle:
             self._begin(self._pending, m, oMtool)
             self._pending = None
         if not m.ok:
-            return self._hold(f"backend fault: {m.fault}", Result.SENSOR_FAULT)
+            return self._hold(f"backend fault: {m.fault}", BACKEND_FAULT_RESULTS[m.fault_kind])
         if untrusted is not None and self.mode != Mode.HOLD:
             return self._hold(untrusted[1], untrusted[0])
         sensor = self.safety.check_sensor(m.t, m.wrench_fresh)

@@ -31,7 +31,14 @@ from .telemetry import Recorder
 
 TAIL_S = 0.2  # recorded after the assembly ends, as the headless demo does
 # the arm or its sensor cannot be trusted: the run holds and the session enters fault
-HOLD_RESULTS = (Result.SENSOR_FAULT, Result.TRACKING_ERROR, Result.LOOP_STALL)
+HOLD_RESULTS = (
+    Result.SENSOR_FAULT,
+    Result.TRACKING_ERROR,
+    Result.LOOP_STALL,
+    Result.DRIVE_FAULT,
+    Result.BUS_FAULT,
+    Result.GRIPPER_FAULT,
+)
 
 
 class Transition(NamedTuple):

@@ -27,6 +27,7 @@ FAULT_KINDS = [
     "sensor_status",
     "sensor_stall",
     "following_error",
+    "gripper_stuck",
     "clear",
 ]
 
@@ -34,7 +35,9 @@ FAULT_KINDS = [
 def register(sub) -> None:
     from .cell_options import add_cell_options
 
-    p = sub.add_parser("vbus", help="the virtual EtherCAT bus (emulated drives + F/T sensor)")
+    p = sub.add_parser(
+        "vbus", help="the virtual EtherCAT bus (emulated drives, F/T sensor, gripper I/O)"
+    )
     vsub = p.add_subparsers(dest="vbus_command", required=True, metavar="ACTION")
 
     def named(parser):
@@ -69,12 +72,12 @@ def register(sub) -> None:
             "fault",
             help="inject a fault into the running emulator",
             formatter_class=argparse.RawDescriptionHelpFormatter,
-            epilog=f"kinds (SLAVE = ring position 1..7, numbers decimal or 0x hex):\n{kinds}\n"
+            epilog=f"kinds (SLAVE = ring position 1..9, numbers decimal or 0x hex):\n{kinds}\n"
             "  clear",
         )
     )
     f.add_argument("kind", choices=FAULT_KINDS, metavar="KIND", help=", ".join(FAULT_KINDS))
-    f.add_argument("args", nargs="*", help="SLAVE (ring position 1..7), CODE, BITS, N, ...")
+    f.add_argument("args", nargs="*", help="SLAVE (ring position 1..9), CODE, BITS, N, ...")
     f.set_defaults(func=_run_fault)
 
 

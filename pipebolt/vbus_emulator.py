@@ -1,7 +1,8 @@
 """`pipebolt vbus up|down|status|fault` as functions: the emulator process on a veth pair.
 
 `up` creates the pair, starts `python -m backends.vbus` detached on <name>-s, waits until it
-reports ready and a broadcast read of register 0x0000 from <name>-m counts 7 slaves. The
+reports ready and a broadcast read of register 0x0000 from <name>-m counts the slaves it
+serves (9 with config/ethercat.toml: 6 drives, the Axia80, the gripper's 2 terminals). The
 emulator's raw socket needs CAP_NET_RAW.
 """
 
@@ -28,7 +29,6 @@ from .vbus_pair import (
     remove_pair,
 )
 
-EXPECTED_SLAVES = 7
 READY_TIMEOUT_S = 60.0
 
 
@@ -116,11 +116,14 @@ def _wait_ready(pair: Pair) -> None:
 
     proc = pair._proc  # type: ignore[attr-defined]
     deadline = time.monotonic() + READY_TIMEOUT_S
+    expected = -1  # the slaves the emulator says it serves
     while time.monotonic() < deadline:
         if proc.poll() is not None:
             raise VbusError(f"the emulator exited with code {proc.returncode}:\n{_tail(pair.log)}")
         try:
-            if request(pair.control, "ping", timeout_s=1.0).get("ready"):
+            ping = request(pair.control, "ping", timeout_s=1.0)
+            if ping.get("ready"):
+                expected = int(ping["slaves"])
                 break
         except (OSError, ValueError):
             pass
@@ -132,12 +135,12 @@ def _wait_ready(pair: Pair) -> None:
     n = -1
     for _ in range(20):
         n = count_slaves(pair.master)
-        if n == EXPECTED_SLAVES:
+        if n == expected:
             return
         time.sleep(0.1)
     raise VbusError(
         f"the bus on {pair.master} answered a broadcast read with {n} slaves, expected "
-        f"{EXPECTED_SLAVES}:\n{_tail(pair.log)}"
+        f"{expected}:\n{_tail(pair.log)}"
     )
 
 

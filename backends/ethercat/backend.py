@@ -12,11 +12,21 @@ that cycle's Measurement is not ok and names the cause, and that same cycle's `w
 sends the fault reaction (controlword 0x0002 quick stop to every drive, or a hold). A short
 frame within the tolerance holds the targets for that cycle. `activate()` recovers once the
 cause is gone, or raises saying what is still wrong (activation.py). No SDO while in OP.
+Each cause has its kind (Measurement.fault_kind: drive, bus, sensor, gripper), from which the
+controller takes the run's result code (drive_fault, bus_fault, sensor_fault, gripper_fault).
+
+The gripper (config `[gripper]`, optional): `grip(closed)` sets the valve's output bit (in the
+next frame; outputs follow in OP only), Measurement.gripper_closed is the closed sensor's input
+bit, gripper_force_N the configured nominal holding force while that bit is on (NaN when no
+force is configured, or open). The sensor must follow a command within follow_timeout_s, else
+a gripper fault (read(), as every other fault). Without `[gripper]`, grip() refuses and says
+what to add, and gripper_closed stays True (the bolt is taken as held).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections import deque
 from collections.abc import Callable
@@ -24,7 +34,7 @@ from collections.abc import Callable
 import numpy as np
 import pysoem
 
-from controller.backend import BackendState, Measurement
+from controller.backend import BackendState, FaultKind, Measurement
 from controller.errors import BackendError, ConfigError
 
 from . import activation, bringup
@@ -38,7 +48,7 @@ from .cia402 import (
     decode_state,
 )
 from .config import EtherCATConfig, load_ethercat_config
-from .faults import drive_cause, sensor_cause, wkc_cause
+from .faults import drive_cause, gripper_cause, sensor_cause, wkc_cause
 from .image import ProcessImage
 
 log = logging.getLogger(__name__)
@@ -67,6 +77,7 @@ class EtherCATBackend:
         self.state = BackendState.UNCONFIGURED
         self.t = 0.0
         self.fault = ""
+        self.fault_kind = FaultKind.SENSOR
         self.warnings: list[str] = []
         self.timings: dict[str, float] = {}  # bring-up durations [s]
         self.img = ProcessImage(cfg, round(cfg.frame_timeout_s * 1e6))
@@ -75,6 +86,8 @@ class EtherCATBackend:
         self._target_rad = np.zeros(n)
         self._hold_at = [0] * n  # targets a 'hold' fault reaction keeps [counts]
         self._bias = BiasCommand()
+        self._grip_closed = True  # the gripper command (the bolt is held at start)
+        self._grip_t = 0.0  # robot time of the last change of that command [s]
         self._bad_cycles = 0  # in a row with the working counter low or no frame
         self._next_t = 0.0
         self.wkc_errors = 0  # cycles with the working counter below expected (frame came back)
@@ -174,6 +187,7 @@ class EtherCATBackend:
         activation.enable(self.img, self.cfg, self._pace)
         self.fault = ""
         self._bad_cycles = 0
+        self._grip_t = self.t  # the gripper's sensor gets its follow time again
         self.img.stale.reset()
         self._target_rad[:] = self.img.q
         self._bias = BiasCommand()
@@ -223,14 +237,18 @@ class EtherCATBackend:
             self._bad_cycles = 0
             img.decode()
             if self.state == BackendState.ACTIVE:
-                self._check(self._input_cause())
+                self._check(*self._input_cause())
         else:
             img.fresh = False
             self._bad_cycles += 1
             self.bad_frames.append((img.cycles, wkc))
             if self.state == BackendState.ACTIVE:
-                self._check(self._wkc_cause(wkc))
+                self._check(self._wkc_cause(wkc), FaultKind.BUS)
         ok = self.state == BackendState.ACTIVE
+        g = self.cfg.gripper
+        force = math.nan
+        if g is not None and g.holding_force_N is not None and img.gripper_closed:
+            force = g.holding_force_N
         return Measurement(
             t=self.t,
             q=img.q.copy(),
@@ -239,20 +257,33 @@ class EtherCATBackend:
             wrench_fresh=img.fresh and ok,
             ok=ok,
             fault=self.fault,
+            fault_kind=self.fault_kind,
+            gripper_closed=img.gripper_closed,
+            gripper_force_N=force,
         )
 
     def grip(self, closed: bool) -> None:
-        """The bolt gripper is not on this cell's bus yet (config/ethercat.toml lists no I/O
-        terminal): refused. It will map to one digital output (the gripper valve, e.g. bit 0
-        of an EL2008, RxPDO 0x1600 entry 0x7000:01) and one digital input (the closed sensor,
-        e.g. bit 0 of an EL1008, TxPDO 0x1A00 entry 0x6000:01); Measurement.gripper_closed
-        then reads that input."""
-        raise BackendError(
-            f"grip(closed={bool(closed)}): the EtherCAT cell has no gripper: "
-            "config/ethercat.toml has no I/O terminal with a gripper output (valve) and input "
-            "(closed sensor); use screw.mode = 'one_turn' (the bolt stays gripped) or the "
-            "simulator"
-        )
+        """Close (hold the bolt) or open the gripper: its valve output (config [gripper]) in
+        the next frame; read() reports gripper_closed from its closed sensor."""
+        g = self.cfg.gripper
+        if g is None:
+            raise BackendError(
+                f"grip(closed={bool(closed)}): the EtherCAT cell has no gripper: "
+                "config/ethercat.toml has no [gripper] section. Add a digital output terminal "
+                "(role = 'digital_out', e.g. an EL2008) for the valve and a digital input "
+                "(role = 'digital_in', e.g. an EL1008) for the closed sensor to [[slaves]], "
+                "then [gripper] with valve, valve_channel, closed_sensor, "
+                "closed_sensor_channel (docs/ethercat.md, 'The gripper'); or use "
+                "screw.mode = 'one_turn' (the bolt stays gripped) or the simulator"
+            )
+        closed = bool(closed)
+        if closed != self._grip_closed:
+            self._grip_closed, self._grip_t = closed, self.t
+        self.img.pack_valve(g.valve_bit(closed))
+
+    @property
+    def gripper_commanded_closed(self) -> bool:
+        return self._grip_closed
 
     def write(self, q_cmd: np.ndarray) -> None:
         if self.state not in (BackendState.ACTIVE, BackendState.FAULT):
@@ -280,16 +311,24 @@ class EtherCATBackend:
             raise BackendError(error)
 
     # ---- faults ----------------------------------------------------------------------------
-    def _input_cause(self) -> str:
+    def _input_cause(self) -> tuple[str, FaultKind]:
         img, bound = self.img, self.cfg.following_error_rad
         for k, j in enumerate(self.cfg.joints):
             per_rad = img.scale.per_rad[k]
             cause = drive_cause(j.name, img.sw[k], img.err[k], img.ferr[k], per_rad, bound)
             if cause:
-                return cause
+                return cause, FaultKind.DRIVE
         if img.sensor_pos is not None:
-            return sensor_cause(img.status, img.stale, img.counter)
-        return ""
+            cause = sensor_cause(img.status, img.stale, img.counter)
+            if cause:
+                return cause, FaultKind.SENSOR
+        g = self.cfg.gripper
+        if g is not None:
+            since = self.t - self._grip_t
+            cause = gripper_cause(self._grip_closed, img.gripper_closed, since, g.follow_timeout_s)
+            if cause:
+                return cause, FaultKind.GRIPPER
+        return "", FaultKind.SENSOR
 
     def _wkc_cause(self, wkc: int) -> str:
         if wkc >= 0:
@@ -301,9 +340,9 @@ class EtherCATBackend:
         limit = self.cfg.wkc_error_cycles
         return wkc_cause(wkc, self.img.expected_wkc, self._bad_cycles, limit, report)
 
-    def _check(self, cause: str) -> None:
+    def _check(self, cause: str, kind: FaultKind = FaultKind.DRIVE) -> None:
         if cause:
-            self.fault = cause
+            self.fault, self.fault_kind = cause, kind
             self.state = BackendState.FAULT
             self._hold_at = list(self.img.target)
             log.error("EtherCAT fault: %s", cause)

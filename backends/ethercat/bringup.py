@@ -20,19 +20,16 @@ import pysoem
 
 from controller.errors import BackendError
 
+from . import image
 from .axia80 import CPF_INDEX, CPF_SUB, CPT_INDEX, CPT_SUB, Calibration
-from .config import EtherCATConfig, JointSlave, SensorSlave
+from .config import DigitalInSlave, DigitalOutSlave, EtherCATConfig, JointSlave, SensorSlave, Slave
 from .error_codes import describe_error_code
 from .pdo import (
-    AXIA_IN,
-    AXIA_OUT,
     AXIA_RX_ENTRIES,
     AXIA_RXPDO,
     AXIA_TX_ENTRIES,
     AXIA_TXPDO,
     CSP,
-    DRIVE_IN,
-    DRIVE_OUT,
     DRIVE_RX_ENTRIES,
     DRIVE_RXPDO,
     DRIVE_TX_ENTRIES,
@@ -165,7 +162,7 @@ def slave_infos(m) -> list[SlaveInfo]:
     ]
 
 
-def _expected(c: JointSlave | SensorSlave) -> str:
+def _expected(c: Slave) -> str:
     rev = "any revision" if c.revision is None else f"revision 0x{c.revision:08X}"
     return f"vendor 0x{c.vendor_id:08X} product 0x{c.product_code:08X} {rev} ({c.name})"
 
@@ -195,8 +192,11 @@ def check_identities(found: list[SlaveInfo], cfg: EtherCATConfig) -> None:
 
 
 # ---- PRE-OP -> SAFE-OP: PDO mapping and drive parameters -----------------------------------
-def sdo_writes(c: JointSlave | SensorSlave, cfg: EtherCATConfig) -> list[tuple[int, int, bytes]]:
-    """Everything the PO2SO hook downloads to one slave, in order."""
+def sdo_writes(c: Slave, cfg: EtherCATConfig) -> list[tuple[int, int, bytes]]:
+    """Everything the PO2SO hook downloads to one slave, in order (nothing to an I/O
+    terminal: it has no mailbox, its fixed PDOs come from its SII)."""
+    if isinstance(c, DigitalOutSlave | DigitalInSlave):
+        return []
     if isinstance(c, SensorSlave):
         return mapping_writes(AXIA_RXPDO, AXIA_RX_ENTRIES, 0x1C12) + mapping_writes(
             AXIA_TXPDO, AXIA_TX_ENTRIES, 0x1C13
@@ -211,7 +211,7 @@ def sdo_writes(c: JointSlave | SensorSlave, cfg: EtherCATConfig) -> list[tuple[i
     ]
 
 
-def _hook(c: JointSlave | SensorSlave, cfg: EtherCATConfig, position: int):
+def _hook(c: Slave, cfg: EtherCATConfig, position: int):
     writes = sdo_writes(c, cfg)
 
     def po2so(slave) -> None:
@@ -248,9 +248,10 @@ def map_process_data(
     CoE emergencies (which pysoem would raise from the next SDO call) go to `on_emergency`
     as readable text instead."""
     for i, (slave, c) in enumerate(zip(m.slaves, cfg.slaves, strict=True)):
-        slave.setup_func = _hook(c, cfg, i + 1)
         slave.is_lost = False
-        slave.add_emergency_callback(_emergency_logger(i + 1, c.name, on_emergency))
+        if sdo_writes(c, cfg):  # a slave with a mailbox (CoE)
+            slave.setup_func = _hook(c, cfg, i + 1)
+            slave.add_emergency_callback(_emergency_logger(i + 1, c.name, on_emergency))
     if cfg.dc and not m.config_dc():
         log.warning("dc = true but no slave on the bus is DC capable; running without SYNC0")
     try:
@@ -270,16 +271,16 @@ def map_process_data(
 
 def _check_sizes(m, cfg: EtherCATConfig) -> None:
     for i, (slave, c) in enumerate(zip(m.slaves, cfg.slaves, strict=True)):
-        out_size, in_size = (
-            (AXIA_OUT.size, AXIA_IN.size)
-            if isinstance(c, SensorSlave)
-            else (DRIVE_OUT.size, DRIVE_IN.size)
-        )
+        out_size, in_size = image.out_size(c), image.in_size(c)
         if (len(slave.output), len(slave.input)) != (out_size, in_size):
             raise BackendError(
                 f"position {i + 1} ({c.name}): process data is {len(slave.output)} B out / "
                 f"{len(slave.input)} B in after mapping, expected {out_size} / {in_size} "
-                "(the slave did not take the PDO mapping; dump 0x1C12/0x1C13, docs/ethercat.md)"
+                + (
+                    "(the slave did not take the PDO mapping; dump 0x1C12/0x1C13, docs/ethercat.md)"
+                    if sdo_writes(c, cfg)
+                    else f"(its SII PDOs do not give {c.channels} channels: check `channels`)"
+                )
             )
 
 

@@ -1,5 +1,7 @@
 """The EtherCAT cell, typed and validated: interface, cycle, distributed clocks, the slaves in
-ring order with their identities, per-joint scaling, and the fault bounds.
+ring order with their identities, per-joint scaling, the fault bounds, and the optional
+gripper on two digital I/O terminals (`[gripper]`: which output drives its valve, which input
+is its closed sensor).
 
 Loaded from config/ethercat.toml (`load_ethercat_config`). The virtual bus (backends/vbus)
 reads the same file, because it plays the hardware the file describes. Unknown keys are
@@ -27,6 +29,9 @@ KOLLMORGEN_VENDOR = 0x0000006A
 RGM_PRODUCT = 0x00524D47  # "RGM": unverified, the real RGM product code is not public
 ATI_VENDOR = 0x00000732
 AXIA80_PRODUCT = 0x26483053
+BECKHOFF_VENDOR = 0x00000002
+EL2008_PRODUCT = 0x07D83052  # 8-channel digital output, 24 V
+EL1008_PRODUCT = 0x03F03052  # 8-channel digital input, 24 V
 
 
 class _Strict(BaseModel):
@@ -72,7 +77,62 @@ class SensorSlave(Identity):
     product_code: U32 = AXIA80_PRODUCT
 
 
-Slave = Annotated[JointSlave | SensorSlave, Field(discriminator="role")]
+class DigitalOutSlave(Identity):
+    """A digital output terminal without a mailbox (Beckhoff EL2008): one bit per channel,
+    fixed PDOs, process data sized from its SII (channel 1 = bit 0 of its output byte)."""
+
+    role: Literal["digital_out"] = "digital_out"
+    name: str = Field(min_length=1)
+    vendor_id: U32 = BECKHOFF_VENDOR
+    product_code: U32 = EL2008_PRODUCT
+    channels: int = Field(8, ge=1, le=64, description="output channels (bits)")
+
+
+class DigitalInSlave(Identity):
+    """A digital input terminal without a mailbox (Beckhoff EL1008)."""
+
+    role: Literal["digital_in"] = "digital_in"
+    name: str = Field(min_length=1)
+    vendor_id: U32 = BECKHOFF_VENDOR
+    product_code: U32 = EL1008_PRODUCT
+    channels: int = Field(8, ge=1, le=64, description="input channels (bits)")
+
+
+Slave = Annotated[
+    JointSlave | SensorSlave | DigitalOutSlave | DigitalInSlave, Field(discriminator="role")
+]
+ROLES = ("joint", "ft_sensor", "digital_out", "digital_in")
+
+
+class GripperConfig(_Strict):
+    """The pneumatic bolt gripper: a valve on a digital output, a closed sensor on a digital
+    input. `valve_energized` says what the energized valve does: "open" (default) is a
+    spring-closing gripper, which holds the bolt with the output off, i.e. at power-on, in
+    SAFE-OP and after the terminal's SM watchdog (a bus fault never drops the bolt)."""
+
+    valve: str = Field(min_length=1, description="name of the digital_out slave of the valve")
+    valve_channel: int = Field(ge=1, le=64, description="its channel, 1 = the first")
+    valve_energized: Literal["open", "close"] = Field(
+        "open", description="what the valve does when its output is on: open or close the jaws"
+    )
+    closed_sensor: str = Field(
+        min_length=1, description="name of the digital_in slave of the closed sensor"
+    )
+    closed_sensor_channel: int = Field(ge=1, le=64, description="its channel, 1 = the first")
+    follow_timeout_s: Positive = Field(
+        0.6,
+        description="the closed sensor must follow the valve within this time (above the "
+        "gripper's travel time), else a gripper fault [s]",
+    )
+    holding_force_N: Positive | None = Field(
+        None,
+        description="nominal holding force reported while closed [N]; omitted: not measured "
+        "(Measurement.gripper_force_N is NaN)",
+    )
+
+    def valve_bit(self, closed: bool) -> bool:
+        """The valve output for a gripper command (True: closed)."""
+        return closed != (self.valve_energized == "open")
 
 
 class EtherCATConfig(_Strict):
@@ -131,6 +191,9 @@ class EtherCATConfig(_Strict):
     slaves: list[Slave] = Field(
         min_length=1, description="every slave in ring order (SOEM position 1 first)"
     )
+    gripper: GripperConfig | None = Field(
+        None, description="the bolt gripper on the I/O terminals; omitted: no gripper"
+    )
 
     @model_validator(mode="after")
     def _check(self) -> EtherCATConfig:
@@ -147,7 +210,24 @@ class EtherCATConfig(_Strict):
             raise ValueError(f"at most one ft_sensor slave is allowed, found {sensors}")
         if not self.joints:
             raise ValueError("no slave has role 'joint'; the arm needs at least one drive")
+        if self.gripper is not None:
+            self._check_gripper(self.gripper)
         return self
+
+    def _check_gripper(self, g: GripperConfig) -> None:
+        for what, name, ch, kind in (
+            ("gripper.valve", g.valve, g.valve_channel, DigitalOutSlave),
+            ("gripper.closed_sensor", g.closed_sensor, g.closed_sensor_channel, DigitalInSlave),
+        ):
+            s = next((s for s in self.slaves if s.name == name), None)
+            if not isinstance(s, kind):
+                role = kind.model_fields["role"].default
+                have = [s.name for s in self.slaves if isinstance(s, kind)] or "none"
+                raise ValueError(
+                    f"{what} = {name!r} must name a slave with role {role!r}; those are: {have}"
+                )
+            if ch > s.channels:
+                raise ValueError(f"{what}_channel = {ch}: slave {name!r} has {s.channels}")
 
     @property
     def joints(self) -> list[JointSlave]:
@@ -156,6 +236,10 @@ class EtherCATConfig(_Strict):
     @property
     def sensor(self) -> SensorSlave | None:
         return next((s for s in self.slaves if isinstance(s, SensorSlave)), None)
+
+    def position(self, name: str) -> int:
+        """The 0-based ring index of the slave called `name`."""
+        return next(i for i, s in enumerate(self.slaves) if s.name == name)
 
 
 def load_ethercat_config(path: str | Path | None = None) -> EtherCATConfig:
@@ -176,13 +260,14 @@ def parse_ethercat_config(data: dict, source: str = "<dict>") -> EtherCATConfig:
 
 
 def _describe(err: dict) -> str:
-    loc = ".".join(str(p) for p in err["loc"] if p not in ("joint", "ft_sensor"))
+    loc = ".".join(str(p) for p in err["loc"] if p not in ROLES)
     if err["type"] == "extra_forbidden":
         return f"{loc}: unknown key (value {err['input']!r}); check the spelling"
+    allowed = ", ".join(repr(r) for r in ROLES)
     if err["type"] == "union_tag_invalid":
-        return f"{loc}.role = {err['input'].get('role')!r}: allowed roles are 'joint', 'ft_sensor'"
+        return f"{loc}.role = {err['input'].get('role')!r}: allowed roles are {allowed}"
     if err["type"] == "union_tag_not_found":
-        return f"{loc}: the key 'role' is missing; allowed roles are 'joint', 'ft_sensor'"
+        return f"{loc}: the key 'role' is missing; allowed roles are {allowed}"
     if not loc:
         return err["msg"].removeprefix("Value error, ")
     return f"{loc} = {err['input']!r}: {err['msg']}"

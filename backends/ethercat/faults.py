@@ -55,3 +55,17 @@ def wkc_cause(wkc: int, expected: int, bad_cycles: int, limit: int, report: list
         f"working counter {wkc} < {expected} for {bad_cycles} cycles "
         "(a slave skips its process data)"
     )
+
+
+def gripper_cause(
+    commanded_closed: bool, sensor_closed: bool, since_s: float, timeout_s: float
+) -> str:
+    """The closed sensor still disagrees with the gripper command `since_s` after it was
+    given: past `timeout_s` the gripper is stuck (or its sensor or air supply failed)."""
+    if sensor_closed == commanded_closed or since_s < timeout_s:
+        return ""
+    want, got = ("closed", "open") if commanded_closed else ("open", "closed")
+    return (
+        f"gripper commanded {want} {since_s:.3f} s ago but its closed sensor still reads {got} "
+        f"(limit follow_timeout_s = {timeout_s:g} s): stuck jaws, no air, or a broken sensor"
+    )

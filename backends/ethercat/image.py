@@ -8,8 +8,26 @@ from __future__ import annotations
 import numpy as np
 
 from .axia80 import Calibration, StaleDetector
-from .config import EtherCATConfig, JointSlave, SensorSlave
+from .config import DigitalOutSlave, EtherCATConfig, JointSlave, SensorSlave
 from .pdo import AXIA_IN, AXIA_OUT, CSP, DRIVE_IN, DRIVE_OUT, ArmScale, JointScale
+
+
+def out_size(c) -> int:
+    """A slave's output bytes as the master maps them (bringup.py checks them after mapping)."""
+    return _sizes(c)[0]
+
+
+def in_size(c) -> int:
+    return _sizes(c)[1]
+
+
+def _sizes(c) -> tuple[int, int]:
+    if isinstance(c, JointSlave):
+        return DRIVE_OUT.size, DRIVE_IN.size
+    if isinstance(c, SensorSlave):
+        return AXIA_OUT.size, AXIA_IN.size
+    nbytes = (c.channels + 7) // 8
+    return (nbytes, 0) if isinstance(c, DigitalOutSlave) else (0, nbytes)
 
 
 class ProcessImage:
@@ -21,10 +39,7 @@ class ProcessImage:
             (i for i, c in enumerate(cfg.slaves) if isinstance(c, SensorSlave)), None
         )
         self.scale = ArmScale([JointScale.of(j) for j in cfg.joints])
-        self.out = [
-            bytearray(AXIA_OUT.size if i == self.sensor_pos else DRIVE_OUT.size)
-            for i in range(len(cfg.slaves))
-        ]
+        self.out = [bytearray(out_size(c)) for c in cfg.slaves]
         self.m = None
         self.slaves: list = []
         self.calibration: Calibration | None = None
@@ -47,8 +62,18 @@ class ProcessImage:
         self.counter = 0  # 0x6020
         self.fresh = False  # the sample counter moved in the last decode
         self.stale = StaleDetector(cfg.sensor_stale_cycles)
+        self.valve_at: tuple[int, int, int] | None = None  # (slave index, byte, bit)
+        self.sensor_at: tuple[int, int, int] | None = None
         # outputs
         self.target = [0] * n  # 0x607A [counts]
+        # the gripper: its valve bit in one output byte, its closed sensor bit in one input byte
+        g = cfg.gripper
+        self.gripper_closed = True  # the closed sensor (True without a gripper)
+        if g is not None:
+            self.valve_at = (cfg.position(g.valve), *divmod(g.valve_channel - 1, 8))
+            ch = g.closed_sensor_channel - 1
+            self.sensor_at = (cfg.position(g.closed_sensor), *divmod(ch, 8))
+            self.pack_valve(g.valve_bit(True))  # from the first frame: the bolt stays held
 
     def attach(self, m, calibration: Calibration | None) -> None:
         self.m, self.slaves = m, list(m.slaves)
@@ -93,6 +118,9 @@ class ProcessImage:
             self.stale.update(counter)
             # a new array per sample: a Measurement may still hold the previous one
             self.wrench_raw = self.calibration.wrench(self.counts, np.empty(6))
+        if self.sensor_at is not None:
+            i, byte, bit = self.sensor_at
+            self.gripper_closed = bool(self.slaves[i].input[byte] >> bit & 1)
 
     # ---- outputs ---------------------------------------------------------------------------
     def pack_drives(self, controlword: int, targets: list[int] | None = None) -> None:
@@ -108,6 +136,17 @@ class ProcessImage:
     def pack_sensor(self, control1: int) -> None:
         if self.sensor_pos is not None:
             AXIA_OUT.pack_into(self.out[self.sensor_pos], 0, control1, 0)
+
+    def pack_valve(self, on: bool) -> None:
+        """The gripper valve's output bit (the other channels of its terminal stay off)."""
+        i, byte, bit = self.valve_at
+        buf = self.out[i]
+        buf[byte] = buf[byte] | 1 << bit if on else buf[byte] & ~(1 << bit)
+
+    @property
+    def valve_on(self) -> bool:
+        i, byte, bit = self.valve_at
+        return bool(self.out[i][byte] >> bit & 1)
 
     def hold_actual(self) -> None:
         """Targets = the actual positions (what a drive not in operation enabled must see)."""

@@ -9,11 +9,14 @@ Commands (one JSON object per line on a unix socket, answered with one JSON line
     {"cmd": "sensor_status", "args": [BITS]}         bits ORed into the Axia80 status (0 = off)
     {"cmd": "sensor_stall", "args": []}              the sample counter (and data) freeze
     {"cmd": "following_error", "args": [SLAVE, COUNTS]}   the motor lags the target
+    {"cmd": "gripper_stuck", "args": []}             the gripper's jaws stop following the
+                                                     valve (its closed sensor never changes)
     {"cmd": "clear"} | {"cmd": "stats"} | {"cmd": "ping"}
     {"cmd": "trace"}     the drives' controlwords and targets of the last 64 frames
 
-SLAVE is the SOEM ring position 1..7; numbers may be strings ("0x2310"). Answers:
-{"ok": true, "applied": "<what was done>", "event": id} or {"ok": false, "error": "..."}.
+SLAVE is the SOEM ring position (1..9 with the gripper's terminals); numbers may be strings
+("0x2310"). Answers: {"ok": true, "applied": "<what was done>", "event": id} or
+{"ok": false, "error": "..."}.
 
 Bookkeeping (`stats`): per injected fault, the bus cycle (LRW frame number) whose reply first
 shows it (`visible_cycle`), and the first later frame whose outputs show the master's reaction
@@ -188,6 +191,14 @@ class FaultInjector:
         drive.lag = _int(counts, "COUNTS")
         return f"drive {n} ({drive.name}) lags its target by {drive.lag} counts", False
 
+    def _do_gripper_stuck(self):
+        g = self.plant.gripper
+        if g is None:
+            raise ControlError("gripper_stuck: the emulated cell has no [gripper] (ethercat.toml)")
+        g.stuck = True
+        state = "closed" if g.commanded_closed else "open"
+        return f"gripper stuck {state}: the jaws no longer follow the valve", False
+
     def _clear(self) -> str:
         for d in self.plant.drives:
             d.clear_injection()
@@ -198,9 +209,12 @@ class FaultInjector:
         s: Axia80 = self.plant.sensor
         s.injected_status = 0
         s.stalled = False
+        if self.plant.gripper is not None:
+            self.plant.gripper.stuck = False
         return (
-            "cleared dropped replies, skipped logical access, lags, sensor status bits and "
-            "stall (latched drive faults need a fault reset, AL errors an ack, from the master)"
+            "cleared dropped replies, skipped logical access, lags, sensor status bits, stall "
+            "and a stuck gripper (latched drive faults need a fault reset, AL errors an ack, "
+            "from the master)"
         )
 
     # ---- per cycle (lock held) --------------------------------------------------------------
@@ -289,6 +303,8 @@ class FaultInjector:
             out.append(f"sensor status 0x{s.injected_status:08X}")
         if s.stalled:
             out.append("sensor stalled")
+        if self.plant.gripper is not None and self.plant.gripper.stuck:
+            out.append("gripper stuck")
         return out
 
 
@@ -300,6 +316,7 @@ SIGNATURES: dict[str, tuple[list[str], int]] = {
     "sensor_status": (["BITS"], 0),
     "sensor_stall": ([], 0),
     "following_error": (["SLAVE", "COUNTS"], 0),
+    "gripper_stuck": ([], 0),
 }
 COMMANDS = [*SIGNATURES, "clear", "stats", "trace", "ping"]
 TRACE_FRAMES = 64  # `trace`: the master's controlwords and targets of the last frames

@@ -113,6 +113,10 @@ class Esc(SyncManagers, AlStateMachine):
         self.sii_description = sii
         self.sii = bytearray(build_sii(sii))
         self._sii_sms = self._sii_sync_managers()
+        # the process-data SMs by their SII type (3 outputs, 4 inputs): SM2/SM3 on a mailbox
+        # slave, SM0 (outputs) or SM0 (inputs) on a simple I/O terminal without a mailbox
+        self.out_sm = self._sii_sm_of_type(3, default=2)
+        self.in_sm = self._sii_sm_of_type(4, default=3)
         self.name = name
         self.dc = dc
         self.eeprom_8byte = eeprom_8byte
@@ -130,7 +134,9 @@ class Esc(SyncManagers, AlStateMachine):
         self.skip_cycles = 0
         self._fmmus: list[tuple[int, int, int, int, int]] = []
         self._fmmus_dirty = False
-        self.sm2_start = self.sm2_length = 0  # the process data SMs as of entering SAFE-OP
+        # the output (sm2_*) and input (sm3_*) process-data SMs as of entering SAFE-OP; named
+        # after SM2/SM3, the usual ones, whichever SM (out_sm / in_sm) carries them
+        self.sm2_start = self.sm2_length = 0
         self.sm3_start = self.sm3_length = 0
         self.wd_armed = False
         self._wd_ns = 0
@@ -153,6 +159,15 @@ class Esc(SyncManagers, AlStateMachine):
         """(start, length) per SM from the SII SyncM category."""
         data = categories(bytes(self.sii)).get(CAT_SYNCM, b"")
         return [struct.unpack_from("<HH", data, k) for k in range(0, len(data) - 7, 8)]
+
+    def _sii_sm_of_type(self, sm_type: int, default: int) -> int:
+        """The first SM whose SII SyncM entry has `sm_type` (SOEM ignores that byte; the
+        emulator uses it to know which SM carries the process data)."""
+        data = categories(bytes(self.sii)).get(CAT_SYNCM, b"")
+        for k in range(0, len(data) - 7, 8):
+            if data[k + 7] == sm_type and struct.unpack_from("<H", data, k)[0]:
+                return k // 8
+        return default
 
     def _init_registers(self) -> None:
         m = self.mem

@@ -44,6 +44,8 @@ class AlStateMachine:
     od: ObjectDictionary
     sii_description: SiiDescription
     _sii_sms: list[tuple[int, int]]
+    out_sm: int
+    in_sm: int
     outputs_in_safeop: bool
     inputs_on: bool
     outputs_on: bool
@@ -118,8 +120,8 @@ class AlStateMachine:
 
     def _check_process_sms(self) -> int:
         for k, want, code in (
-            (2, self.od.rx_pdo_bytes(), AL_INVALID_OUTPUT_CONFIG),
-            (3, self.od.tx_pdo_bytes(), AL_INVALID_INPUT_CONFIG),
+            (self.out_sm, self.od.rx_pdo_bytes(), AL_INVALID_OUTPUT_CONFIG),
+            (self.in_sm, self.od.tx_pdo_bytes(), AL_INVALID_INPUT_CONFIG),
         ):
             start, length, _c, _s, act, _p = self.sm(k)
             enabled = bool(act & 1) and length > 0
@@ -136,8 +138,8 @@ class AlStateMachine:
         if new == INIT:
             self._reset_mailbox()
         if new == SAFE_OP and old == PRE_OP:
-            self.sm2_start, self.sm2_length = self.sm(2)[:2]
-            self.sm3_start, self.sm3_length = self.sm(3)[:2]
+            self.sm2_start, self.sm2_length = self.sm(self.out_sm)[:2]
+            self.sm3_start, self.sm3_length = self.sm(self.in_sm)[:2]
             if self.sm3_length:
                 self.device.pack_inputs(self.mem, self.sm3_start)
         self.inputs_on = new in (SAFE_OP, OP)
@@ -179,7 +181,9 @@ class AlStateMachine:
 
     def _arm_watchdog(self) -> None:
         self._wd_ns = self.watchdog_ns()
-        self.wd_armed = bool(self._wd_ns) and bool(self.sm(2)[2] & 0x40) and self.sm2_length > 0
+        self.wd_armed = (
+            bool(self._wd_ns) and bool(self.sm(self.out_sm)[2] & 0x40) and self.sm2_length > 0
+        )
         self.wd_deadline = self._clock() + self._wd_ns
         _U16.pack_into(self.mem, REG_WD_STATUS, 1)
 

@@ -7,6 +7,12 @@ bus's per-LRW callback: drive outputs -> CiA 402 -> q_cmd [rad] -> SimBackend.wr
 drive inputs (counts) and sensor inputs. One simulator step per LRW (the bus is lockstep).
 Counts <-> rad use the master's JointScale on the same config/ethercat.toml, so both sides of
 the bus agree on the hardware the file describes.
+
+The gripper (config `[gripper]`): its valve on a digital output terminal (EL2008) drives the
+simulator's gripper (SimBackend.grip, with the simulator's close/open travel times,
+`sim.gripper` in pipebolt.toml), and the simulator's gripper state is the closed sensor on a
+digital input terminal (EL1008): `Gripper` below. Fault `gripper_stuck`: the jaws stop
+following the valve, so the sensor never changes again.
 """
 
 from __future__ import annotations
@@ -16,7 +22,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from backends.ethercat.config import EtherCATConfig, JointSlave
+from backends.ethercat.config import (
+    DigitalInSlave,
+    DigitalOutSlave,
+    EtherCATConfig,
+    GripperConfig,
+    JointSlave,
+)
 from backends.ethercat.pdo import JointScale
 from backends.sim.backend import SimBackend
 from pipebolt.backend_factory import make_backend
@@ -25,6 +37,7 @@ from pipebolt.settings import AppConfig
 
 from .axia80 import AXIA80_REVISION, Axia80
 from .cia402_drive import RGM_REVISION, Cia402Drive
+from .digital_io import EL1008_REVISION, EL2008_REVISION, DigitalInputs, DigitalOutputs
 
 
 def build_sim(app: AppConfig) -> SimBackend:
@@ -56,6 +69,42 @@ def make_drive(j: JointSlave, position: int, dt: float) -> Cia402Drive:
         product=j.product_code,
         revision=j.revision if j.revision is not None else RGM_REVISION,
     )
+
+
+def make_io(s: DigitalOutSlave | DigitalInSlave, position: int) -> DigitalOutputs | DigitalInputs:
+    if s.channels != 8:
+        raise ValueError(
+            f"slave {s.name!r}: the emulated terminals have 8 channels, not {s.channels}"
+        )
+    if isinstance(s, DigitalOutSlave):
+        rev = s.revision if s.revision is not None else EL2008_REVISION
+        return DigitalOutputs(
+            vendor=s.vendor_id, product=s.product_code, revision=rev, serial=position
+        )
+    rev = s.revision if s.revision is not None else EL1008_REVISION
+    return DigitalInputs(vendor=s.vendor_id, product=s.product_code, revision=rev, serial=position)
+
+
+class Gripper:
+    """The pneumatic gripper between the terminals and the simulator: each cycle the valve
+    output (as the EL2008 drives it) commands the simulated gripper, and its state after the
+    step is the closed sensor's input. `stuck`: the jaws no longer follow the valve."""
+
+    def __init__(self, g: GripperConfig, valve: DigitalOutputs, sensor: DigitalInputs, sim):
+        self.cfg, self.valve, self.sensor, self.sim = g, valve, sensor, sim
+        self.stuck = False
+        self.commanded_closed = True  # the simulator's gripper starts closed on the bolt
+
+    def command(self) -> None:
+        """Before the simulator's step: the valve as the terminal drives it."""
+        closed = self.cfg.valve_bit(True) == self.valve.output(self.cfg.valve_channel)
+        if closed != self.commanded_closed and not self.stuck:
+            self.commanded_closed = closed
+            self.sim.grip(closed)
+
+    def sense(self, gripper_closed: bool) -> None:
+        """After the step: the closed sensor sees the simulated jaws."""
+        self.sensor.set_input(self.cfg.closed_sensor_channel, gripper_closed)
 
 
 class Plant:
@@ -90,25 +139,41 @@ class Plant:
             revision=s.revision if s.revision is not None else AXIA80_REVISION,
         )
         by_name = {d.name: d for d in self.drives}
-        self.devices: list[Cia402Drive | Axia80] = [
-            self.sensor if sl.role == "ft_sensor" else by_name[sl.name] for sl in ecat.slaves
-        ]
+        self.devices: list[Cia402Drive | Axia80 | DigitalOutputs | DigitalInputs] = []
+        for k, sl in enumerate(ecat.slaves):
+            if isinstance(sl, DigitalOutSlave | DigitalInSlave):
+                self.devices.append(make_io(sl, k + 1))
+            else:
+                self.devices.append(self.sensor if sl.role == "ft_sensor" else by_name[sl.name])
+        self.gripper: Gripper | None = None
+        if ecat.gripper is not None:
+            g = ecat.gripper
+            valve = self.devices[ecat.position(g.valve)]
+            closed_sensor = self.devices[ecat.position(g.closed_sensor)]
+            assert isinstance(valve, DigitalOutputs) and isinstance(closed_sensor, DigitalInputs)
+            self.gripper = Gripper(g, valve, closed_sensor, self.sim)
         self.cycles = 0
         self._q_cmd = np.empty(nq)
         m = self.sim.read()
         for d, sc, q in zip(self.drives, self.scales, m.q, strict=True):
             d.power_on(sc.to_counts(q))
         self.sensor.sample(m.wrench_raw, True)
+        if self.gripper is not None:
+            self.gripper.sense(m.gripper_closed)
 
     def step(self) -> None:
         """One bus cycle: the drives' commands move the simulated arm; new inputs."""
         for k, (d, sc) in enumerate(zip(self.drives, self.scales, strict=True)):
             self._q_cmd[k] = sc.to_rad(d.command())
+        if self.gripper is not None:
+            self.gripper.command()
         self.sim.write(self._q_cmd)
         m = self.sim.read()
         for d, sc, q, dq in zip(self.drives, self.scales, m.q, m.dq, strict=True):
             d.feedback(sc.to_counts(q), sc.vel_to_counts_s(dq))
         self.sensor.sample(m.wrench_raw, m.wrench_fresh)
+        if self.gripper is not None:
+            self.gripper.sense(m.gripper_closed)
         self.cycles += 1
 
     @property

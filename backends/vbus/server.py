@@ -1,5 +1,6 @@
-"""The emulator process: the plant's 7 devices behind 7 ESCs on one ring, served on a veth
-end, with the control socket for fault injection.
+"""The emulator process: the plant's devices (6 drives, the Axia80, the gripper's two I/O
+terminals) behind one ESC each on one ring, served on a veth end, with the control socket for
+fault injection.
 
 Real-time: the serving thread asks for SCHED_FIFO (quietly falls back when not permitted),
 locks its memory and freezes the garbage collector after start-up; with >= 2 CPUs it pins
@@ -24,6 +25,7 @@ from .axia80 import DEVICE_NAME as AXIA_NAME
 from .cia402_drive import DEVICE_NAME as DRIVE_NAME
 from .cia402_drive import Cia402Drive
 from .control import ControlServer, FaultInjector
+from .digital_io import DigitalInputs, DigitalOutputs
 from .plant import Plant, SensorCalibration
 
 FIFO_PRIORITY = 70  # below a master's loop at 80 (ethercat.md section 5.3)
@@ -81,7 +83,9 @@ class Emulator:
 
         self.plant = plant
         self.escs = [
-            Esc(
+            Esc(dev, name=dev.device_name, dc=False, sii=dev.sii)
+            if isinstance(dev, DigitalOutputs | DigitalInputs)
+            else Esc(
                 dev,
                 name=DRIVE_NAME if isinstance(dev, Cia402Drive) else AXIA_NAME,
                 dc=isinstance(dev, Cia402Drive),

@@ -50,6 +50,9 @@ class Result(enum.StrEnum):
     STOPPED = "stopped"
     LINK_LOST = "link_lost"  # the operator link was lost and on_link_loss = "retract"
     NO_THREAD_START = "no_thread_start"  # fasten: no click turning back (no thread there)
+    DRIVE_FAULT = "drive_fault"  # a joint drive faulted, left operation or does not follow
+    BUS_FAULT = "bus_fault"  # the fieldbus: working counter, lost frames, a slave out of OP
+    GRIPPER_FAULT = "gripper_fault"  # the gripper's closed sensor did not follow its valve
 
 
 class Next(NamedTuple):
