@@ -45,7 +45,7 @@ class FakeMaster:
 
 
 def good_slaves():
-    return [FakeSlave(c.vendor_id, c.product_code, c.revision, "x") for c in CFG.slaves]
+    return [FakeSlave(c.vendor_id, c.product_code, c.revision or 0, "x") for c in CFG.slaves]
 
 
 def backend_with(master):
@@ -115,16 +115,29 @@ def test_wrong_count_names_the_missing_position(raw_ok):
     with pytest.raises(BackendError) as info:
         backend_with(m).configure()
     msg = str(info.value)
-    assert "found 6 slaves, expected 7" in msg
+    assert "found 6 slaves, expected 9" in msg
     assert "position 7: nothing found, expected vendor 0x00000732 product 0x26483053" in msg
+    assert "position 8: nothing found, expected vendor 0x00000002 product 0x07D83052" in msg
+
+
+def test_swapped_io_terminals_are_named(raw_ok):
+    """The gripper's EL2008 and EL1008 plugged in the wrong order: both positions named."""
+    slaves = good_slaves()
+    slaves[7], slaves[8] = slaves[8], slaves[7]
+    with pytest.raises(BackendError) as info:
+        backend_with(FakeMaster(9, slaves)).configure()
+    msg = str(info.value)
+    assert "position 8: found vendor 0x00000002 product 0x03F03052" in msg
+    assert "expected vendor 0x00000002 product 0x07D83052 any revision (do)" in msg
+    assert "position 9: found vendor 0x00000002 product 0x07D83052" in msg
 
 
 def test_extra_slave_is_named(raw_ok):
     slaves = [*good_slaves(), FakeSlave(2, 0x044C2C52, 0x00110000, "EK1100")]
     with pytest.raises(
-        BackendError, match=r"position 8: found vendor 0x00000002 .* not configured"
+        BackendError, match=r"position 10: found vendor 0x00000002 .* not configured"
     ):
-        backend_with(FakeMaster(8, slaves)).configure()
+        backend_with(FakeMaster(10, slaves)).configure()
 
 
 def test_read_and_write_refused_before_configure():

@@ -15,10 +15,47 @@ def base() -> dict:
 
 def test_default_file_describes_the_cell():
     cfg = load_ethercat_config()
-    assert [s.name for s in cfg.slaves] == ["a1", "a2", "a3", "a4", "a5", "a6", "ft"]
+    names = [s.name for s in cfg.slaves]
+    assert names == ["a1", "a2", "a3", "a4", "a5", "a6", "ft", "do", "di"]
     assert all(j.vendor_id == 0x6A and j.product_code == 0x00524D47 for j in cfg.joints)
     assert (cfg.sensor.vendor_id, cfg.sensor.product_code) == (0x732, 0x26483053)
     assert cfg.cycle_s == 0.001 and cfg.dc is False
+    do, di = cfg.slaves[7:]
+    assert (do.role, do.vendor_id, do.product_code) == ("digital_out", 2, 0x07D83052)  # EL2008
+    assert (di.role, di.vendor_id, di.product_code) == ("digital_in", 2, 0x03F03052)  # EL1008
+    g = cfg.gripper
+    assert (g.valve, g.valve_channel, g.closed_sensor, g.closed_sensor_channel) == (
+        "do",
+        1,
+        "di",
+        1,
+    )
+    # spring-closing: the valve off holds the bolt (power-on, SAFE-OP, SM watchdog)
+    assert g.valve_energized == "open" and g.valve_bit(True) is False and g.valve_bit(False)
+    assert g.holding_force_N is None
+
+
+def test_gripper_is_optional_and_checked():
+    d = base()
+    del d["gripper"]
+    d["slaves"] = d["slaves"][:7]
+    assert parse_ethercat_config(d).gripper is None  # a bus without a gripper
+    d = base()
+    d["gripper"]["valve"] = "di"
+    bad(d, "gripper.valve = 'di' must name a slave with role 'digital_out'; those are: ['do']")
+    d = base()
+    d["gripper"]["closed_sensor"] = "nope"
+    bad(d, "gripper.closed_sensor = 'nope' must name a slave with role 'digital_in'")
+    d = base()
+    d["gripper"]["valve_channel"] = 9
+    bad(d, "gripper.valve_channel = 9: slave 'do' has 8")
+    d = base()
+    d["gripper"]["valve_energized"] = "maybe"
+    bad(d, "gripper.valve_energized = 'maybe'")
+    d = base()
+    d["gripper"]["valve_energized"] = "close"
+    g = parse_ethercat_config(d).gripper
+    assert g.valve_bit(True) is True and g.valve_bit(False) is False
 
 
 def bad(data, *patterns):
@@ -55,7 +92,11 @@ def test_field_errors_name_field_value_and_allowed():
 def test_roles():
     d = base()
     d["slaves"][0]["role"] = "servo"
-    bad(d, "slaves.0.role = 'servo': allowed roles are 'joint', 'ft_sensor'")
+    bad(
+        d,
+        "slaves.0.role = 'servo': allowed roles are 'joint', 'ft_sensor', 'digital_out', "
+        "'digital_in'",
+    )
     d = base()
     del d["slaves"][0]["role"]
     bad(d, "slaves.0: the key 'role' is missing")

@@ -117,7 +117,7 @@ def test_serve_runs_an_assembly_over_the_bus(served):
     s, _bus = served
     code, st = call("GET", f"{s.api}/status")
     assert code == 200 and st["backend"] == "ethercat" and st["state"] == "idle", st
-    assert st["bus"]["expected_wkc"] == 21
+    assert st["bus"]["expected_wkc"] == 24
     print(f"\nbring-up: {st['bus']}")
     assert st["bus"]["open_to_op_s"] + st["bus"]["enable_s"] < 5.0
 

@@ -93,24 +93,25 @@ def hold(b: EtherCATBackend, q: np.ndarray, cycles: int, until_fault: bool = Fal
     return cycles, m
 
 
-def test_scan_finds_the_seven_slaves(bus):
+def test_scan_finds_the_nine_slaves(bus):
     r = cli("ethercat", "scan", "--ifname", bus.ifname, "--json", timeout=60)
     assert r.returncode == 0, r.stderr
     slaves = json.loads(r.stdout)["slaves"]
-    assert [s["position"] for s in slaves] == list(range(1, 8))
+    assert [s["position"] for s in slaves] == list(range(1, 10))
     for s, c in zip(slaves, CFG.slaves, strict=True):
         assert int(s["vendor_id"], 16) == c.vendor_id
         assert int(s["product_code"], 16) == c.product_code
-        assert int(s["revision"], 16) == c.revision
-    assert [s["name"] for s in slaves] == ["RGM Joint Module"] * 6 + ["Axia80-M20"]
+        assert c.revision is None or int(s["revision"], 16) == c.revision
+    names = ["RGM Joint Module"] * 6 + ["Axia80-M20", "EL2008", "EL1008"]
+    assert [s["name"] for s in slaves] == names
     text = cli("ethercat", "scan", "--ifname", bus.ifname, timeout=60).stdout
-    assert "0x26483053" in text and "7 slaves on" in text
+    assert "0x26483053" in text and "0x07D83052" in text and "9 slaves on" in text
 
 
 def test_configure_reaches_op_and_activate_enables_every_drive(backend):
     b = backend
     assert b.state == BackendState.ACTIVE
-    assert b.expected_wkc == 21
+    assert b.expected_wkc == 24  # 8 slaves with outputs (x 2) + 8 with inputs
     assert b.calibration is not None and b.calibration.counts_per_force > 0  # read by SDO
     print(
         f"\nbring-up: open -> OP {b.timings['open_to_op_s'] * 1e3:.0f} ms, enable "
@@ -121,7 +122,7 @@ def test_configure_reaches_op_and_activate_enables_every_drive(backend):
     with realtime():
         states = b.slave_states()
         _n, m = hold(b, b.q.copy(), 50)
-    assert [s.state for s in states] == ["OP"] * 7
+    assert [s.state for s in states] == ["OP"] * 9
     assert m.ok and m.fault == "" and b.wkc_errors == 0
     assert all(sw & 0x6F == 0x27 for sw in b.img.sw)  # operation enabled
 
@@ -147,24 +148,31 @@ def test_bounded_target_steps(backend):
 
 
 FAULTS = [
-    # kind, args, the cause the Measurement names, cycles the detection may take
-    ("drive_fault", [3, "0x2310"], "drive a3 fault: 0x603F = 0x2310 continuous over-current", 1),
-    ("sensor_status", ["0x80000004"], "force sensor status 0x80000004 (any error, broken gage)", 1),
-    ("sensor_stall", [], "force sensor data stale: sample counter", CFG.sensor_stale_cycles),
-    ("following_error", [2, 900000], "joint a2 following error", 1),
-    ("wkc_short", [4, 10], "working counter 18 < 21 for 3 cycles", CFG.wkc_error_cycles),
+    # kind, args, the cause the Measurement names, cycles the detection may take, its kind
+    ("drive_fault", [3, "0x2310"], "drive a3 fault: 0x603F = 0x2310 continuous over-current",
+     1, "drive"),
+    ("sensor_status", ["0x80000004"], "force sensor status 0x80000004 (any error, broken gage)",
+     1, "sensor"),
+    ("sensor_stall", [], "force sensor data stale: sample counter", CFG.sensor_stale_cycles,
+     "sensor"),
+    ("following_error", [2, 900000], "joint a2 following error", 1, "drive"),
+    ("wkc_short", [4, 10], "working counter 21 < 24 for 3 cycles", CFG.wkc_error_cycles, "bus"),
     (
         "leave_op",
         [5],
         "position 5 ('RGM Joint Module'): SAFE-OP+ERROR, AL status 0x001B (Sync manager watchdog)",
         1,
+        "bus",
     ),
-    ("drop_frames", [5], "no process-data frame came back for 3 cycles", CFG.wkc_error_cycles),
-]
+    ("drop_frames", [5], "no process-data frame came back for 3 cycles", CFG.wkc_error_cycles,
+     "bus"),
+]  # fmt: skip
 
 
-@pytest.mark.parametrize(("kind", "args", "cause", "detect"), FAULTS, ids=[f[0] for f in FAULTS])
-def test_fault_ends_in_quick_stop_and_recovers(backend, bus, kind, args, cause, detect):
+@pytest.mark.parametrize(
+    ("kind", "args", "cause", "detect", "fault_kind"), FAULTS, ids=[f[0] for f in FAULTS]
+)
+def test_fault_ends_in_quick_stop_and_recovers(backend, bus, kind, args, cause, detect, fault_kind):
     b = backend
     with realtime():
         q0 = b.read().q.copy()
@@ -173,6 +181,7 @@ def test_fault_ends_in_quick_stop_and_recovers(backend, bus, kind, args, cause, 
         n, m = hold(b, q0, 400, until_fault=True)
         assert not m.ok, f"{kind}: no fault after {n} cycles"
         assert cause in m.fault
+        assert m.fault_kind == fault_kind  # -> the result code drive/sensor/bus_fault
         assert b.state == BackendState.FAULT
         hold(b, q0, 5)  # the quick stop keeps going out
         ev = next(e for e in bus.fault("stats")["events"] if e["id"] == event)

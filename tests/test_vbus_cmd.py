@@ -127,7 +127,7 @@ def op_bus():
     m = pysoem.Master()
     m.open(f"{name}-m")
     try:
-        assert m.config_init() == 7
+        assert m.config_init() == 9  # 6 drives, the Axia80, EL2008, EL1008
         for s in m.slaves:  # this test's timing is the machine's: no SM watchdog trips
             s.set_watchdog("processdata", 0)
         m.config_map()
@@ -141,7 +141,7 @@ def op_bus():
             m.receive_processdata(2000)
             if m.state_check(pysoem.OP_STATE, 50_000) == pysoem.OP_STATE:
                 break
-        assert m.expected_wkc == 21
+        assert m.expected_wkc == 24  # 8 slaves with outputs x 2 + 8 with inputs
         yield m, Pair(name)
     finally:
         m.close()
@@ -168,15 +168,15 @@ def test_bus_faults_seen_by_pysoem(op_bus):
     from backends.vbus.control import request
 
     m, pair = op_bus
-    assert exchange(m, 5) == [21] * 5
+    assert exchange(m, 5) == [24] * 5
     assert request(pair.control, "wkc_short", 3, 2)["ok"]
-    assert exchange(m, 4) == [18, 18, 21, 21]
+    assert exchange(m, 4) == [21, 21, 24, 24]
     assert request(pair.control, "drop_frames", 1)["ok"]
-    assert exchange(m, 2) == [-1, 21]
+    assert exchange(m, 2) == [-1, 24]
     assert request(pair.control, "wkc_short", 3, 1000)["ok"]
-    assert exchange(m, 1) == [18]
+    assert exchange(m, 1) == [21]
     assert request(pair.control, "clear")["ok"]
-    assert exchange(m, 2) == [21, 21]
+    assert exchange(m, 2) == [24, 24]
     events = stats(pair)["events"]
     assert [e["kind"] for e in events[-3:]] == ["wkc_short", "drop_frames", "wkc_short"]
     assert all(e["visible_cycle"] is not None for e in events[-3:])
@@ -192,7 +192,7 @@ def test_bus_faults_seen_by_pysoem(op_bus):
     m.slaves[1].write_state()
     exchange(m, 3)
     assert m.slaves[1].state_check(pysoem_state("OP_STATE"), 50_000) == pysoem_state("OP_STATE")
-    assert exchange(m, 2) == [21, 21]
+    assert exchange(m, 2) == [24, 24]
 
 
 def pysoem_state(name: str) -> int:

@@ -136,7 +136,7 @@ def test_following_error_shows_past_the_masters_bound(loop):
     "req, msg",
     [
         ({"cmd": "drive_fault", "args": [7, 0x2310]}, "not a drive"),
-        ({"cmd": "drive_fault", "args": [9, 0x2310]}, "1..7"),
+        ({"cmd": "drive_fault", "args": [10, 0x2310]}, "1..9"),
         ({"cmd": "drive_fault", "args": [1]}, "SLAVE CODE"),
         ({"cmd": "drive_fault", "args": [1, "x"]}, "integer"),
         ({"cmd": "explode"}, "unknown command"),

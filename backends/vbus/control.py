@@ -282,6 +282,7 @@ class FaultInjector:
                 {"name": d.name, "state": d.state.value, "error_code": int(d.od[0x603F])}
                 for d in p.drives
             ],
+            "gripper": p.gripper.report() if p.gripper is not None else None,
             "active": self.active(),
             "events": [e.public() for e in self.events],
         }

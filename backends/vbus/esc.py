@@ -16,7 +16,9 @@ The device behind the ESC (a drive, a sensor) implements `Device`:
                                          # reg, data) here
     check_al_state(new_state) -> int | None   # optional: an AL status code refuses a request
 
-The SII is built from the OD's identity object 0x1018 and the name given (layout (b) of
+A device without a mailbox (digital_io.py) has no OD: its `od` only gives the fixed PDO sizes
+and the AL state, and its `sii` attribute (a SiiDescription) is the EEPROM. Otherwise
+the SII is built from the OD's identity object 0x1018 and the name given (layout (b) of
 vbus-emulator.md section 4: CoE mailbox SM0 0x1000/128, SM1 0x1080/128, SM2 0x1100,
 SM3 0x1400). Register accesses come from bus.py as (address, memoryview) calls; `read`
 and `write` return whether the access succeeded (counts in the WKC).
@@ -107,6 +109,8 @@ class Esc(SyncManagers, AlStateMachine):
     ):
         self.device = device
         self.od = device.od
+        if sii is None:  # a device without CoE (an I/O terminal) describes its own SII
+            sii = getattr(device, "sii", None)
         if sii is None:
             vendor, product, revision, serial = (int(self.od[0x1018, s]) for s in (1, 2, 3, 4))
             sii = SiiDescription(vendor, product, revision, name=name, serial=serial)

@@ -17,6 +17,7 @@ following the valve, so the sensor never changes again.
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass
 
@@ -94,17 +95,36 @@ class Gripper:
         self.cfg, self.valve, self.sensor, self.sim = g, valve, sensor, sim
         self.stuck = False
         self.commanded_closed = True  # the simulator's gripper starts closed on the bolt
+        self.valve_on = False
+        self.sensor_closed = True
+        # (bus cycle, "valve" | "sensor", new value): when each bit changed (`vbus stats`)
+        self.changes: collections.deque = collections.deque(maxlen=32)
 
-    def command(self) -> None:
+    def command(self, cycle: int = 0) -> None:
         """Before the simulator's step: the valve as the terminal drives it."""
-        closed = self.cfg.valve_bit(True) == self.valve.output(self.cfg.valve_channel)
+        on = self.valve.output(self.cfg.valve_channel)
+        if on != self.valve_on:
+            self.valve_on = on
+            self.changes.append((cycle, "valve", on))
+        closed = self.cfg.valve_bit(True) == on
         if closed != self.commanded_closed and not self.stuck:
             self.commanded_closed = closed
             self.sim.grip(closed)
 
-    def sense(self, gripper_closed: bool) -> None:
+    def sense(self, gripper_closed: bool, cycle: int = 0) -> None:
         """After the step: the closed sensor sees the simulated jaws."""
+        if gripper_closed != self.sensor_closed:
+            self.sensor_closed = gripper_closed
+            self.changes.append((cycle, "sensor", gripper_closed))
         self.sensor.set_input(self.cfg.closed_sensor_channel, gripper_closed)
+
+    def report(self) -> dict:
+        return {
+            "valve_on": self.valve_on,
+            "sensor_closed": self.sensor_closed,
+            "stuck": self.stuck,
+            "changes": [list(c) for c in self.changes],
+        }
 
 
 class Plant:
@@ -166,14 +186,14 @@ class Plant:
         for k, (d, sc) in enumerate(zip(self.drives, self.scales, strict=True)):
             self._q_cmd[k] = sc.to_rad(d.command())
         if self.gripper is not None:
-            self.gripper.command()
+            self.gripper.command(self.cycles)
         self.sim.write(self._q_cmd)
         m = self.sim.read()
         for d, sc, q, dq in zip(self.drives, self.scales, m.q, m.dq, strict=True):
             d.feedback(sc.to_counts(q), sc.vel_to_counts_s(dq))
         self.sensor.sample(m.wrench_raw, m.wrench_fresh)
         if self.gripper is not None:
-            self.gripper.sense(m.gripper_closed)
+            self.gripper.sense(m.gripper_closed, self.cycles)
         self.cycles += 1
 
     @property

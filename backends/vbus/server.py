@@ -83,7 +83,7 @@ class Emulator:
 
         self.plant = plant
         self.escs = [
-            Esc(dev, name=dev.device_name, dc=False, sii=dev.sii)
+            Esc(dev, name=dev.device_name, dc=False)
             if isinstance(dev, DigitalOutputs | DigitalInputs)
             else Esc(
                 dev,
