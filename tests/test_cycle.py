@@ -103,3 +103,38 @@ def test_compensated_wrench_is_zero_in_free_space_with_the_true_payload(make_rig
     for _ in range(5):
         step(rig)
     np.testing.assert_allclose(rig.cycle.wrench_raw_tool, 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("kind", "result"),
+    [
+        ("sensor", Result.SENSOR_FAULT),
+        ("drive", Result.DRIVE_FAULT),
+        ("bus", Result.BUS_FAULT),
+        ("gripper", Result.GRIPPER_FAULT),
+    ],
+)
+def test_a_backend_fault_holds_with_the_result_of_what_failed(make_rig, kind, result):
+    """Measurement(ok=False): the hold's result code follows Measurement.fault_kind (a drive
+    or the bus is not the F/T sensor); the last command is kept."""
+    from controller.backend import FaultKind
+
+    rig = make_rig(sim={"seed": 2}, record=False)
+    give_true_payload(rig)
+    c = rig.cycle
+    c.start_assembly()
+    run_until(rig, lambda: c.sm.phase == Phase.SEARCH, 20)
+    read = rig.backend.read
+
+    def faulty():
+        m = read()
+        m.ok, m.fault, m.fault_kind = False, f"{kind} failed", FaultKind(kind)
+        return m
+
+    rig.backend.read = faulty
+    step(rig)
+    q_held = c.q_cmd.copy()
+    assert c.mode == Mode.HOLD and c.sm.result == result
+    assert c.sm.reason == f"backend fault: {kind} failed"
+    step(rig)
+    np.testing.assert_array_equal(c.q_cmd, q_held)

@@ -31,6 +31,18 @@ DETECTOR = {
     "bus: loop stall 50 ms": "control loop stalled",
     "bus: following error": "a drive is not following",
 }
+# the run's result code: what the detector found failing (controller.backend.FaultKind for a
+# backend fault: the sensor, a drive, the bus); a frame gap lets the F/T samples go stale first
+RESULT = {
+    "bus: sensor stale": "sensor_fault",
+    "bus: sensor error status (NaN-equivalent)": "sensor_fault",
+    "bus: sensor saturated": "sensor_fault",
+    "bus: drive fault": "drive_fault",
+    "bus: slave leaves OP": "bus_fault",
+    "bus: lost frames": "sensor_fault",
+    "bus: loop stall 50 ms": "loop_stall",
+    "bus: following error": "tracking_error",
+}
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +57,7 @@ def ctx():
 
 
 def test_every_bus_row_is_listed():
-    assert set(BUS_ROWS) == set(DETECTOR), "a new bus row needs its detector here"
+    assert set(BUS_ROWS) == set(DETECTOR) == set(RESULT), "a new bus row needs its detector here"
 
 
 @pytest.mark.slow
@@ -59,5 +71,6 @@ def test_bus_row_is_detected_and_held(ctx, name):
     assert fig.detected, fig.note
     assert fig.action.startswith("hold"), fig.action
     assert DETECTOR[name].lower() in fig.reason.lower(), fig.reason
+    assert fig.result == RESULT[name], (fig.result, fig.reason)
     assert fig.detection_ms is not None and fig.detection_ms < 200.0  # bus cycles of 1 ms
     assert fig.motion_mm < 1.0, fig  # the arm stays where the fault found it
