@@ -99,7 +99,13 @@ def test_up_status_fault_down(bus_name):
     assert any("0x2310" in a for a in st["faults_active"])
     bad = vbus("fault", "--name", bus_name, "drive_fault", "7", "0x2310")
     assert bad.returncode == 1 and "not a drive" in bad.stderr
+    g = vbus("fault", "--name", bus_name, "gripper_stuck", check=True)
+    assert g.stdout.startswith("applied: gripper stuck closed: the jaws no longer follow")
+    st = json.loads(vbus("status", "--name", bus_name, "--json", check=True).stdout)
+    assert "gripper stuck" in st["faults_active"]
     assert vbus("fault", "--name", bus_name, "clear", check=True).stdout.startswith("applied:")
+    st = json.loads(vbus("status", "--name", bus_name, "--json", check=True).stdout)
+    assert st["faults_active"] == []
 
     r = vbus("down", "--name", bus_name, check=True)
     assert "stopped and removed" in r.stdout

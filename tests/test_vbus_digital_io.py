@@ -161,6 +161,9 @@ def test_gripper_plant_valve_to_sensor(plant):
     n = steps_until(plant, lambda: not sensor.value & 1)
     assert n == pytest.approx(cfg.open_time_s / plant.sim.dt, abs=2)
     assert not plant.sim.gripper.closed
+    (c_valve, what_v, on), (c_sensor, what_s, closed) = list(g.changes)[-2:]
+    assert (what_v, on, what_s, closed) == ("valve", True, "sensor", False)
+    assert c_sensor - c_valve == n - 1  # the bus cycles of `vbus stats`
     valve.apply_outputs(bytes([0]))  # off: the spring closes it on the bolt
     n = steps_until(plant, lambda: sensor.value & 1)
     assert n == pytest.approx(cfg.close_time_s / plant.sim.dt, abs=2)
