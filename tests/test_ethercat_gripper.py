@@ -159,6 +159,12 @@ def test_grip_over_the_wire(backend, bus):
             )
             assert c_sensor - c_valve == pytest.approx(travel_s / b.dt, abs=2)
             assert travel_s / b.dt <= n <= travel_s / b.dt + 5  # + the frames' latency
+            g = b.bus_stats()["gripper"]  # what /status and the demo summary report
+            assert g == {
+                "commanded_closed": closed,
+                "valve_on": not closed,
+                "sensor_closed": closed,
+            }
     assert b.state == BackendState.ACTIVE
 
 
@@ -215,6 +221,7 @@ def test_fasten_demo_over_the_bus_grips_as_on_the_simulator(tmp_path):
     assert names == [p["name"] for p in sim["phases"]]
     assert (over["result"], over["regrips"]) == (sim["result"], sim["regrips"])
     assert over["regrips"] >= 1
+    assert over["bus"]["gripper"]["sensor_closed"] == over["bus"]["gripper"]["commanded_closed"]
     valve = [c for c in wire if c[1] == "valve"]
     sensor = [c for c in wire if c[1] == "sensor"]
     opens = 2 * over["regrips"] + ("release" in names)  # open + close per re-grip; release

@@ -124,6 +124,13 @@ class EtherCATBackend:
             "frames_lost": self.frames_lost,
             "open_to_op_s": self.timings.get("open_to_op_s"),
             "enable_s": self.timings.get("enable_s"),
+            "gripper": None
+            if self.cfg.gripper is None
+            else {
+                "commanded_closed": self._grip_closed,
+                "valve_on": self.img.valve_on,
+                "sensor_closed": self.img.gripper_closed,
+            },
         }
 
     @property
