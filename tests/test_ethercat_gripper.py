@@ -130,7 +130,16 @@ def test_bringup_with_the_io_terminals(backend):
     assert b.img.valve_at == (7, 0, 0) and b.img.sensor_at == (8, 0, 0)
     with realtime():
         _n, m = cycles(b, b.q.copy(), 20)
-    assert m.ok and m.gripper_closed and math.isnan(m.gripper_force_N)
+    assert m.ok and m.gripper_closed and math.isnan(m.gripper_force_N)  # not measured
+    cfg = b.cfg
+    g = cfg.gripper.model_copy(update={"holding_force_N": 200.0})
+    b.cfg = cfg.model_copy(update={"gripper": g})  # a nominal force configured
+    try:
+        with realtime():
+            _n, m = cycles(b, b.q.copy(), 5)
+        assert m.gripper_closed and m.gripper_force_N == 200.0  # reported while closed
+    finally:
+        b.cfg = cfg
 
 
 @needs_bus

@@ -348,6 +348,7 @@ class EtherCATBackend:
         return wkc_cause(wkc, self.img.expected_wkc, self._bad_cycles, limit, report)
 
     def _check(self, cause: str, kind: FaultKind = FaultKind.DRIVE) -> None:
+        """Enter FAULT on a cause (the default kind: a target the drives cannot be given)."""
         if cause:
             self.fault, self.fault_kind = cause, kind
             self.state = BackendState.FAULT

@@ -18,7 +18,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = argparse.ArgumentParser(
         prog="python -m backends.vbus",
-        description="Virtual EtherCAT bus: 6 CiA 402 drives + 1 ATI Axia80 on the simulator.",
+        description="Virtual EtherCAT bus: 6 CiA 402 drives, 1 ATI Axia80 and the gripper's "
+        "EL2008 / EL1008 (as config/ethercat.toml lists them) on the simulator.",
     )
     p.add_argument("--ifname", required=True, help="interface to serve (the emulator's veth end)")
     add_cell_options(p)
