@@ -26,7 +26,7 @@ from fastapi.staticfiles import StaticFiles
 from pipebolt.jsonsafe import json_safe
 from pipebolt.pacing import raise_thread_nice
 from pipebolt.tokens_file import TokensFile
-from server import view_proxy
+from server import memtrace, view_proxy
 from server.audit import AuditLog
 from server.audit_middleware import AuditMiddleware
 from server.auth import ForbiddenError, document_roles
@@ -164,6 +164,10 @@ class _RunStoreOpener:
     def __init__(self, settings: ServerSettings, runstore: Any) -> None:
         self._settings, self._store, self._owned = settings, runstore, False
 
+    @property
+    def is_open(self) -> bool:
+        return self._store is not None
+
     def __call__(self) -> Any:
         if self._store is None:
             from pipebolt.runstore import RunStore
@@ -262,6 +266,7 @@ def run_server(
     # of lower priority would wait for a CPU itself. bench/bench_stop_latency.py measures both.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     log.debug("web server threads: %s", raise_thread_nice())
+    memtrace.install_from_env()  # PIPEBOLT_MEMTRACE=1: tracemalloc, SIGUSR1 (server/memtrace.py)
     overrides: dict[str, Any] = {"viser_port": viser_port}
     for key, value in (("link_url", link_url), ("data_dir", data_dir), ("token", token)):
         if value is not None:

@@ -11,7 +11,11 @@ after the last other command was sent, waits for that one's reply instead of sen
 Under load N concurrent GET /status then cost the controller one request (its link thread
 shares the GIL with the control loop), and a client still reads its own writes: a read issued
 before a command it has seen acknowledged is never joined (the link is FIFO, so a read sent after
-the command sees its effect).
+the command sees its effect). A reply also answers the same read for `READ_MAX_AGE_S` after it
+was issued, on the same condition (no command sent since): 200 reads/s then cost the controller
+at most 1 / READ_MAX_AGE_S requests per second of each read, a reply at most that old. A
+command from another `Commands` (the OPC UA server's) is not seen by this rule: that client
+sees its effect within READ_MAX_AGE_S, as a telemetry client does.
 
 For the viser view the server calls
 `server.viser_view.start_view(host, port, hub.subscribe, ViewCommands(commands, loop))`:
@@ -24,12 +28,14 @@ For the viser view the server calls
 from __future__ import annotations
 
 import asyncio
+import time
 from typing import Any, Protocol
 
 from server.schemas import Gains, GainsUpdate
 
 Reply = dict[str, Any]
 READS = frozenset({"status", "get_gains"})  # commands without effects, coalesced
+READ_MAX_AGE_S = 0.1  # a read's reply answers the same read for this long [s] (5 telemetry periods)
 
 
 class Link(Protocol):
@@ -65,13 +71,23 @@ class ControllerRefused(Exception):  # noqa: N818
 class Commands:
     """Controller commands over a link. timeout_s / stop_timeout_s: reply deadlines [s]."""
 
-    def __init__(self, link: Link, timeout_s: float = 5.0, stop_timeout_s: float = 1.0):
+    def __init__(
+        self,
+        link: Link,
+        timeout_s: float = 5.0,
+        stop_timeout_s: float = 1.0,
+        read_max_age_s: float = READ_MAX_AGE_S,
+        clock: Any = time.monotonic,
+    ):
         self.link = link
         self.timeout_s = timeout_s
         self.stop_timeout_s = stop_timeout_s
+        self.read_max_age_s = read_max_age_s
+        self.clock = clock
         self.generation = 0  # commands other than reads sent so far
         self.reads_sent = self.reads_joined = 0
-        self._in_flight: dict[str, tuple[int, asyncio.Future[dict[str, Any]]]] = {}
+        # cmd -> (generation, issued at [s], the reply's future): in flight or recently answered
+        self._reads: dict[str, tuple[int, float, asyncio.Future[dict[str, Any]]]] = {}
 
     async def call(self, cmd: str, args: dict | None = None, timeout: float | None = None) -> Reply:
         """The reply of `cmd`, ok or not; raises ControllerUnreachable."""
@@ -98,21 +114,26 @@ class Commands:
         return reply.get("data") or {}
 
     async def _read(self, cmd: str) -> dict[str, Any]:
-        """`_ok(cmd)` for a read, joining the same read in flight if no command was sent since
-        it was issued (a shallow copy of the shared reply each)."""
-        flight = self._in_flight.get(cmd)
-        if flight is not None and flight[0] == self.generation:
-            self.reads_joined += 1
-            return dict(await asyncio.shield(flight[1]))
+        """`_ok(cmd)` for a read, joining the same read in flight, or answered and issued less
+        than read_max_age_s ago, if no command was sent since it was issued (a shallow copy of
+        the shared reply each). A failed read is never reused."""
+        now = self.clock()
+        shared = self._reads.get(cmd)
+        if shared is not None:
+            generation, issued, future = shared
+            fresh = now - issued < self.read_max_age_s
+            failed = future.done() and (future.cancelled() or future.exception() is not None)
+            if generation == self.generation and (fresh or not future.done()) and not failed:
+                self.reads_joined += 1
+                return dict(await asyncio.shield(future))
         task = asyncio.ensure_future(self._ok(cmd))
-        self._in_flight[cmd] = (self.generation, task)
+        self._reads[cmd] = (self.generation, now, task)
         self.reads_sent += 1
 
         def forget(done: asyncio.Future) -> None:
-            if self._in_flight.get(cmd, (0, None))[1] is done:
-                del self._in_flight[cmd]
-            if not done.cancelled():
-                done.exception()  # retrieved: a failure nobody awaits is not logged as lost
+            failed = done.cancelled() or done.exception() is not None  # (retrieved: not "lost")
+            if failed and self._reads.get(cmd, (0, 0.0, None))[2] is done:
+                del self._reads[cmd]
 
         task.add_done_callback(forget)
         return dict(await asyncio.shield(task))  # a cancelled caller leaves it to the others

@@ -1,6 +1,10 @@
 """Dependencies of the routes, as short Annotated aliases; who may call a route is server.auth.
 Everything comes from app.state, which create_app fills; tests swap parts with
-app.dependency_overrides."""
+app.dependency_overrides.
+
+They are `async def` although they only read app.state: FastAPI runs a plain `def` dependency
+in its thread pool, a hop to a worker thread and back for every request (bench/bench_load.py
+measures the server's CPU per request)."""
 
 from __future__ import annotations
 
@@ -8,6 +12,7 @@ from typing import Annotated, Any
 
 from fastapi import Depends
 from fastapi.requests import HTTPConnection
+from starlette.concurrency import run_in_threadpool
 
 from server.commands import Commands
 from server.hub import TelemetryHub
@@ -15,20 +20,23 @@ from server.schemas import Detail, ForbiddenBody
 from server.settings import ServerSettings
 
 
-def get_settings(conn: HTTPConnection) -> ServerSettings:
+async def get_settings(conn: HTTPConnection) -> ServerSettings:
     return conn.app.state.settings
 
 
-def get_commands(conn: HTTPConnection) -> Commands:
+async def get_commands(conn: HTTPConnection) -> Commands:
     return conn.app.state.commands
 
 
-def get_hub(conn: HTTPConnection) -> TelemetryHub:
+async def get_hub(conn: HTTPConnection) -> TelemetryHub:
     return conn.app.state.hub
 
 
-def get_runstore(conn: HTTPConnection) -> Any:
-    return conn.app.state.open_runstore()
+async def get_runstore(conn: HTTPConnection) -> Any:
+    opener = conn.app.state.open_runstore
+    if getattr(opener, "is_open", False):
+        return opener()
+    return await run_in_threadpool(opener)  # the first use opens SQLite (it may wait for a lock)
 
 
 SettingsDep = Annotated[ServerSettings, Depends(get_settings)]

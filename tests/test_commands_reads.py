@@ -7,7 +7,7 @@ import asyncio
 
 import pytest
 
-from server.commands import Commands, ControllerUnreachable
+from server.commands import Commands, ControllerRefused, ControllerUnreachable
 
 
 class SlowLink:
@@ -117,3 +117,72 @@ def test_a_cancelled_caller_does_not_cancel_the_others():
         return await second
 
     assert run(go()) == {"seen": ["status"]}
+
+
+class Clock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_an_answered_read_answers_the_same_read_for_read_max_age_s():
+    async def go():
+        link, clock = SlowLink(), Clock()
+        link.release.set()
+        c = Commands(link, read_max_age_s=0.1, clock=clock)
+        first = await c.status()
+        clock.t += 0.099
+        cached = await c.status()  # issued 99 ms after the first: its reply
+        gains = await c.get_gains()  # another read: its own request
+        clock.t += 0.002
+        fresh = await c.status()  # 101 ms: asked again
+        return link, c, first, cached, gains, fresh
+
+    link, c, first, cached, _, fresh = run(go())
+    assert link.sent == ["status", "get_gains", "status"]
+    assert cached == first == {"seen": ["status"]} and cached is not first
+    assert fresh == {"seen": ["status", "get_gains", "status"]}
+    assert (c.reads_sent, c.reads_joined) == (3, 1)
+
+
+def test_a_command_sent_after_an_answered_read_makes_the_next_read_ask_again():
+    async def go():
+        link, clock = SlowLink(), Clock()
+        link.release.set()
+        c = Commands(link, read_max_age_s=10.0, clock=clock)
+        await c.status()
+        await c.start()
+        return link, await c.status()
+
+    link, after = run(go())
+    assert link.sent == ["status", "start", "status"]
+    assert after["seen"] == ["status", "start", "status"]
+
+
+def test_a_refused_read_is_not_reused():
+    class Refusing(SlowLink):
+        async def request(self, cmd, args=None, timeout=5.0):
+            self.sent.append(cmd)
+            return {"ok": False, "status": 500, "error": "broken"}
+
+    async def go():
+        link = Refusing()
+        c = Commands(link, read_max_age_s=10.0, clock=Clock())
+        for _ in range(2):
+            with pytest.raises(ControllerRefused):
+                await c.status()
+        return link
+
+    assert run(go()).sent == ["status", "status"]
+
+
+def test_the_route_dependencies_run_on_the_event_loop():
+    """A plain `def` dependency costs every request a hop to FastAPI's thread pool."""
+    import inspect
+
+    from server import deps
+
+    for dep in (deps.get_settings, deps.get_commands, deps.get_hub, deps.get_runstore):
+        assert inspect.iscoroutinefunction(dep), dep.__name__
