@@ -18,6 +18,7 @@ import logging
 import os
 import signal
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from controller.errors import PipeboltError
@@ -26,7 +27,7 @@ from .backend_factory import add_backend_options, backend_options
 from .link import DEFAULT_TELEMETRY_HZ, LinkServer
 from .link_options import add_link_options, with_link_options
 from .logs import add_log_level_option, configure
-from .pacing import raise_thread_nice
+from .pacing import normal_thread_priority, raise_thread_fifo
 from .session import Session
 from .settings import DEFAULT_CONFIG, AppConfig, load_config
 
@@ -83,12 +84,15 @@ async def watch_parent(done: asyncio.Event, period_s: float = 0.5) -> None:
 async def serve(
     session: Session, host: str, port: int, telemetry_hz: float, exit_with_parent: bool = False
 ) -> None:
-    log.debug("link thread: %s", raise_thread_nice())  # it reads the stop frames
+    # it reads the stop frames and shares the GIL with the loop: real-time below the loop where
+    # permitted (pacing.raise_thread_fifo); the slow commands' worker threads stay normal
+    loop = asyncio.get_running_loop()
+    loop.set_default_executor(ThreadPoolExecutor(initializer=normal_thread_priority))
+    log.debug("link thread: %s", raise_thread_fifo())
     link = LinkServer(session, host, port, telemetry_hz)
     port = await link.start()
     print(json.dumps({"event": "ready", "link_port": port, "pid": os.getpid()}), flush=True)
     done = asyncio.Event()
-    loop = asyncio.get_running_loop()
     for sig in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(sig, done.set)
     watcher = asyncio.create_task(watch_parent(done)) if exit_with_parent else None

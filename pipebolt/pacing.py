@@ -3,6 +3,7 @@ request for a real-time scheduling class."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 import time
@@ -85,18 +86,53 @@ def sleep_until(t: float, spin_s: float = 3e-4) -> None:
         pass
 
 
+LOOP_FIFO = 50  # the control loop thread
+
+
 def raise_priority(want: bool = True) -> str:
     """Ask for SCHED_FIFO 50 for the calling thread; returns what it runs at, for /status."""
     if not want or not hasattr(os, "sched_setscheduler"):
         return "normal"
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
-        return "SCHED_FIFO 50"
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(LOOP_FIFO))
+        return f"SCHED_FIFO {LOOP_FIFO}"
     except (OSError, PermissionError):
         return "normal (SCHED_FIFO not permitted)"
 
 
 STOP_PATH_NICE = -10  # the threads a stop passes through: the server's loop, the link reader
+STOP_PATH_FIFO = 10  # the controller's link thread: real-time, below the loop (LOOP_FIFO)
+
+
+def raise_thread_fifo(priority: int = STOP_PATH_FIFO, fallback_nice: int = STOP_PATH_NICE) -> str:
+    """SCHED_FIFO `priority` for the calling thread where permitted, else nice `fallback_nice`;
+    returns what it runs at.
+
+    For a thread that blocks on I/O between short pieces of work (an asyncio loop): a CFS thread
+    holding the GIL can be preempted by any busy process on the machine while the control loop
+    waits for that GIL; a real-time one only by the loop itself (which then waits on the GIL
+    and gives the CPU back). Such a thread must never spin or run long computations: threads it
+    starts inherit the class, so give them `normal_thread_priority` (a thread pool's
+    initializer). The kernel's RT throttling (sched_rt_runtime_us) is the guard if it does.
+    """
+    if not hasattr(os, "sched_setscheduler"):
+        return "normal"
+    if not 0 < priority < LOOP_FIFO:
+        raise ValueError(f"priority {priority}: must be within 1-{LOOP_FIFO - 1}, below the loop")
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO {priority}"
+    except (OSError, PermissionError):
+        return raise_thread_nice(fallback_nice)
+
+
+def normal_thread_priority(nice: int = STOP_PATH_NICE) -> str:
+    """The calling thread back to SCHED_OTHER at nice `nice` (a worker started by a real-time
+    thread: its slow work, e.g. building a run's rig, must not run real-time)."""
+    if hasattr(os, "sched_setscheduler"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return raise_thread_nice(nice)
 
 
 def raise_thread_nice(nice: int = STOP_PATH_NICE) -> str:

@@ -101,3 +101,33 @@ def test_exit_with_parent(tmp_path):
     else:
         os.kill(pid, signal.SIGKILL)
         pytest.fail("the controller outlived its parent")
+
+
+def fifo_permitted() -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except PermissionError:
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return True
+
+
+@pytest.mark.skipif(not fifo_permitted(), reason="SCHED_FIFO not permitted here")
+def test_link_thread_is_real_time_below_the_loop_and_its_workers_are_not(controller):
+    """The link thread (the process's main thread) runs SCHED_FIFO 10, the loop 50; the worker
+    threads that run the slow commands (start builds a rig) are back to SCHED_OTHER."""
+    proc, url, _ = controller
+    assert request_sync(url, "start", {"seed": 7})["ok"]  # runs in a worker thread
+    time.sleep(0.3)
+    policies = {}
+    for tid in map(int, os.listdir(f"/proc/{proc.pid}/task")):
+        try:
+            policies[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+        except ProcessLookupError:
+            continue  # a thread that ended meanwhile
+    assert policies.pop(proc.pid) == (os.SCHED_FIFO, 10)
+    assert request_sync(url, "status")["data"]["priority"] == "SCHED_FIFO 50"
+    assert sorted(p for p in policies.values() if p[0] == os.SCHED_FIFO) == [(os.SCHED_FIFO, 50)]
+    assert sum(p == (os.SCHED_OTHER, 0) for p in policies.values()) >= 2  # workers, the writer
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(20) == 0

@@ -7,7 +7,7 @@ import threading
 
 import pytest
 
-from pipebolt.pacing import Deadlines, raise_thread_nice
+from pipebolt.pacing import Deadlines, normal_thread_priority, raise_thread_fifo, raise_thread_nice
 
 
 def test_deadlines_keep_the_schedule_and_re_anchor_when_far_behind():
@@ -38,3 +38,43 @@ def test_raise_thread_nice_is_per_thread() -> None:
     t.join()
     assert seen == {"said": f"nice {before + 1}", "nice": before + 1}
     assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == before
+
+
+def _in_thread(fn):
+    seen: dict = {}
+
+    def worker() -> None:
+        seen["said"] = fn()
+        tid = threading.get_native_id()
+        seen["policy"] = os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
+        seen["nice"] = os.getpriority(os.PRIO_PROCESS, tid)
+
+    t = threading.Thread(target=worker)
+    t.start()
+    t.join()
+    return seen
+
+
+def test_raise_thread_fifo_is_per_thread_or_falls_back_to_nice() -> None:
+    seen = _in_thread(lambda: raise_thread_fifo(12, fallback_nice=5))
+    if seen["said"] == "SCHED_FIFO 12":
+        assert seen["policy"] == (os.SCHED_FIFO, 12)
+    else:  # not permitted: the nice value instead
+        assert seen["said"] == "nice 5" and seen["policy"][0] == os.SCHED_OTHER
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the calling thread keeps its own
+
+
+def test_raise_thread_fifo_stays_below_the_loop() -> None:
+    for bad in (0, 50, 99):
+        with pytest.raises(ValueError, match="below the loop"):
+            raise_thread_fifo(bad)
+
+
+def test_a_thread_started_by_a_real_time_one_goes_back_to_normal() -> None:
+    def chain():
+        raise_thread_fifo(12, fallback_nice=5)
+        return _in_thread(lambda: normal_thread_priority(7))
+
+    seen = _in_thread(chain)["said"]
+    assert seen["said"] == "nice 7"
+    assert seen["policy"] == (os.SCHED_OTHER, 0) and seen["nice"] == 7
