@@ -26,7 +26,7 @@ from fastapi.staticfiles import StaticFiles
 from pipebolt.jsonsafe import json_safe
 from pipebolt.pacing import raise_thread_nice
 from pipebolt.tokens_file import TokensFile
-from server import memtrace, view_proxy
+from server import answers, memtrace, view_proxy
 from server.audit import AuditLog
 from server.audit_middleware import AuditMiddleware
 from server.auth import ForbiddenError, document_roles
@@ -219,18 +219,12 @@ async def _forbidden(request: Request, exc: Exception) -> JSONResponse:
 
 async def _unreachable(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, ControllerUnreachable)
-    return JSONResponse({"detail": f"controller unreachable: {exc.reason}"}, status_code=503)
+    return answers.unreachable(exc)
 
 
 async def _refused(request: Request, exc: Exception) -> JSONResponse:
-    """409/500 carry the reason; 422 has FastAPI's validation shape with the field in loc."""
     assert isinstance(exc, ControllerRefused)
-    if exc.status == 422:
-        loc = ["body", exc.field] if exc.field else ["body"]
-        body: dict = {"detail": [{"type": "controller", "loc": loc, "msg": exc.error}]}
-    else:
-        body = {"detail": exc.error}
-    return JSONResponse(body, status_code=exc.status)
+    return answers.refused(exc)
 
 
 async def _invalid(request: Request, exc: Exception) -> JSONResponse:

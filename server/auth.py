@@ -28,6 +28,7 @@ from starlette.exceptions import HTTPException
 from starlette.status import WS_1008_POLICY_VIOLATION
 
 from pipebolt.tokens_file import Role
+from server.answers import BEARER_CHALLENGE, SCOPE_FAILURE, unauthorized_detail
 from server.credentials import Credentials, Identity
 
 __all__ = ["AnyRole", "Engineer", "Identity", "Operator", "Role", "Viewer", "identify"]
@@ -35,7 +36,6 @@ __all__ = ["AnyRole", "Engineer", "Identity", "Operator", "Role", "Viewer", "ide
 COOKIE = "pipebolt_token"
 COOKIE_METHODS = ("GET", "HEAD")
 SCOPE_IDENTITY = "pipebolt.identity"  # what the audit middleware reads back
-SCOPE_FAILURE = "pipebolt.auth_failure"  # "missing" | "wrong"
 # only for the OpenAPI document (the Authorize button of /docs); identify() reads the header
 _bearer = HTTPBearer(
     auto_error=False, description="a token of tokens.json (pipebolt token add) or PIPEBOLT_TOKEN"
@@ -108,11 +108,10 @@ def _identified(conn: HTTPConnection, token: str | None, who: Identity | None) -
 
 
 def _unauthorized(conn: HTTPConnection) -> Exception:
-    failure = conn.scope.get(SCOPE_FAILURE, "missing")
-    text = "missing bearer token" if failure == "missing" else "missing or wrong bearer token"
+    text = unauthorized_detail(conn.scope)
     if conn.scope["type"] == "websocket":
         return WebSocketException(WS_1008_POLICY_VIOLATION, text)
-    return HTTPException(401, detail=text, headers={"WWW-Authenticate": "Bearer"})
+    return HTTPException(401, detail=text, headers=BEARER_CHALLENGE)
 
 
 def require(role: Role, *, open_reads: bool = False):

@@ -8,8 +8,9 @@ it stage by stage); a stop must not wait behind them. What it keeps:
   which returns who is calling or None (401 with `WWW-Authenticate: Bearer`), records the
   identity for the audit log and renews the operator-link lease; stop needs no more than any
   valid token;
-- the same answers as the route in server/routes/control.py: 200 `Accepted`, 503 when the
-  controller is unreachable, 500 when the controller failed (server.commands.Commands.stop);
+- the same answers as the route in server/routes/control.py, from the same functions: 200
+  `Accepted` (control.stopped), 401, 503 when the controller is unreachable, 500 when the
+  controller failed (server/answers.py, which the app's exception handlers use);
 - the route stays, for the OpenAPI document and for an app without this middleware.
 The body is read (and ignored, as the route ignores it) after the stop went out.
 """
@@ -21,17 +22,12 @@ from typing import Any
 from starlette.requests import HTTPConnection
 from starlette.responses import JSONResponse, Response
 
+from server import answers
 from server.auth import identify_async as identify
 from server.commands import ControllerRefused, ControllerUnreachable
-from server.schemas import Accepted
+from server.routes.control import stopped
 
 ASGIApp = Any
-
-
-def bearer(conn: HTTPConnection) -> str | None:
-    """The token of `Authorization: Bearer <token>`, or None (as fastapi's HTTPBearer)."""
-    scheme, _, value = conn.headers.get("authorization", "").partition(" ")
-    return (value.strip() or None) if scheme.lower() == "bearer" else None
 
 
 class FastStop:
@@ -54,15 +50,14 @@ class FastStop:
 async def stop_response(conn: HTTPConnection) -> Response:
     """Authenticate, forward the stop, and the response the client gets."""
     if await identify(conn) is None:
-        detail = "missing or wrong bearer token" if bearer(conn) else "missing bearer token"
-        return JSONResponse({"detail": detail}, 401, headers={"WWW-Authenticate": "Bearer"})
+        return answers.unauthorized(conn.scope)
     try:
         data = await conn.app.state.commands.stop()
     except ControllerUnreachable as exc:
-        return JSONResponse({"detail": f"controller unreachable: {exc.reason}"}, 503)
+        return answers.unreachable(exc)
     except ControllerRefused as exc:
-        return JSONResponse({"detail": exc.error}, exc.status)
-    return JSONResponse(Accepted(command="stop", data=data).model_dump(mode="json"))
+        return answers.refused(exc)
+    return JSONResponse(stopped(data).model_dump(mode="json"))
 
 
 async def _drain(receive: Any) -> None:

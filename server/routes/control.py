@@ -46,7 +46,12 @@ async def stop(commands: CommandsDep) -> Accepted:
     """Forwarded at once, never queued behind other requests, and always accepted while the
     controller is reachable (when there is nothing to stop, `data.note` says so). Any valid
     token may stop, whatever its role; never an anonymous caller, even with reads open."""
-    return Accepted(command="stop", data=await commands.stop())
+    return stopped(await commands.stop())
+
+
+def stopped(data: dict[str, Any]) -> Accepted:
+    """The 200 answer of a stop (this route's and server/fast_stop.py's)."""
+    return Accepted(command="stop", data=data)
 
 
 @router.post(
