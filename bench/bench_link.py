@@ -14,7 +14,11 @@ proxy, without a token: renews nothing):
 - false trips: link_lost events not explained by an injected outage (must be 0);
 - detection of each injected outage: detected - last renewal that reached the controller
   (the target's measure, vs link_timeout_s) and detected - outage start (both
-  CLOCK_MONOTONIC, the same clock in every process).
+  CLOCK_MONOTONIC, the same clock in every process);
+- each outage's controller state and phase at its start, and whether it hit a moving arm (the
+  lease armed in every status poll from its start to link_timeout_s after it): the lease is
+  armed only while a run moves the arm, so an outage during which the run ended or stopped
+  moving is not due to be detected and is reported apart, not as undetected.
 
 Run: python bench/bench_link.py [--minutes 10] [--quick (30 s)] [--rto-ms 200] [--seed 1].
 Prints figures and ratios to link_timeout_s; asserts nothing.
@@ -125,6 +129,7 @@ async def soak(served: Served, link_port: int, ctl: tuple[str, int], seconds: fl
     end = time.monotonic() + seconds
     next_outage = time.monotonic() + (10.0 if seconds <= 60 else rng.uniform(20, 40))
     armed_s, last_poll = 0.0, time.monotonic()
+    polls: list[tuple[float, str, str | None, bool]] = []  # (t, state, phase, lease armed)
     while time.monotonic() < end:
         try:
             st = (await direct.get("/status")).json()
@@ -137,6 +142,8 @@ async def soak(served: Served, link_port: int, ctl: tuple[str, int], seconds: fl
         if st["state"] in ("calibrating", "running"):
             armed_s += now - last_poll
         last_poll = now
+        armed = bool((st.get("lease") or {}).get("armed"))
+        polls.append((now, st["state"], st.get("phase"), armed))
         if st.get("run_id") is not None:
             run_ids.add(st["run_id"])
         if st["state"] in ("idle", "stopped"):
@@ -163,7 +170,27 @@ async def soak(served: Served, link_port: int, ctl: tuple[str, int], seconds: fl
             await asyncio.sleep(0.2)
         events += list((run.get("summary") or {}).get("link_events", []))
     await direct.aclose()
-    return station, outages, events, stats, armed_s, len(run_ids)
+    return station, outages, events, stats, armed_s, len(run_ids), polls
+
+
+def outage_kinds(
+    outages: list[float], injected: list[dict], polls: list[tuple[float, str, str | None, bool]]
+) -> list[dict]:
+    """Each outage: detected or not, and whether the arm moved (the lease armed) in every status
+    poll from its start to link_timeout_s after it: the lease is armed only while a run moves
+    the arm (docs/link-protocol.md), so only then is a loss due to be detected."""
+    out = []
+    for o in outages:
+        seen = [p for p in polls if o <= p[0] <= o + TIMEOUT_S]
+        first = seen[0] if seen else (o, "?", None, False)
+        detected = any(o <= e["detected_monotonic"] <= o + OUTAGE_S + TIMEOUT_S + 1.0
+                       for e in injected)  # fmt: skip
+        out.append({
+            "start": o, "detected": detected, "moving": bool(seen) and all(p[3] for p in seen),
+            "state": first[1], "phase": first[2],
+            "states": sorted({f"{p[1]}/{p[2]}" for p in seen}),
+        })  # fmt: skip
+    return out
 
 
 def classify(outages: list[float], events: list[dict]) -> tuple[list[dict], list[dict]]:
@@ -209,7 +236,7 @@ def main() -> int:
             proxy.terminate()
             proxy.wait(10)
             served.close()
-    station, outages, events, stats, armed_s, runs = result
+    station, outages, events, stats, armed_s, runs, polls = result
     load = ", ".join(f"{a:.1f}/{b:.1f}" for a, b in zip(load0, os.getloadavg(), strict=True))
     print(f"machine: {os.cpu_count()} cores, load average (1, 5, 15 min) start/end: {load}")
     injected, false = classify(outages, events)
@@ -232,6 +259,16 @@ def main() -> int:
     for e in false:
         print(f"  false trip: phase {e['phase']}, age {e['age_s']:.3f} s")
     print(f"injected outages: {len(outages)} of {OUTAGE_S:g} s, detected {len(injected)}")
+    kinds = outage_kinds(outages, injected, polls)
+    moving = [k for k in kinds if k["moving"]]
+    print(f"  {len(moving)} hit a moving arm (lease armed from the outage's start to "
+          f"link_timeout_s after it): detected {sum(k['detected'] for k in moving)} of them "
+          f"(target: all)")  # fmt: skip
+    for k in kinds:
+        if not k["detected"]:
+            why = "MISSED while moving" if k["moving"] else "not due: the arm stopped moving"
+            print(f"  outage at {k['state']}/{k['phase']} not detected ({why}); polls in its "
+                  f"first {TIMEOUT_S:g} s: {', '.join(k['states']) or 'none'}")  # fmt: skip
     if injected:
         ages = [e["age_s"] for e in injected]
         since = []
