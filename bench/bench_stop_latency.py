@@ -7,9 +7,13 @@ request, link frame written), the controller reports when its link read the fram
 (`received_monotonic`), when the flag was set (`requested_monotonic`) and the cycle that applied
 it (`applied_monotonic`). Scenarios, in the same run: no clients; the console with one headless
 Chromium on the dashboard (3D view embedded: the telemetry websocket, viser, the viz thread).
-Baseline measured in the same run: the round trip of GET /api/v1/status.
+Baseline measured in the same run: the round trip of GET /api/v1/status. With --browser-nice N
+the browser scenarios are measured again with the same Chromium at nice N: on this machine the
+browser runs on the robot's own 2 cores with software WebGL, where a real remote station has
+its own computer; the figures at normal priority are always printed first.
 
     python bench/bench_stop_latency.py [--stops 300] [--quick] [--before DIR] [--link]
+        [--browser-nice 19]
 
 --before DIR: also serve that checkout (e.g. `git archive main` unpacked) side by side, measured
 in alternating blocks, so that both see the same machine load; the ratio after / before is
@@ -161,8 +165,27 @@ class Variant:
         shutil.rmtree(self.data, ignore_errors=True)
 
 
+def renice_tree(root: int, nice: int) -> int:
+    """Every thread of every descendant process of `root` whose name has "chrom" to nice `nice`
+    (Linux: nice is per thread; the threads and processes they start inherit it). Returns how
+    many threads it reached."""
+    import psutil
+
+    n = 0
+    for proc in psutil.Process(root).children(recursive=True):
+        try:
+            if "chrom" not in proc.name():
+                continue
+            for t in proc.threads():
+                os.setpriority(os.PRIO_PROCESS, t.id, nice)
+                n += 1
+        except (psutil.Error, ProcessLookupError, PermissionError):
+            continue
+    return n
+
+
 def rest_bench(variants: list[tuple[str, Path, bool]], n: int, n_running: int, block: int,
-               browser: bool) -> None:  # fmt: skip
+               browser: bool, browser_nice: int | None = None) -> None:  # fmt: skip
     """All variants served side by side (the same machine load for each), measured in
     alternating blocks of `block` stops; with the browser, one Chromium has a tab on each
     variant's dashboard (3D view embedded): each server has one browser attached, and the
@@ -175,6 +198,11 @@ def rest_bench(variants: list[tuple[str, Path, bool]], n: int, n_running: int, b
         scenarios.append(("console + one Chromium, idle", True, False))
         if n_running:
             scenarios.append(("console + one Chromium, running", True, True))
+        if browser_nice is not None:  # the same browser, reniced: the remote station's stand-in
+            niced = f"console + one Chromium at nice {browser_nice} (remote station's stand-in)"
+            scenarios.append((f"{niced}, idle", True, False))
+            if n_running:
+                scenarios.append((f"{niced}, running", True, True))
     served: list[Variant] = []
     try:
         for name, repo, old in variants:
@@ -190,6 +218,9 @@ def rest_bench(variants: list[tuple[str, Path, bool]], n: int, n_running: int, b
                     page = chromium.new_page()
                     page.goto(f"{v.served.url}/", wait_until="commit", timeout=120e3)
                 page.wait_for_timeout(8000)  # telemetry websockets and 3D views up
+            if with_browser and "at nice" in scenario and browser_nice is not None:
+                threads = renice_tree(os.getpid(), browser_nice)
+                print(f"  Chromium: {threads} threads at nice {browser_nice}", file=sys.stderr)
             total = n_running if running else n
             size = max(1, block // 5) if running else block
             for _ in range(max(1, round(total / size))):
@@ -321,6 +352,14 @@ def main() -> int:
         "--old-path", action="store_true", help="also this checkout with STOP_TRACE_OLD=1"
     )
     ap.add_argument("--block", type=int, default=50, help="stops per alternating block")
+    ap.add_argument(
+        "--browser-nice",
+        type=int,
+        default=None,
+        metavar="N",
+        help="also the browser scenarios with Chromium at nice N (19: it stands for the remote "
+        "station, which is not the robot's computer; the figures at normal priority come first)",
+    )
     args = ap.parse_args()
     n, n_run = (60, 10) if args.quick else (args.stops, args.running)
     variants = [("before", args.before.resolve(), False)] if args.before else []
@@ -328,7 +367,7 @@ def main() -> int:
         variants.append(("old path", args.repo.resolve(), True))
     variants.append(("after", args.repo.resolve(), False))
     block = min(args.block, n)
-    rest_bench(variants, n, n_run, block, not args.no_browser)
+    rest_bench(variants, n, n_run, block, not args.no_browser, args.browser_nice)
     if args.link:
         for line in link_bench(n):
             print(line, flush=True)
