@@ -112,6 +112,7 @@ def _select_path() -> None:
     server.app.FastStop = Passthrough
     server.app.SWITCH_INTERVAL_S = sys.getswitchinterval()
     server.app.raise_thread_nice = lambda: "normal"  # the controller's link thread keeps it
+    server.app.raise_thread_fifo = lambda *_: "normal"
 
 
 def install() -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 import threading
 import time
 from typing import Any
@@ -102,6 +103,7 @@ def raise_priority(want: bool = True) -> str:
 
 STOP_PATH_NICE = -10  # the threads a stop passes through: the server's loop, the link reader
 STOP_PATH_FIFO = 10  # the controller's link thread: real-time, below the loop (LOOP_FIFO)
+SERVER_FIFO = 5  # the web server's event loop: below the controller's link thread
 
 
 def raise_thread_fifo(priority: int = STOP_PATH_FIFO, fallback_nice: int = STOP_PATH_NICE) -> str:
@@ -146,3 +148,15 @@ def raise_thread_nice(nice: int = STOP_PATH_NICE) -> str:
         return f"nice {nice}"
     except (OSError, PermissionError):
         return "normal (nice not permitted)"
+
+
+def new_threads_normal(nice: int = STOP_PATH_NICE) -> None:
+    """Every thread the threading module starts from now on, in any thread, begins with
+    `normal_thread_priority(nice)` (through threading.setprofile, which runs in each new
+    thread before its run()): a real-time thread's workers must not inherit its class."""
+
+    def first_call(frame: Any, event: str, arg: Any) -> None:
+        sys.setprofile(None)  # once per thread
+        normal_thread_priority(nice)
+
+    threading.setprofile(first_call)

@@ -24,7 +24,7 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from pipebolt.jsonsafe import json_safe
-from pipebolt.pacing import raise_thread_nice
+from pipebolt.pacing import SERVER_FIFO, new_threads_normal, raise_thread_fifo, raise_thread_nice
 from pipebolt.tokens_file import TokensFile
 from server import answers, memtrace, view_proxy
 from server.audit import AuditLog
@@ -293,4 +293,10 @@ def run_server(
     if opcua is not None:
         print(f"pipebolt OPC UA on {opcua.endpoint} (Basic256Sha256; docs/opcua.md)", flush=True)
     ssl = {} if tls is None else {"ssl_certfile": str(tls.cert), "ssl_keyfile": str(tls.key)}
+    # The event loop reads the stop requests and writes them on the link: real-time below the
+    # controller's link thread where permitted, so that a busy machine's processes cannot keep
+    # it from the CPU (it blocks in epoll between requests); every thread started from here on
+    # (the thread pools, viser's, the 3D view's) runs normal, at the nice value above.
+    new_threads_normal()
+    log.debug("web server event loop: %s", raise_thread_fifo(SERVER_FIFO))
     uvicorn.run(app, host=host, port=api_port, log_level="warning", **ssl)

@@ -7,7 +7,13 @@ import threading
 
 import pytest
 
-from pipebolt.pacing import Deadlines, normal_thread_priority, raise_thread_fifo, raise_thread_nice
+from pipebolt.pacing import (
+    Deadlines,
+    new_threads_normal,
+    normal_thread_priority,
+    raise_thread_fifo,
+    raise_thread_nice,
+)
 
 
 def test_deadlines_keep_the_schedule_and_re_anchor_when_far_behind():
@@ -78,3 +84,16 @@ def test_a_thread_started_by_a_real_time_one_goes_back_to_normal() -> None:
     seen = _in_thread(chain)["said"]
     assert seen["said"] == "nice 7"
     assert seen["policy"] == (os.SCHED_OTHER, 0) and seen["nice"] == 7
+
+
+def test_new_threads_normal_undoes_what_their_creator_inherits() -> None:
+    def chain():
+        raise_thread_fifo(12, fallback_nice=5)
+        return _in_thread(lambda: "started")
+
+    new_threads_normal(8)
+    try:
+        seen = _in_thread(chain)["said"]
+    finally:
+        threading.setprofile(None)
+    assert seen["policy"] == (os.SCHED_OTHER, 0) and seen["nice"] == 8

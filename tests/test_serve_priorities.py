@@ -1,0 +1,40 @@
+"""`pipebolt serve`'s scheduling where real-time is permitted: the controller's loop SCHED_FIFO
+50, its link thread 10, the web server's event loop 5; every other thread of both processes
+normal (a real-time thread's workers must not inherit its class: pipebolt/pacing.py)."""
+
+from __future__ import annotations
+
+import os
+import secrets
+
+import pytest
+from helpers import Served, scratch
+from test_controller_process import fifo_permitted
+
+pytestmark = pytest.mark.skipif(not fifo_permitted(), reason="SCHED_FIFO not permitted here")
+
+
+def policies(pid: int) -> dict[int, tuple[int, int]]:
+    out = {}
+    for tid in map(int, os.listdir(f"/proc/{pid}/task")):
+        try:
+            out[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+        except ProcessLookupError:
+            continue
+    return out
+
+
+def test_the_stop_path_is_real_time_in_priority_order_and_nothing_else_is():
+    served = Served(scratch(), secrets.token_hex(16), timeout=120)
+    try:
+        web = policies(served.proc.pid)
+        assert web.pop(served.proc.pid) == (os.SCHED_FIFO, 5)
+        assert len(web) >= 3  # viser's, the 3D view's, the audit log's threads
+        assert all(p == (os.SCHED_OTHER, 0) for p in web.values()), web
+        ctl_pid = served.controller_pid
+        ctl = policies(ctl_pid)
+        assert ctl.pop(ctl_pid) == (os.SCHED_FIFO, 10)
+        fifo = sorted(p for p in ctl.values() if p[0] == os.SCHED_FIFO)
+        assert fifo == [(os.SCHED_FIFO, 50)]  # the control loop
+    finally:
+        served.close()
