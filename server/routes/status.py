@@ -20,8 +20,10 @@ router = APIRouter(tags=["status"], dependencies=Viewer)
 async def get_status(request: Request, commands: CommandsDep) -> Status:
     """State (idle, calibrating, running, stopping, stopped, fault), assembly phase, result of
     the last run, backend, control-loop statistics and the last fault with its reason.
-    503 when the controller cannot be reached. `audit` and `credentials_problem` are the
-    server's own: whether the audit log is being written, and a tokens.json gone bad."""
+    503 when the controller cannot be reached. The controller's part may be up to 0.1 s old
+    (one reply serves all the reads of that time), never older than a command sent since.
+    `audit` and `credentials_problem` are the server's own: whether the audit log is being
+    written, and a tokens.json gone bad."""
     body = Status.model_validate(await commands.status())
     body.audit = AuditHealth(**request.app.state.audit.health())
     body.credentials_problem = request.app.state.credentials.problem
