@@ -46,6 +46,7 @@ from pathlib import Path
 import httpx
 import psutil
 from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))  # helpers.py
@@ -89,6 +90,7 @@ class Window:
         self.status_ms: list[float] = []
         self.requests = self.errors = self.skipped = 0
         self.ws_bytes: list[int] = []
+        self.ws_lost: list[str] = []  # websocket clients whose connection broke
 
 
 class Variant:
@@ -179,13 +181,16 @@ async def reads(client: httpx.AsyncClient, api: str, rate: float, w: Window, end
 
 async def ws_client(url: str, w: Window, end: float) -> None:
     received = 0
-    async with connect(url, max_size=None) as ws:
-        while time.perf_counter() < end:
-            try:
-                msg = await asyncio.wait_for(ws.recv(), max(0.01, end - time.perf_counter()))
-            except TimeoutError:
-                break
-            received += len(msg.encode() if isinstance(msg, str) else msg)
+    try:
+        async with connect(url, max_size=None) as ws:
+            while time.perf_counter() < end:
+                try:
+                    msg = await asyncio.wait_for(ws.recv(), max(0.01, end - time.perf_counter()))
+                except TimeoutError:
+                    break
+                received += len(msg.encode() if isinstance(msg, str) else msg)
+    except (OSError, ConnectionClosed) as exc:  # counted, and the window goes on
+        w.ws_lost.append(f"{type(exc).__name__}: {exc}")
     w.ws_bytes.append(received)
 
 
@@ -285,6 +290,7 @@ def merged(v: Variant, name: str) -> tuple[Window, dict]:
         w.requests += x.requests
         w.errors += x.errors
         w.skipped += x.skipped
+        w.ws_lost += x.ws_lost
     cycles = sum(r["cycles"] for r in rs)
     misses = sum(r["miss_pct"] * r["cycles"] / 100 for r in rs)
     elapsed = sum(r["elapsed"] for r in rs)
@@ -325,6 +331,8 @@ def report(name: str, w: Window, r: dict, clients: int) -> list[str]:
         out.append(f"  websocket: {len(per)} client windows, median "
                    f"{statistics.median(per):.0f} B/s per client (min {min(per):.0f}, max "
                    f"{max(per):.0f})")  # fmt: skip
+    if w.ws_lost:
+        out.append(f"  websocket connections broken: {len(w.ws_lost)} ({w.ws_lost[0]})")
     return out
 
 
