@@ -13,9 +13,9 @@ shares the GIL with the control loop), and a client still reads its own writes: 
 before a command it has seen acknowledged is never joined (the link is FIFO, so a read sent after
 the command sees its effect). A reply also answers the same read for `READ_MAX_AGE_S` after it
 was issued, on the same condition (no command sent since): 200 reads/s then cost the controller
-at most 1 / READ_MAX_AGE_S requests per second of each read, a reply at most that old. A
-command from another `Commands` (the OPC UA server's) is not seen by this rule: that client
-sees its effect within READ_MAX_AGE_S, as a telemetry client does.
+at most 1 / READ_MAX_AGE_S requests per second of each read, a reply at most that old. "A
+command sent" counts the commands of every `Commands` in the process (the OPC UA server's has
+its own link and loop): a REST read after an OPC UA start sees the start.
 
 For the viser view the server calls
 `server.viser_view.start_view(host, port, hub.subscribe, ViewCommands(commands, loop))`:
@@ -28,6 +28,7 @@ For the viser view the server calls
 from __future__ import annotations
 
 import asyncio
+import itertools
 import time
 from typing import Any, Protocol
 
@@ -36,6 +37,18 @@ from server.schemas import Gains, GainsUpdate
 Reply = dict[str, Any]
 READS = frozenset({"status", "get_gains"})  # commands without effects, coalesced
 READ_MAX_AGE_S = 0.1  # a read's reply answers the same read for this long [s] (5 telemetry periods)
+
+
+class _Sent:
+    """Commands other than reads sent so far by any `Commands` of the process (any thread:
+    next() of itertools.count and an attribute store are atomic under the GIL)."""
+
+    count = itertools.count(1)
+    last = 0
+
+    @classmethod
+    def bump(cls) -> None:
+        cls.last = next(cls.count)
 
 
 class Link(Protocol):
@@ -84,7 +97,6 @@ class Commands:
         self.stop_timeout_s = stop_timeout_s
         self.read_max_age_s = read_max_age_s
         self.clock = clock
-        self.generation = 0  # commands other than reads sent so far
         self.reads_sent = self.reads_joined = 0
         # cmd -> (generation, issued at [s], the reply's future): in flight or recently answered
         self._reads: dict[str, tuple[int, float, asyncio.Future[dict[str, Any]]]] = {}
@@ -95,7 +107,7 @@ class Commands:
             raise ControllerUnreachable(self.link.last_error or "link not connected")
         timeout = self.timeout_s if timeout is None else timeout
         if cmd not in READS:
-            self.generation += 1  # before it is sent: a read joined after this sees its effect
+            _Sent.bump()  # before it is sent: a read joined after this sees its effect
         try:
             return await self.link.request(cmd, args or {}, timeout=timeout)
         except TimeoutError:
@@ -123,11 +135,11 @@ class Commands:
             generation, issued, future = shared
             fresh = now - issued < self.read_max_age_s
             failed = future.done() and (future.cancelled() or future.exception() is not None)
-            if generation == self.generation and (fresh or not future.done()) and not failed:
+            if generation == _Sent.last and (fresh or not future.done()) and not failed:
                 self.reads_joined += 1
                 return dict(await asyncio.shield(future))
         task = asyncio.ensure_future(self._ok(cmd))
-        self._reads[cmd] = (self.generation, now, task)
+        self._reads[cmd] = (_Sent.last, now, task)
         self.reads_sent += 1
 
         def forget(done: asyncio.Future) -> None:

@@ -186,3 +186,21 @@ def test_the_route_dependencies_run_on_the_event_loop():
 
     for dep in (deps.get_settings, deps.get_commands, deps.get_hub, deps.get_runstore):
         assert inspect.iscoroutinefunction(dep), dep.__name__
+
+
+def test_a_command_of_another_commands_in_the_process_makes_the_next_read_ask_again():
+    """The OPC UA server has a Commands (and link) of its own: a REST read after its start
+    must see the start."""
+
+    async def go():
+        rest_link, opcua_link = SlowLink(), SlowLink()
+        rest_link.release.set()
+        opcua_link.release.set()
+        rest = Commands(rest_link, read_max_age_s=10.0, clock=Clock())
+        opcua = Commands(opcua_link, read_max_age_s=10.0, clock=Clock())
+        await rest.status()
+        await opcua.start()
+        await rest.status()
+        return rest_link
+
+    assert run(go()).sent == ["status", "status"]
