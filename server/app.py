@@ -24,9 +24,9 @@ from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from pipebolt.jsonsafe import json_safe
-from pipebolt.pacing import raise_thread_nice
+from pipebolt.pacing import SERVER_FIFO, new_threads_normal, raise_thread_fifo, raise_thread_nice
 from pipebolt.tokens_file import TokensFile
-from server import view_proxy
+from server import answers, memtrace, view_proxy
 from server.audit import AuditLog
 from server.audit_middleware import AuditMiddleware
 from server.auth import ForbiddenError, document_roles
@@ -164,6 +164,10 @@ class _RunStoreOpener:
     def __init__(self, settings: ServerSettings, runstore: Any) -> None:
         self._settings, self._store, self._owned = settings, runstore, False
 
+    @property
+    def is_open(self) -> bool:
+        return self._store is not None
+
     def __call__(self) -> Any:
         if self._store is None:
             from pipebolt.runstore import RunStore
@@ -215,18 +219,12 @@ async def _forbidden(request: Request, exc: Exception) -> JSONResponse:
 
 async def _unreachable(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, ControllerUnreachable)
-    return JSONResponse({"detail": f"controller unreachable: {exc.reason}"}, status_code=503)
+    return answers.unreachable(exc)
 
 
 async def _refused(request: Request, exc: Exception) -> JSONResponse:
-    """409/500 carry the reason; 422 has FastAPI's validation shape with the field in loc."""
     assert isinstance(exc, ControllerRefused)
-    if exc.status == 422:
-        loc = ["body", exc.field] if exc.field else ["body"]
-        body: dict = {"detail": [{"type": "controller", "loc": loc, "msg": exc.error}]}
-    else:
-        body = {"detail": exc.error}
-    return JSONResponse(body, status_code=exc.status)
+    return answers.refused(exc)
 
 
 async def _invalid(request: Request, exc: Exception) -> JSONResponse:
@@ -262,6 +260,7 @@ def run_server(
     # of lower priority would wait for a CPU itself. bench/bench_stop_latency.py measures both.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     log.debug("web server threads: %s", raise_thread_nice())
+    memtrace.install_from_env()  # PIPEBOLT_MEMTRACE=1: tracemalloc, SIGUSR1 (server/memtrace.py)
     overrides: dict[str, Any] = {"viser_port": viser_port}
     for key, value in (("link_url", link_url), ("data_dir", data_dir), ("token", token)):
         if value is not None:
@@ -294,4 +293,10 @@ def run_server(
     if opcua is not None:
         print(f"pipebolt OPC UA on {opcua.endpoint} (Basic256Sha256; docs/opcua.md)", flush=True)
     ssl = {} if tls is None else {"ssl_certfile": str(tls.cert), "ssl_keyfile": str(tls.key)}
+    # The event loop reads the stop requests and writes them on the link: real-time below the
+    # controller's link thread where permitted, so that a busy machine's processes cannot keep
+    # it from the CPU (it blocks in epoll between requests); every thread started from here on
+    # (the thread pools, viser's, the 3D view's) runs normal, at the nice value above.
+    new_threads_normal()
+    log.debug("web server event loop: %s", raise_thread_fifo(SERVER_FIFO))
     uvicorn.run(app, host=host, port=api_port, log_level="warning", **ssl)
