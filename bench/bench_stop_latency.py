@@ -216,7 +216,9 @@ def rest_bench(variants: list[tuple[str, Path, bool]], n: int, n_running: int, b
                 chromium = launch_chromium(pw)
                 for v in served:
                     page = chromium.new_page()
-                    page.goto(f"{v.served.url}/", wait_until="commit", timeout=120e3)
+                    # #view3d=on: the 3D view drawn, also in software WebGL (else it starts
+                    # paused there, web/view.js): the worst case, as the figures always were
+                    page.goto(f"{v.served.url}/#view3d=on", wait_until="commit", timeout=120e3)
                 page.wait_for_timeout(8000)  # telemetry websockets and 3D views up
             if with_browser and "at nice" in scenario and browser_nice is not None:
                 threads = renice_tree(os.getpid(), browser_nice)
