@@ -216,10 +216,20 @@ def rest_bench(variants: list[tuple[str, Path, bool]], n: int, n_running: int, b
                 chromium = launch_chromium(pw)
                 for v in served:
                     page = chromium.new_page()
+                    # logged in, as the dashboard is after its token was entered: without it
+                    # (reads need a token since the roles) the page had no telemetry and no
+                    # 3D view, and this scenario measured an idle tab
+                    page.add_init_script(f"localStorage.setItem('pipebolt.token', '{TOKEN}')")
                     # #view3d=on: the 3D view drawn, also in software WebGL (else it starts
                     # paused there, web/view.js): the worst case, as the figures always were
                     page.goto(f"{v.served.url}/#view3d=on", wait_until="commit", timeout=120e3)
                 page.wait_for_timeout(8000)  # telemetry websockets and 3D views up
+                for tab in [pg for ctx in chromium.contexts for pg in ctx.pages]:
+                    shown = tab.evaluate(
+                        "[document.getElementById('whoami')?.textContent,"
+                        " document.getElementById('viser')?.getAttribute('src')]"
+                    )
+                    print(f"  dashboard {tab.url}: logged in as {shown[0]!r}, 3D view {shown[1]!r}")
             if with_browser and "at nice" in scenario and browser_nice is not None:
                 threads = renice_tree(os.getpid(), browser_nice)
                 print(f"  Chromium: {threads} threads at nice {browser_nice}", file=sys.stderr)
