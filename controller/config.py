@@ -196,6 +196,7 @@ class PhaseTimeouts(Strict):
     backspin_s: Positive = 60.0  # fasten mode: turning back to the click, re-grips excluded
     regrip_s: Positive = 15.0  # fasten mode: one re-grip (open, turn the wrist back, close)
     release_s: Positive = 5.0  # fasten mode: opening the gripper to leave the bolt
+    back_out_s: Positive = 60.0  # fasten mode: turning a failed bolt out, re-grips excluded
 
 
 class ContactConfig(Strict):
@@ -362,6 +363,28 @@ class ScrewConfig(Strict):
     )
     grip_settle_s: NonNegative = Field(
         0.1, description="fasten: wait after the gripper reports opened or closed [s]"
+    )
+    on_failure: Literal["back_out", "release"] = Field(
+        "back_out",
+        description=(
+            "fasten: a bolt in the thread that failed with cross_thread, jam or a timeout "
+            "(docs/safety.md, 'Failures with a gripper'): back_out turns it out by re-gripping, "
+            "judged per turn against the way in, and retracts with it (if that fails too, it is "
+            "released); release opens the gripper and leaves it in the hole. Force caps, a "
+            "gripper slip and a lost link always release"
+        ),
+    )
+    grip_torque_per_N_m: NonNegative = Field(
+        0.006,
+        description=(
+            "the gripper's holding torque per newton of grip force (jaw friction * radius) [m]: "
+            "a turn with too little advance while |tz| is at slip_fraction of this * "
+            "Measurement.gripper_force_N is gripper_slip, not cross_thread (0 or a gripper "
+            "force that is not measured: never)"
+        ),
+    )
+    slip_fraction: float = Field(
+        0.8, gt=0.0, le=1.0, description="... at this fraction of the holding torque or above"
     )
 
 

@@ -309,7 +309,14 @@ class ControlCycle:
     def _assemble(self, m: Measurement, oMtool: pin.SE3, oMsensor: pin.SE3) -> np.ndarray:
         sm = self.sm
         out = sm.update(
-            m.t, oMtool, self.oMcmd, self.wrench_tool, m.q, self.wrench_raw_tool, m.gripper_closed
+            m.t,
+            oMtool,
+            self.oMcmd,
+            self.wrench_tool,
+            m.q,
+            self.wrench_raw_tool,
+            m.gripper_closed,
+            m.gripper_force_N,
         )
         if out.tare:
             if m.wrench_fresh:

@@ -287,7 +287,7 @@ def test_a_scripted_assembly_goes_through_every_phase_in_order():
     d = Driver(sm)
     scripted(d, until=lambda: sm.finished)
     assert sm.result == Result.OK, sm.reason
-    fasten_only = (Phase.IDLE, Phase.BACKSPIN, Phase.REGRIP, Phase.RELEASE)
+    fasten_only = (Phase.IDLE, Phase.BACKSPIN, Phase.REGRIP, Phase.RELEASE, Phase.BACK_OUT)
     assert [p["name"] for p in sm.phases()] == [p.value for p in Phase if p not in fasten_only]
     assert sm.end_reason == "target_turns"
     assert sm.metrics["turns"] == pytest.approx(1.0, abs=0.01)

@@ -21,7 +21,7 @@ from .config import Gripper, SimConfig
 from .hole import HoleContact
 from .injection import FaultInjection, injected
 from .joints import ServoJoints
-from .plant import THETA, WRENCH, plant_step
+from .plant import SLIP, THETA, WRENCH, plant_step
 from .plant import initial_state as plant_initial_state
 from .sensor import FTSensorModel
 
@@ -163,6 +163,9 @@ class SimBackend:
             None  # bolt in the tool frame once re-gripped (None: at the tip)
         )
         self._oMbolt_free: pin.SE3 | None = None  # where the bolt stays while the gripper is open
+        self._hold_torque = cfg.gripper.holding_torque_Nm
+        self._tool_prev: pin.SE3 | None = None  # last step's tool pose (the slip's turn)
+        self.slip_rad = 0.0  # how far the tool has turned past the bolt in the gripper [rad]
         self.t = 0.0
         self._update_world()
         self.state = BackendState.INACTIVE
@@ -234,6 +237,21 @@ class SimBackend:
             self._sMb = np.ascontiguousarray((self.sMt * self._tMb).homogeneous)
             self._oMbolt_free = None
 
+    def _slip(self, oMtool: pin.SE3, held: bool) -> None:
+        """The bolt slips in the gripper (the plant kernel found the torque above the holding
+        torque): while the tool goes on turning past it the bolt stands still (its pose in the
+        tool frame turns back by the tool's turn); the tool stopped, turning back or the
+        gripper open, it holds again."""
+        prev = self._tool_prev if self._tool_prev is not None else oMtool
+        turn = float(pin.log3(prev.rotation.T @ oMtool.rotation)[2])
+        if not held or turn * self._plant[SLIP] <= 0.0:
+            self._plant[SLIP] = 0.0
+            return
+        tMb = pin.SE3.Identity() if self._tMb is None else self._tMb
+        self._tMb = tMb * pin.SE3(pin.exp3(np.array([0.0, 0.0, -turn])), np.zeros(3))
+        self._sMb = np.ascontiguousarray((self.sMt * self._tMb).homogeneous)
+        self.slip_rad += abs(turn)
+
     def note_phase(self, phase: str) -> None:
         """The controller's assembly phase this cycle: the injected faults' trigger (a test
         harness hook of the simulator, called by the rig only when a fault is armed)."""
@@ -246,6 +264,9 @@ class SimBackend:
         oMtool, oMsensor, _ = self.kin.tool_state(self.joints.q)
         self._gripper_step(oMtool)
         held = self._oMbolt_free is None
+        if self._plant[SLIP] != 0.0:
+            self._slip(oMtool, held)
+        self._tool_prev = oMtool
         if not held:
             oMbolt, sMb = self._oMbolt_free, self._sMb_free
         elif self._tMb is None:
@@ -272,6 +293,7 @@ class SimBackend:
             sensor.noise[i],
             reading,
             held,
+            self._hold_torque,
         )
         sensor.took(fresh, reading)
         self.oMtool = oMtool
@@ -296,6 +318,7 @@ class SimBackend:
             "wrench_on_bolt_hole": self._plant[WRENCH : WRENCH + 6].copy(),
             "bolt_theta_rad": self.theta,
             "gripper_closed": self.gripper.closed,
+            "gripper_slip_rad": self.slip_rad,
             "thread_start_phase_rad": self.thread_start_phase,
             "payload": self.payload_true,
             "bias": self.sensor.bias(self.t),

@@ -121,6 +121,21 @@ class Gripper(Strict):
     close_time_s: NonNegative = Field(0.3, description="from the close command to closed [s]")
     open_time_s: NonNegative = Field(0.2, description="from the open command to open [s]")
     holding_force_N: Positive = Field(200.0, description="grip force when closed [N]")
+    friction: Positive = Field(0.5, description="jaw-on-bolt friction coefficient")
+    torque_radius_m: NonNegative = Field(
+        0.012,
+        description=(
+            "radius the jaws' friction acts at [m]: the holding torque is friction * "
+            "holding_force_N * this (default 1.2 N*m); above it the bolt slips in the gripper "
+            "(the tool turns, the bolt does not); 0: it never slips"
+        ),
+    )
+
+    @property
+    def holding_torque_Nm(self) -> float:
+        """The most torque about the bolt axis the closed gripper carries (inf: no limit)."""
+        t = self.friction * self.holding_force_N * self.torque_radius_m
+        return t if t > 0.0 else math.inf
 
 
 class Uncertainty(Strict):

@@ -29,7 +29,8 @@ THETA = 0  # bolt rotation about its axis, accumulated [rad]
 FIRST = 1  # 1.0 until the first step has stored the previous pose
 P_PREV = 2  # [3] previous tip position, hole frame [m]
 WRENCH = 5  # [6] last wrench on the bolt, hole frame, about the tip [N, N*m]
-N_STATE = 11
+SLIP = 11  # the bolt slips in the gripper: +1 / -1 the way the tool turns past it; 0: it holds
+N_STATE = 12
 
 
 def initial_state() -> np.ndarray:
@@ -57,8 +58,43 @@ def rotation_z_rate(R_prev, R, inv_dt):
 
 
 @njit(cache=True)
+def _gripper_slip(S, w, ax, ay, az, hold_torque):
+    """The gripper's friction limits the torque about the bolt axis (ax, ay, az) it passes on:
+    above hold_torque the bolt slips (S[SLIP] the way the tool turns past it) and, while it
+    slips, the gripper passes on hold_torque against the tool's turn."""
+    tau = w[3] * ax + w[4] * ay + w[5] * az  # the environment's torque on the bolt, its axis
+    if S[SLIP] != 0.0:
+        target = -S[SLIP] * hold_torque
+    elif abs(tau) > hold_torque:
+        S[SLIP] = -1.0 if tau > 0.0 else 1.0
+        target = -S[SLIP] * hold_torque
+    else:
+        return
+    d = target - tau
+    w[3] += d * ax
+    w[4] += d * ay
+    w[5] += d * az
+
+
+@njit(cache=True)
 def plant_step(
-    hMo, sMt, dt, S, R_prev, P, Sc, K, Ks, R_tool, p_tool, R_sensor, t, noise, reading, held=True
+    hMo,
+    sMt,
+    dt,
+    S,
+    R_prev,
+    P,
+    Sc,
+    K,
+    Ks,
+    R_tool,
+    p_tool,
+    R_sensor,
+    t,
+    noise,
+    reading,
+    held=True,
+    hold_torque=math.inf,
 ):
     """Advance the world by one period at robot time t; return True if the sensor took a new
     sample (written to `reading`).
@@ -68,7 +104,10 @@ def plant_step(
     contact model's parameters and state; K, Ks: the sensor's constants and state.
     R_tool, p_tool: the bolt's pose (oMtool while the gripper holds it); R_sensor: rotation of
     oMsensor. noise: (6,) this sample's noise. held: False while the gripper is open: the
-    sensor no longer feels the contact (only the tool's weight).
+    sensor no longer feels the contact (only the tool's weight). hold_torque: the most torque
+    about the bolt axis the closed gripper carries [N*m]: above it the bolt slips (S[SLIP] is
+    set, the caller stops turning the bolt with the tool) and the gripper passes on its
+    holding torque, as long as S[SLIP] says it slips.
     """
     # 1. tip pose in the hole frame, R = hMo.R @ R_tool, p = hMo.R @ p_tool + hMo.p
     R = np.empty((3, 3))
@@ -92,6 +131,8 @@ def plant_step(
     # 2. contact, with the bolt axis = the tool's z in the hole frame
     w = S[WRENCH : WRENCH + 6]
     contact_step(P, Sc, p[0], p[1], p[2], vx, vy, vz, R[0, 2], R[1, 2], R[2, 2], S[THETA], omega, w)
+    if held and hold_torque < math.inf:
+        _gripper_slip(S, w, R[0, 2], R[1, 2], R[2, 2], hold_torque)
     # 3. env-on-bolt wrench at the tip: to the tool frame (R^T) and on to the sensor (sMt.act)
     reaction = np.zeros(6)
     if held and (

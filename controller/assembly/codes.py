@@ -24,6 +24,7 @@ class Phase(enum.StrEnum):
     BACKSPIN = "backspin"  # turn back under a light push until the click: the thread start
     REGRIP = "regrip"  # open the gripper, turn the wrist back, close again
     RELEASE = "release"  # open the gripper and leave the bolt in the thread
+    BACK_OUT = "back_out"  # a failed bolt turned out of the thread by re-gripping (ratchet)
 
 
 PHASE_CODES = {p: i for i, p in enumerate(Phase)}
@@ -31,7 +32,13 @@ PHASE_CODES = {p: i for i, p in enumerate(Phase)}
 # the bolt is in the thread: a failure backs it out (screw_out) before the retract
 THREADED = (Phase.SCREW_IN, Phase.END_OF_SCREWING)
 # the wrist turns the bolt: the machine integrates the rotation about tool z every cycle
-TURNING = (Phase.SCREW_IN, Phase.END_OF_SCREWING, Phase.SCREW_OUT, Phase.BACKSPIN)
+TURNING = (
+    Phase.SCREW_IN,
+    Phase.END_OF_SCREWING,
+    Phase.SCREW_OUT,
+    Phase.BACKSPIN,
+    Phase.BACK_OUT,
+)
 
 
 class Result(enum.StrEnum):
@@ -50,6 +57,7 @@ class Result(enum.StrEnum):
     STOPPED = "stopped"
     LINK_LOST = "link_lost"  # the operator link was lost and on_link_loss = "retract"
     NO_THREAD_START = "no_thread_start"  # fasten: no click turning back (no thread there)
+    GRIPPER_SLIP = "gripper_slip"  # the tool turned, the bolt did not: it slipped in the gripper
 
 
 class Next(NamedTuple):
@@ -60,7 +68,7 @@ class Next(NamedTuple):
 
 
 class Abort(NamedTuple):
-    """Fail with `result`: the machine backs out of the thread if needed, then retracts."""
+    """Fail with `result`: the machine does what the abort rule (failure.py) says."""
 
     result: Result
     reason: str

@@ -1,8 +1,9 @@
 """The fasten mode's own phases (screw.mode = "fasten"): backspin (turn back under a light push
 until the click shows the thread start), regrip (open the gripper, turn the wrist back while the
 bolt stays in the thread, close again: the ratchet that lets a wrist of about one turn run a bolt
-down several) and release (open the gripper and leave the bolt in). What outlives them is the
-machine's FastenProgress. screw_in's fasten checks live in screwing.py.
+down several) and release (stop turning, hold compliant, open the gripper and leave the bolt in).
+What outlives them is the machine's FastenProgress. screw_in's fasten checks live in
+screwing.py, backing a failed bolt out in back_out.py, what a failure does in failure.py.
 
 The fitter's trick (anchors 3): turning a bolt backwards, its thread start drops over the
 hole's thread start once per turn (the click); from there, forward turning engages at once.
@@ -41,6 +42,10 @@ class FastenProgress:
     backspin: Any = None  # the BackspinState kept across a re-grip
     screw: Any = None  # the ScrewInState kept across a re-grip
     gripper_closed: bool = True  # the gripper command (machine.gripper_cmd)
+    # the way in: (turned, axial position) at each of screw_in's checks [rad, m]
+    path: list[tuple[float, float]] = field(default_factory=list)
+    back: Any = None  # the BackOutState kept across a re-grip
+    back_out_failure: str = ""  # why backing out failed ("" : it did not, or did not run)
 
 
 def fasten(sm: AssemblyStateMachine) -> bool:
@@ -54,10 +59,16 @@ def route(sm: AssemblyStateMachine, phase: Phase) -> Phase:
     return phase
 
 
-def leaves_bolt(sm: AssemblyStateMachine) -> bool:
-    """A failure once the bolt is in the thread, in fasten mode: open and leave it there (the
-    wrist cannot back out several turns without the ratchet)."""
-    return fasten(sm) and sm.fasten.clicked and sm.phase in (Phase.SCREW_IN, Phase.REGRIP)
+def slip_reason(sm: AssemblyStateMachine, r: Reading) -> str:
+    """The torque about tool z is at the gripper's holding limit (screw.grip_torque_per_N_m *
+    the measured grip force, slip_fraction of it or more): a turn that made no progress slipped
+    in the gripper (the tool turned, the bolt did not). "" when not, or not measured."""
+    sc = sm.cfg.screw
+    limit = sc.grip_torque_per_N_m * r.gripper_force_N
+    torque = abs(r.wrench[5])
+    if not limit > 0.0 or torque < sc.slip_fraction * limit:  # NaN: not measured
+        return ""
+    return f"|tz| {torque:.3f} N*m at the gripper's holding torque {limit:.3f} N*m"
 
 
 def regrip(sm: AssemblyStateMachine, resume: Phase, q_wrist: float, q_goal: float) -> Next:
@@ -67,7 +78,7 @@ def regrip(sm: AssemblyStateMachine, resume: Phase, q_wrist: float, q_goal: floa
     return Next(Phase.REGRIP)
 
 
-def _screwing_output(sm: AssemblyStateMachine, wrench: np.ndarray) -> None:
+def screwing_output(sm: AssemblyStateMachine, wrench: np.ndarray) -> None:
     k = sm.cfg.screw.compliance_slowdown
     sm.out.modes = SCREW
     sm.out.inertia_scale = (k, k, sm.z_scale, k, k, 1.0)
@@ -85,7 +96,7 @@ def enter_backspin(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> Backsp
     sc = sm.cfg.screw
     w = np.zeros(6)
     w[2], w[5] = sc.backspin_force_N, -sc.backspin_torque_Nm
-    _screwing_output(sm, w)
+    screwing_output(sm, w)
     sm.gripper_cmd = True
     fp = sm.fasten
     if fp.backspin is None or fp.resume != Phase.BACKSPIN:
@@ -173,7 +184,9 @@ class ReleaseState:
 
 
 def enter_release(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> ReleaseState:
-    sm.out.modes = ALL_POSITION
+    """Stop turning and hold compliant (every axis force-controlled to zero: no push, no
+    torque, the arm yields to what the thread or the plate does) while the gripper opens."""
+    screwing_output(sm, np.zeros(6))
     sm.gripper_cmd = False
     return ReleaseState()
 

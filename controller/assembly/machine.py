@@ -17,8 +17,9 @@ import numpy as np
 import pinocchio as pin
 
 from ..config import ControllerConfig
-from .codes import THREADED, TURNING, Abort, Phase, Result, Step
-from .fasten import FastenProgress, leaves_bolt, route
+from .codes import TURNING, Abort, Phase, Result, Step
+from .failure import Action, Kind, Where, action, kind, where
+from .fasten import FastenProgress, route
 from .output import PhaseOutput
 from .pause import PauseClock
 from .reading import Reading
@@ -28,6 +29,13 @@ from .task_frame import TaskFrame
 from .thread import ThreadState
 
 TWO_PI = 2 * math.pi
+_ACTION_PHASES = {
+    Action.RETRACT: Phase.RETRACT,
+    Action.SCREW_OUT: Phase.SCREW_OUT,
+    Action.RELEASE: Phase.RELEASE,
+    Action.BACK_OUT: Phase.BACK_OUT,
+    Action.HOLD: Phase.DONE,
+}
 
 
 @dataclass
@@ -129,29 +137,28 @@ class AssemblyStateMachine:
         self._enter(Phase.APPROACH, t, oMtool)
 
     def abort(self, t: float, result: Result, reason: str, oMcmd: pin.SE3) -> None:
-        """Fail with `result`; the bolt is backed out of the thread first, then retracted."""
-        if not self._fail(result, reason):
-            return
-        if leaves_bolt(self):  # fasten: open the gripper and leave the bolt in the thread
-            self._enter(Phase.RELEASE, t, oMcmd)
-        elif self.phase == Phase.RELEASE:
-            self._enter(Phase.RETRACT, t, oMcmd)
-        elif self.phase in THREADED and abs(self.thread.turned) > 0.05:
-            self._enter(Phase.SCREW_OUT, t, oMcmd)
-        elif self.phase != Phase.RETRACT:
-            self._enter(Phase.RETRACT, t, oMcmd)
-        else:  # already retracting: stop where we are
-            self._enter(Phase.DONE, t, oMcmd)
+        """Fail with `result` (the first failure's cause is kept) and do what the abort rule
+        (failure.py) says from here: retract, back out of the thread first, release the bolt
+        first, keep going (the phase is the way out already) or hold."""
+        if self._fail(result, reason):
+            self._react(kind(result, self.phase), t, oMcmd)
 
     def hold(self, t: float, result: Result, reason: str, oMcmd: pin.SE3) -> None:
         """Fail and hold in place (no retract): the sensor or the drives cannot be trusted."""
         if self._fail(result, reason):
-            self._enter(Phase.DONE, t, oMcmd)
+            self._react(Kind.HOLD, t, oMcmd)
 
     def stop(self, t: float, oMcmd: pin.SE3) -> None:
+        """The operator's stop: end where it is, `stopped`; the gripper keeps its command."""
         if self.phase not in (Phase.DONE, Phase.IDLE):
             self.result, self.reason = Result.STOPPED, "stopped by the operator"
-            self._enter(Phase.DONE, t, oMcmd)
+            self._react(Kind.STOP, t, oMcmd)
+
+    @property
+    def where(self) -> Where:
+        """Where the bolt is, as the abort rule sees it (failure.py)."""
+        fasten = self.cfg.screw.mode == "fasten"
+        return where(self.phase, fasten=fasten, turned=self.thread.turned, gripped=self.gripper_cmd)
 
     def pause(self, t: float, wrench: np.ndarray) -> bool:
         """Hold in place, compliant, from the next update on (pause.py); wrench: this cycle's
@@ -212,6 +219,7 @@ class AssemblyStateMachine:
         q: np.ndarray,
         wrench_raw: np.ndarray | None = None,
         gripper_closed: bool = True,
+        gripper_force_N: float = math.nan,
     ) -> PhaseOutput:
         """One cycle. wrench: compensated, filtered, tool frame, applied convention. wrench_raw:
         the same before the filter (the touch-down stiffness estimate needs it unlagged; the
@@ -231,7 +239,7 @@ class AssemblyStateMachine:
         r.t, r.elapsed, r.oMtool, r.oMcmd, r.q = clock, elapsed, oMtool, oMcmd, q
         r.wrench = wrench.tolist()
         r.wrench_raw = wrench if wrench_raw is None else wrench_raw
-        r.gripper_closed = gripper_closed
+        r.gripper_closed, r.gripper_force_N = gripper_closed, gripper_force_N
         step = a.spec.update(self, a.state, r)
         if step is not None:
             self._take(step, t, oMcmd)
@@ -246,6 +254,11 @@ class AssemblyStateMachine:
             self.abort(t, step.result, step.reason, oMcmd)
         elif step is not None:
             self._enter(step.phase, t, oMcmd if step.oMcmd is None else step.oMcmd)
+
+    def _react(self, what: Kind, t: float, oMcmd: pin.SE3) -> None:
+        act = action(self.where, what, self.cfg.screw.on_failure)
+        if act != Action.KEEP:
+            self._enter(_ACTION_PHASES[act], t, oMcmd)
 
     def _fail(self, result: Result, reason: str) -> bool:
         """Keep the first failure's cause; False when no run is in progress."""

@@ -21,3 +21,4 @@ class Reading:
     q: np.ndarray = field(default_factory=lambda: np.zeros(6))  # measured joints [rad]
     wrench_raw: np.ndarray = field(default_factory=lambda: np.zeros(6))  # before the filter
     gripper_closed: bool = True  # the backend's gripper holds the bolt
+    gripper_force_N: float = float("nan")  # its holding force; NaN: not measured

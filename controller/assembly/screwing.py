@@ -12,7 +12,7 @@ import numpy as np
 import pinocchio as pin
 
 from .codes import Abort, Next, Phase, Result, Step
-from .fasten import regrip
+from .fasten import regrip, slip_reason
 from .hold import Hold
 from .output import SCREW, push
 from .reading import Reading
@@ -81,19 +81,26 @@ def update_screw_in(sm: AssemblyStateMachine, st: ScrewInState, r: Reading) -> S
     s = sm.axial(r.oMtool)
     if th.s_seat is None:
         th.s_seat = s
+        if fasten:
+            sm.fasten.path.append((0.0, s))
     turns = th.turned / TWO_PI
     if th.turned >= st.next_check:
         st.next_check += sc.progress_check_rad
         t0, s0 = _progress_window(st, th.turned, s, th.s_seat) if fasten else (0.0, th.s_seat)
+        if fasten:
+            sm.fasten.path.append((th.turned, s))
         expected = sc.thread_pitch_m * (th.turned - t0) / TWO_PI
         advance = s - s0
         sm.metrics["advance_ratio"] = advance / expected
         if advance < sc.min_progress_ratio * expected:
-            return Abort(
-                Result.CROSS_THREAD,
+            why = (
                 f"advanced {advance * 1e3:.2f} mm in {turns - t0 / TWO_PI:.2f} turns, "
-                f"expected {expected * 1e3:.2f} mm",
+                f"expected {expected * 1e3:.2f} mm"
             )
+            slip = slip_reason(sm, r)
+            if slip:
+                return Abort(Result.GRIPPER_SLIP, f"{why}; {slip}: the bolt slipped in the gripper")
+            return Abort(Result.CROSS_THREAD, why)
     if fasten:
         return _fasten_checks(sm, st, r, turns)
     if th.turned >= sc.target_turns * TWO_PI:

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import pinocchio as pin
 
 from ..config import PhaseTimeouts
+from .back_out import enter_back_out, update_back_out
 from .codes import Phase, Result, Step
 from .contact import enter_contact, update_contact
 from .fasten import (
@@ -76,6 +77,8 @@ def _enter_done(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> None:
     sm.history[-1].t_end = sm.history[-1].t_start  # robot time (t is the phase clock)
     if sm.result == Result.NONE:
         sm.result = Result.OK
+    if "regrips" in sm.metrics:  # fasten mode: let go of it (in the hole), or still held
+        sm.metrics["bolt_left_in_hole"] = 0.0 if sm.gripper_cmd else 1.0
 
 
 def _update_done(sm: AssemblyStateMachine, st: None, r: Reading) -> Step:
@@ -113,4 +116,7 @@ PHASES: dict[Phase, PhaseSpec] = {
     ),
     Phase.REGRIP: PhaseSpec(enter_regrip, update_regrip, lambda to: to.regrip_s, hold_still),
     Phase.RELEASE: PhaseSpec(enter_release, update_release, lambda to: to.release_s, hold_still),
+    Phase.BACK_OUT: PhaseSpec(
+        enter_back_out, update_back_out, lambda to: to.back_out_s, hold_thread
+    ),
 }
