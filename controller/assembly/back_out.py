@@ -62,16 +62,9 @@ def enter_back_out(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> BackOu
     if fp.back is not None and fp.resume == Phase.BACK_OUT:  # back from a re-grip
         fp.resume = None
         return fp.back
-    th = sm.thread
-    s = sm.axial(oMcmd)
-    if not fp.path:
-        fp.path.append((0.0, th.s_seat if th.s_seat is not None else s))
-    if th.turned > fp.path[-1][0]:
-        fp.path.append((th.turned, s))  # where the failure left it
-    st = BackOutState(th.turned, th.turned - sm.cfg.screw.progress_check_rad)
-    st.marks.append((th.turned, s))
-    fp.back = st
-    return st
+    turned = sm.thread.turned
+    fp.back = BackOutState(turned, turned - sm.cfg.screw.progress_check_rad)
+    return fp.back
 
 
 def _fail(sm: AssemblyStateMachine, result: Result, why: str) -> Abort:
@@ -82,6 +75,12 @@ def _fail(sm: AssemblyStateMachine, result: Result, why: str) -> Abort:
 def update_back_out(sm: AssemblyStateMachine, st: BackOutState, r: Reading) -> Step:
     sc, th, fp = sm.cfg.screw, sm.thread, sm.fasten
     s = sm.axial(r.oMtool)
+    if not st.marks:  # the first cycle: where the failure left it, measured
+        if not fp.path:
+            fp.path.append((0.0, th.s_seat if th.s_seat is not None else s))
+        if th.turned > fp.path[-1][0]:
+            fp.path.append((th.turned, s))
+        st.marks.append((th.turned, s))
     seat = fp.path[0][1]
     sm.metrics["backed_out_turns"] = (st.turned0 - th.turned) / TWO_PI
     pull = sm.cfg.gains.desired_wrench[2]
