@@ -75,9 +75,11 @@ def test_cross_threading_after_a_regrip_is_detected(make_rig):
     names = [p["name"] for p in sm.phases()]
     first_screw = names.index("screw_in")
     assert "regrip" in names[first_screw:]  # it was re-gripped before it was caught
-    turned = sm.thread.turned
+    turned = sm.metrics["engaged_turns"] * 2 * math.pi  # when it was caught (then backed out)
     assert 8.0 < turned < 8.0 + 2 * math.pi  # caught within a turn of the damage
-    assert names[-3:] == ["release", "retract", "done"]  # left in the thread, not pulled
+    # turned out by re-gripping first (screw.on_failure = "back_out"), then taken away
+    assert "back_out" in names and names[-2:] == ["retract", "done"]
+    assert not rig.backend.truth()["engaged"]
 
 
 def test_one_turn_mode_never_moves_the_gripper(make_rig):

@@ -86,6 +86,10 @@ def update_screw_in(sm: AssemblyStateMachine, st: ScrewInState, r: Reading) -> S
     turns = th.turned / TWO_PI
     if th.turned >= st.next_check:
         st.next_check += sc.progress_check_rad
+        if fasten and st.marks:
+            slip = _slipped_since_last_check(sm, st, r, s)
+            if slip:
+                return Abort(Result.GRIPPER_SLIP, slip)
         t0, s0 = _progress_window(st, th.turned, s, th.s_seat) if fasten else (0.0, th.s_seat)
         if fasten:
             sm.fasten.path.append((th.turned, s))
@@ -124,6 +128,25 @@ def update_screw_in(sm: AssemblyStateMachine, st: ScrewInState, r: Reading) -> S
     if _stalled(sm, st.stall, r.t):
         return Abort(Result.JAM, f"rotation stalled after {turns:.2f} turns with torque applied")
     return None
+
+
+def _slipped_since_last_check(
+    sm: AssemblyStateMachine, st: ScrewInState, r: Reading, s: float
+) -> str:
+    """Fasten mode: too little advance since the last check with the torque at the gripper's
+    holding limit: the bolt slips in the gripper (the one-turn window would see it only after
+    half a turn of slipping). "" when not."""
+    sc, th = sm.cfg.screw, sm.thread
+    t0, s0 = st.marks[-1]
+    expected = sc.thread_pitch_m * (th.turned - t0) / TWO_PI
+    advance = s - s0
+    slip = slip_reason(sm, r)
+    if not slip or advance >= sc.min_progress_ratio * expected:
+        return ""
+    return (
+        f"advanced {advance * 1e3:.2f} mm in the last {th.turned - t0:.2f} rad, expected "
+        f"{expected * 1e3:.2f} mm; {slip}: the bolt slipped in the gripper"
+    )
 
 
 def _fasten_checks(sm: AssemblyStateMachine, st: ScrewInState, r: Reading, turns: float) -> Step:
