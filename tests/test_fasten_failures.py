@@ -171,3 +171,34 @@ def test_the_gripper_passes_on_at_most_its_holding_torque_and_then_slips(sign):
     w[3:] = 0.0  # slipping, the bolt stands still: the gripper's friction is still there
     _gripper_slip(S, w, *AXIS, 0.1)
     assert _axial(w) == pytest.approx(sign * 0.1)
+
+
+# ---- a force cap in fasten mode: let go of it first ---------------------------------------------
+def _spike(phase: str, samples: int, delay_s: float) -> dict:
+    return {
+        "sensor_spike": True,
+        "spike_samples": samples,
+        "fault_at": phase,
+        "fault_delay_s": delay_s,
+    }
+
+
+@pytest.mark.slow
+def test_a_force_cap_in_the_backspin_lets_go_of_the_bolt_before_the_retract(make_rig):
+    run = _run(make_rig, _sim(2, **_spike("backspin", 1, 0.2)), _fasten())
+    assert run.result == Result.FORCE_LIMIT, run.reason
+    assert run.names[-4:] == ["backspin", "release", "retract", "done"]
+    assert run.retracts == [(False, False)]  # it had not caught: it lies on the crest, let go of
+    assert run.metrics["bolt_left_in_hole"] == 1.0
+
+
+@pytest.mark.slow
+def test_a_cap_violated_all_through_the_release_does_not_skip_it(make_rig):
+    # 250 samples of +300 N from 1 s into screw_in: the cap is violated every cycle while the
+    # gripper opens (0.2 s) and settles (0.1 s); the release goes on, then the arm retracts
+    run = _run(make_rig, _sim(2, **_spike("screw_in", 250, 1.0)), _fasten())
+    assert run.result == Result.FORCE_LIMIT, run.reason
+    assert run.names[-4:] == ["screw_in", "release", "retract", "done"]
+    assert run.retracts == [(False, True)]  # open, the bolt in the thread
+    assert run.truth["engaged"] and not run.truth["gripper_closed"]
+    assert run.retract_peak_force_N < 2.0

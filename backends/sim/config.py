@@ -155,7 +155,8 @@ class Uncertainty(Strict):
 
 # the assembly phases an injected fault can start from (controller.assembly.Phase values)
 INJECTION_PHASES = ("approach", "contact", "search", "hole_found", "screw_in", "end_of_screwing",
-                    "screw_out", "retract")  # fmt: skip
+                    "screw_out", "retract",
+                    "backspin", "regrip", "release", "back_out")  # fmt: skip
 FAULT_AT = ("start", *INJECTION_PHASES)
 
 

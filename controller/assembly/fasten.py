@@ -20,7 +20,7 @@ import pinocchio as pin
 
 from .codes import Abort, Next, Phase, Result, Step
 from .hold import Hold
-from .output import ALL_POSITION, SCREW
+from .output import ALL_POSITION, RETRACT, SCREW
 from .reading import Reading
 from .thread import ThreadState
 
@@ -184,9 +184,14 @@ class ReleaseState:
 
 
 def enter_release(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> ReleaseState:
-    """Stop turning and hold compliant (every axis force-controlled to zero: no push, no
-    torque, the arm yields to what the thread or the plate does) while the gripper opens."""
-    screwing_output(sm, np.zeros(6))
+    """Stop turning and hold while the gripper opens: the retract's stance without its motion
+    (x, y, rx, ry compliant at zero force, slowed as in screwing; the wrist's roll a spring; z
+    held in position, so that a glitch of the sensor cannot move the arm along a bolt still
+    gripped in the thread: the opening gripper is what takes the load off)."""
+    k = sm.cfg.screw.compliance_slowdown
+    sm.out.modes = RETRACT
+    sm.out.inertia_scale = (k, k, sm.z_scale, k, k, 1.0)
+    sm.out.wrench_desired = np.zeros(6)
     sm.gripper_cmd = False
     return ReleaseState()
 
