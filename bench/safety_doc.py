@@ -17,7 +17,7 @@ the same rows are the tests of `tests/test_fault_matrix.py` (the row registry,
 | safe state | when | what the arm does |
 |---|---|---|
 | **hold** | the sensor, a drive or the loop cannot be trusted: stale, non-finite or saturated F/T reading, a backend fault, a drive that does not follow, a loop stall | the last joint command is kept (position hold; on EtherCAT the drives also get the configured fault reaction, quick stop); the run ends with the result code and the session enters `fault` until an operator resets |
-| **abort-retract** | a real force or torque above its cap, a timeout, a failed task (hole not found, cross-thread, jam) | the state machine backs the bolt out of the thread if it is in, then retracts along the hole axis, compliant laterally; the run is filed with its result code |
+| **abort-retract** | a real force or torque above its cap, a timeout, a failed task (hole not found, cross-thread, jam) | the state machine backs the bolt out of the thread if it is in, then retracts along the hole axis, compliant laterally; the run is filed with its result code. Fasten mode (a gripper, several turns in): the bolt is turned out by re-gripping or let go of before the arm retracts, never pulled out gripped (docs/fastening.md, the abort table) |
 | **stop** | the operator's stop, or the process that could stop the arm is gone (the server killed: the controller stops, records and exits) | hold, and the run is filed `stopped` |
 | **refuse to start** | a configuration or data file that is not valid (gains.json, the credentials file) | nothing moves; the message names the file, the field and what is allowed |
 

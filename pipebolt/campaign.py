@@ -96,7 +96,7 @@ def run_trial(app_json: str, overrides: dict) -> dict:
     }
 
 
-FASTEN_KEYS = ("regrips", "thread_start_backspin_deg", "engaged_turns")
+FASTEN_KEYS = ("regrips", "thread_start_backspin_deg", "engaged_turns", "bolt_left_in_hole")
 
 
 def fasten_aggregate(rows: list[dict]) -> dict | None:

@@ -143,6 +143,10 @@ def fasten_summary(sm: AssemblyStateMachine, truth: dict | None) -> dict:
         "regrips": int(sm.metrics.get("regrips", 0)),
         "thread_start_backspin_deg": None if math.isnan(backspin) else backspin,
         "engaged_turns": sm.metrics.get("engaged_turns", 0.0),
+        # where the bolt is at the end (docs/fastening.md): let go of in the hole, or held
+        "bolt_left_in_hole": sm.metrics.get("bolt_left_in_hole") == 1.0,
+        "backed_out_turns": sm.metrics.get("backed_out_turns", 0.0),
+        "back_out_failure": sm.fasten.back_out_failure,
     }
     if truth is not None and "thread_start_phase_rad" in truth:
         out["thread_start_phase_deg"] = math.degrees(truth["thread_start_phase_rad"])

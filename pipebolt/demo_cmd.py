@@ -17,7 +17,8 @@ from .serve_cmd import add_tls_options
 from .settings import DEFAULT_CONFIG, load_config
 
 log = logging.getLogger("pipebolt.demo")
-FASTEN_KEYS = ("regrips", "thread_start_backspin_deg", "engaged_turns")  # fasten mode only
+# fasten mode only
+FASTEN_KEYS = ("regrips", "thread_start_backspin_deg", "engaged_turns", "bolt_left_in_hole")
 
 
 def register(sub) -> None:

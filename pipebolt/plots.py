@@ -24,6 +24,7 @@ PHASE_COLOURS = {
     "backspin": "#fbe3c8",  # fasten mode
     "regrip": "#fff3b0",
     "release": "#dde8f0",
+    "back_out": "#f8e0e0",  # as screw_out: the bolt turned out
 }
 
 
