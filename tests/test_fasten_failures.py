@@ -202,3 +202,15 @@ def test_a_cap_violated_all_through_the_release_does_not_skip_it(make_rig):
     assert run.retracts == [(False, True)]  # open, the bolt in the thread
     assert run.truth["engaged"] and not run.truth["gripper_closed"]
     assert run.retract_peak_force_N < 2.0
+
+
+@pytest.mark.slow
+def test_a_back_out_that_fails_releases_the_bolt_and_says_so(make_rig):
+    # cross-threaded from the start; a force cap 0.3 s into the back-out
+    faults = {**_spike("back_out", 1, 0.3), "cross_thread": True}
+    run = _run(make_rig, _sim(2, **faults), _fasten())
+    assert run.result == Result.CROSS_THREAD  # the first failure's cause is kept
+    assert run.names[-4:] == ["back_out", "release", "retract", "done"]
+    assert "above the cap" in run.back_out_failure
+    assert run.retracts == [(False, True)]  # let go of, still in the thread
+    assert run.metrics["bolt_left_in_hole"] == 1.0 and run.truth["engaged"]

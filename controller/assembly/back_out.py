@@ -68,8 +68,7 @@ def enter_back_out(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> BackOu
 
 
 def _fail(sm: AssemblyStateMachine, result: Result, why: str) -> Abort:
-    sm.fasten.back_out_failure = why
-    return Abort(result, f"backing out: {why}")
+    return Abort(result, f"backing out: {why}")  # the machine keeps it as back_out_failure
 
 
 def update_back_out(sm: AssemblyStateMachine, st: BackOutState, r: Reading) -> Step:

@@ -140,6 +140,8 @@ class AssemblyStateMachine:
         """Fail with `result` (the first failure's cause is kept) and do what the abort rule
         (failure.py) says from here: retract, back out of the thread first, release the bolt
         first, keep going (the phase is the way out already) or hold."""
+        if self.phase == Phase.BACK_OUT and not self.fasten.back_out_failure:
+            self.fasten.back_out_failure = reason  # the summary says why the bolt was left
         if self._fail(result, reason):
             self._react(kind(result, self.phase), t, oMcmd)
 
