@@ -255,9 +255,23 @@ SITUATIONS = {
 }
 
 
+# reached through a first failure: (where it comes, the failure, then until)
+THROUGH = {
+    Where.BACK_OUT: (Where.ENGAGED, Result.JAM, lambda sm: sm.phase == Phase.BACK_OUT),
+    Where.RETRACT_GRIPPED: (Where.ON_CREST, Result.NO_THREAD_START, lambda sm: True),
+}
+SITUATIONS.update({at: lambda sm: False for at in THROUGH})  # (the machine rows' keys)
+
+
 def _into(at: Where, **screw) -> tuple[AssemblyStateMachine, FastenDriver]:
     sm = make(fasten_cfg(**screw))
-    d = _drive(sm, until=lambda: SITUATIONS[at](sm))
+    if at in THROUGH:
+        first, result, then = THROUGH[at]
+        d = _drive(sm, until=lambda: SITUATIONS[first](sm))
+        sm.abort(d.t, result, "first", d.pose)
+        d.run(1.0, until=lambda: then(sm) and sm.turned < 0.9)  # backing out, or retracting
+    else:
+        d = _drive(sm, until=lambda: SITUATIONS[at](sm))
     assert sm.where == at, (sm.phase, sm.where)
     return sm, d
 
