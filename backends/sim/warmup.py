@@ -13,6 +13,7 @@ Run: python -m backends.sim.warmup
 
 from __future__ import annotations
 
+import math
 import shutil
 import time
 
@@ -54,6 +55,8 @@ def compile_kernels() -> float:
         0.0,
         np.zeros((1, 6))[0],
         np.empty(6),
+        True,  # held, and the gripper's holding torque: passed as the simulator passes them
+        math.inf,
     )
     return time.perf_counter() - t0
 
