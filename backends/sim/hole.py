@@ -96,7 +96,8 @@ THREAD_DEPTH = 5  # thread engagement depth [m]
 THETA_SEATED = 6  # lowest bolt angle since it sat on the thread crest; NaN: not seated
 THETA_START = 7  # bolt angle at which its start meets the thread's (mod 2 pi); NaN: unseated
 THETA_PREV = 8  # bolt angle of the last seated step on the crest [rad]
-N_STATE = 9
+IN_GROOVE = 9  # 1.0 once the engaged bolt's thread is down in the groove (upper flank active)
+N_STATE = 10
 
 REGIMES = ("free", "plate", "countersink", "threaded", "cross_threaded")
 _FREE, _PLATE, _COUNTERSINK, _THREADED, _CROSS_THREADED = range(5)
@@ -276,6 +277,7 @@ def _maybe_engage(P, S, x, y, z, theta, load):
     S[Z_ENGAGE] = z + load / P[AX_K]
     S[THREAD_DEPTH] = 0.0
     S[THETA_SEATED] = np.nan
+    S[IN_GROOVE] = 1.0  # caught where it sits: both flanks at once
 
 
 @njit(cache=True)
@@ -299,6 +301,7 @@ def _maybe_click(P, S, z, theta, load):
     S[Z_ENGAGE] = z - P[CLICK] + load / P[AX_K]
     S[THREAD_DEPTH] = 0.0
     S[THETA_SEATED] = np.nan
+    S[IN_GROOVE] = 0.0  # it has yet to fall the click depth onto the lower flank
 
 
 @njit(cache=True)
@@ -322,9 +325,16 @@ def _threaded(P, S, x, y, z, vx, vy, vz, ax, ay, az, theta, omega, w):
     d = z - z_helix
     play = P[AX_PLAY]
     k_ax = P[AX_K]
+    # the flanks: the lower one carries the push; the upper one holds the bolt down once its
+    # thread is in the groove. Just after the click the bolt is still CLICK above the lower
+    # flank, with no thread above it (it came off the crest): it falls under the push, free,
+    # and the upper flank acts only once it is down (at 1e6 N/m an upper flank acting at once
+    # pulled it down with k * (CLICK - play) = 200 N in one step)
+    if d <= play:
+        S[IN_GROOVE] = 1.0
     if d < 0.0:
         fz = -k_ax * d - 20.0 * min(vz, 0.0)
-    elif d > play:
+    elif d > play and S[IN_GROOVE] != 0.0:
         fz = -k_ax * (d - play) - 20.0 * max(vz, 0.0)
     else:
         fz = 0.0

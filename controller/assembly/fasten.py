@@ -79,6 +79,7 @@ def _screwing_output(sm: AssemblyStateMachine, wrench: np.ndarray) -> None:
 class BackspinState:
     s_top: float = math.inf  # the highest the tip has been (least travel into the hole) [m]
     click: Hold = field(default_factory=Hold)
+    falling: bool = False  # the push lost its support: the turn waits for the bolt to land
 
 
 def enter_backspin(sm: AssemblyStateMachine, t: float, oMcmd: pin.SE3) -> BackspinState:
@@ -100,6 +101,7 @@ def update_backspin(sm: AssemblyStateMachine, st: BackspinState, r: Reading) -> 
     s = sm.axial(r.oMtool)
     if r.elapsed > 0.2:  # past the change from the seating push to the light one
         st.s_top = min(st.s_top, s)
+        _wait_while_falling(sm, st, r.wrench[2])
     if st.click.held(s - st.s_top > sc.click_drop_m, r.t, sc.click_hold_s):
         fp.clicked = True
         fp.backspin_rad = -sm.thread.turned
@@ -115,6 +117,19 @@ def update_backspin(sm: AssemblyStateMachine, st: BackspinState, r: Reading) -> 
     if r.q[-1] <= lo + sc.wrist_margin_rad:
         return regrip(sm, Phase.BACKSPIN, float(r.q[-1]), hi - sc.regrip_room_rad)
     return None
+
+
+def _wait_while_falling(sm: AssemblyStateMachine, st: BackspinState, fz: float) -> None:
+    """The push unloaded (the bolt dropping off the crest, the click): stop turning back until
+    it lands, else it turns on past the thread start before a stiff contact's slowed z loop has
+    let it fall the click depth, and rides back up onto the crest (anchors 3: the fitter stops
+    at the click). Hysteresis between 0.5 and 0.8 of the push."""
+    push = sm.cfg.screw.backspin_force_N
+    if fz < 0.5 * push:
+        st.falling = True
+    elif fz > 0.8 * push:
+        st.falling = False
+    sm.out.wrench_desired[5] = 0.0 if st.falling else -sm.cfg.screw.backspin_torque_Nm
 
 
 # ---- regrip: open, turn the wrist back with the bolt left in the thread, close -----------------
