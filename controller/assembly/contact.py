@@ -67,12 +67,25 @@ def update_contact(sm: AssemblyStateMachine, st: ContactState, r: Reading) -> St
             st.slow = True
             sm.out.inertia_scale = stiff_scale(sm, _seek_scale(sm, c.touch_speed_mps))
         _estimate_stiffness(sm, st, r, fz_goal)
-    if st.touch.held(r.wrench[2] >= c.detect_fraction * fz_goal, r.t, c.hold_s):
+    if st.touch.held(_contact_force(sm, r) >= c.detect_fraction * fz_goal, r.t, c.hold_s):
         sm.oMtask = pin.SE3(sm.out.oMref.rotation, r.oMtool.translation.copy())
         return Next(Phase.SEARCH)
     if math.dist(r.oMcmd.translation.tolist(), st.start) > c.max_travel_m:
         return Abort(Result.TIMEOUT, f"no contact within {c.max_travel_m * 1e3:g} mm")
     return None
+
+
+def _contact_force(sm: AssemblyStateMachine, r: Reading) -> float:
+    """The force the touch is judged by [N]: fz; on a stiff contact (z_scale > 1) the whole
+    contact force |f|. A touch-down on the countersink's 45-degree cone pushes the tip sideways
+    as hard as up: the x/y spring holding it off-centre takes half the load, and with x/y mass
+    and damping scaled by z_scale it lets fz reach the goal only at tau = B_xy * s / K_xy
+    (1 s at 5e5 N/m: seed 3 at 1e6 timed out with fz at 4.4 N). On the flat plate |f| = fz
+    (x and y hold still in contact), and at the design stiffness the rule is fz, as before."""
+    w = r.wrench
+    if sm.z_scale <= 1.0:
+        return w[2]
+    return math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
 
 
 def _estimate_stiffness(
