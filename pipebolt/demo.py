@@ -81,6 +81,9 @@ def quality_metrics(rig: Rig | RunOutcome) -> dict:
         axial = search[:, cols.index("axial")]
         level = np.flatnonzero(axial - np.minimum.accumulate(axial) <= 0.05 * search_cfg.drop_m)
         end = min(end, int(level[-1]) + 1)
+        sm = rig.sm if isinstance(rig, RunOutcome) else rig.cycle.sm
+        if sm.z_scale > 1.0:
+            end = min(end, _last_on_plate(rig, search, cols))
     if end > skip + 2:
         e = search[skip:end, fz] - goal
         out["search_fz_rms_error_N"] = float(np.sqrt(np.mean(e * e)))
@@ -95,6 +98,29 @@ def quality_metrics(rig: Rig | RunOutcome) -> dict:
         out["screw_in_lateral_last_quarter_N"] = last
         out["screw_in_lateral_ratio"] = last / first if first > 0 else None
     return out
+
+
+def _last_on_plate(rig: Rig | RunOutcome, search: np.ndarray, cols: list[str]) -> int:
+    """One past the last search row with the tip outside the countersink's rim (the simulated
+    hole's truth; len(search) without it). On a stiff contact the force goes at the rim before
+    the tip has moved 5 N / k (5 um at 1e6 N/m, below the plate tilt's axial wobble), so the
+    axial rule keeps up to 0.1 s of the unloading in the window: the hole, not the tracking of
+    the plate."""
+    truth = rig.truth if isinstance(rig, RunOutcome) else _sim_truth(rig)
+    if truth is None:
+        return len(search)
+    g = rig.app.sim.hole
+    rim = g.countersink_diameter_m / 2 - g.bolt_tip_diameter_m / 2  # tip centre on the rim
+    i = cols.index("x")
+    oMhole = truth["oMhole"]
+    p_hole = (search[:, i : i + 3] - oMhole.translation) @ oMhole.rotation  # tips, hole frame
+    outside = np.flatnonzero(np.hypot(p_hole[:, 0], p_hole[:, 1]) >= rim)
+    return int(outside[-1]) + 1 if len(outside) else 0
+
+
+def _sim_truth(rig: Rig) -> dict | None:
+    b = rig.backend
+    return b.truth() if isinstance(b, GroundTruth) else None
 
 
 def summarize(run: RunOutcome, wall_time_s: float, calibration: dict | None) -> dict:
