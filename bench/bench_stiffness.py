@@ -151,7 +151,7 @@ def main() -> None:
             f"{min(r['turns'] for r in rows):.2f}-{max(r['turns'] for r in rows):.2f}, "
             f"re-grips {min(r['regrips'] for r in rows):g}-{max(r['regrips'] for r in rows):g}"
         )
-        for seed, r in zip(seeds, rows):
+        for seed, r in zip(seeds, rows, strict=True):
             if r["result"] != "ok" or (r["fz_rms"] or 0.0) > 0.5:
                 print(f"{'':9} seed {seed}: {r['result']}, search Fz rms {r['fz_rms']}")
     pool.shutdown()

@@ -37,6 +37,40 @@ class CampaignSpec:
     contact_stiffness_N_m: float | None = None  # every trial's; None: the config's
     contact_stiffness_range: tuple[float, float] | None = None  # log-uniform per trial [N/m]
 
+    def __post_init__(self) -> None:
+        """Refuse a condition no trial can be drawn from (ValueError, naming the option)."""
+        problems = spec_problems(self)
+        if problems:
+            raise ValueError("; ".join(problems))
+
+
+def spec_problems(spec: CampaignSpec) -> list[str]:
+    """What is wrong with a campaign's conditions, as the command's options name them."""
+    out = []
+    if spec.trials < 1:
+        out.append(f"--trials {spec.trials}: must be >= 1")
+    if not (0.0 <= spec.offset_radius_m < math.inf):
+        out.append(
+            f"--offset-radius-mm {spec.offset_radius_m * 1e3:g}: the hole offset disc's radius "
+            "must be a finite number >= 0 [mm]"
+        )
+    if not 0.0 <= spec.max_tilt_deg <= 45.0:
+        out.append(f"--max-tilt-deg {spec.max_tilt_deg:g}: the largest tilt must be in [0, 45] deg")
+    if not 0.0 <= spec.mass_error < 1.0:
+        out.append(
+            f"--mass-error {spec.mass_error:g}: the tool mass error is a fraction in [0, 1) "
+            "(0.1: +-10 %)"
+        )
+    if not 0.0 <= spec.cross_thread_fraction <= 1.0:
+        out.append(
+            f"--cross-thread-fraction {spec.cross_thread_fraction:g}: must be in [0, 1] "
+            "(0.1: cross-threading injected in 10 % of the trials)"
+        )
+    lo, hi = spec.noise_scale
+    if not 0.0 <= lo <= hi:
+        out.append(f"noise_scale {spec.noise_scale}: must be 0 <= lo <= hi")
+    return out
+
 
 def trial_overrides(spec: CampaignSpec, i: int, base_noise: tuple[float, float]) -> dict:
     rng = np.random.default_rng([spec.seed, i])

@@ -119,12 +119,6 @@ def with_fasten_options(app, args):
 def run(args) -> int:
     from .campaign import CampaignSpec, run_campaign
 
-    if args.trials < 1:
-        log.error("--trials must be >= 1")
-        return 2
-    if not 0 <= args.cross_thread_fraction <= 1:
-        log.error("--cross-thread-fraction must be in [0, 1]")
-        return 2
     if args.scheduler is not None and args.workers is not None:
         log.error("--workers counts local processes; with --scheduler the cluster's workers run")
         return 2
@@ -140,16 +134,20 @@ def run(args) -> int:
     except ValueError as exc:
         log.error("invalid option: %s", exc)
         return 2
-    spec = CampaignSpec(
-        trials=args.trials,
-        seed=args.seed,
-        offset_radius_m=args.offset_radius_mm / 1e3,
-        max_tilt_deg=args.max_tilt_deg,
-        mass_error=args.mass_error,
-        cross_thread_fraction=args.cross_thread_fraction,
-        contact_stiffness_N_m=args.contact_stiffness,
-        contact_stiffness_range=args.contact_stiffness_range,
-    )
+    try:
+        spec = CampaignSpec(
+            trials=args.trials,
+            seed=args.seed,
+            offset_radius_m=args.offset_radius_mm / 1e3,
+            max_tilt_deg=args.max_tilt_deg,
+            mass_error=args.mass_error,
+            cross_thread_fraction=args.cross_thread_fraction,
+            contact_stiffness_N_m=args.contact_stiffness,
+            contact_stiffness_range=args.contact_stiffness_range,
+        )
+    except ValueError as exc:
+        log.error("%s", exc)
+        return 2
     from .campaign_dask import ClusterError
 
     bar, on_trial = trial_bar(spec.trials)
