@@ -105,3 +105,41 @@ def test_random_phase_is_uniform_per_seed_and_leaves_the_other_draws():
     assert thread_start_phase(SimConfig(seed=3)) == 0.0
     with pytest.raises(ValueError, match="start_phase"):
         ThreadStart(start_phase=7.0)
+
+
+def test_at_1e6_the_click_lets_the_bolt_fall_onto_the_flank_without_a_force_step():
+    """A steel thread (1e6 N/m): where the starts meet, the crest's support goes and the bolt
+    falls the click depth under its push; the lower flank then takes the load back through
+    the stiffness, and the upper flank holds it only once it is down. (The upper flank acting
+    at once pulled it down with k * (click - play) = 196 N in one step.)"""
+    k = 1e6
+    contact = ContactModel(plate_stiffness_N_m=k, thread_axial_stiffness_N_m=k)
+    h = HoleContact(HoleGeometry(), contact, Faults(), ThreadStart(), 1.0)
+    load = 3.0  # the backspin's light push
+    z = h.e_b - h.capture_radius - load / k
+    on_crest = _turn_to(h, z, 0.0, -(2 * math.pi - 1.0) + 0.01)  # turning back, on the crest
+    assert not h.state.engaged
+    assert on_crest[-1][2] == pytest.approx(load, rel=1e-6)
+    clicked = _turn_to(h, z, -(2 * math.pi - 1.0) + 0.01, -(2 * math.pi - 1.0) - 0.01, steps=5)
+    assert h.state.engaged
+    assert all(-1e-9 <= w[2] <= load + 1e-9 for w in clicked)  # no pull, no push above the load
+    theta = -(2 * math.pi - 1.0) - 0.01  # held there while the bolt falls the click depth
+    dz = np.linspace(0.0, CLICK + 2e-6, 301)
+    fz = np.array([h.step((0.0, 0.0, z - d), (0, 0, -1e-3), DOWN, theta, 0.0)[2] for d in dz])
+    # the flank is the click depth below the loaded crest: no force until the bolt gets there,
+    # then the stiffness's k * penetration (+ the flank's damping at 1 mm/s), from zero
+    # (turned 0.01 rad back past the start, the flank is that far up its ramp to the crest)
+    ramp = CLICK * (h.state.theta_engage - theta) / ThreadStart().click_ramp_rad
+    penetration = dz - (CLICK - ramp - load / k)
+    expected = np.where(penetration > 0.0, k * penetration + 20.0 * 1e-3, 0.0)
+    assert np.allclose(fz, expected, atol=1e-6)
+    assert max(abs(fz[penetration < 0.0])) < 1e-9  # falling free, the thread start behind it
+    # down in the groove: lifted above the flank play, the upper flank holds it
+    w = h.step(
+        (0.0, 0.0, z - CLICK + ramp + 1.5 * ContactModel().thread_axial_play_m),
+        (0, 0, 0),
+        DOWN,
+        theta,
+        0.0,
+    )
+    assert w[2] < 0.0
