@@ -10,7 +10,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from controller.assembly import Phase
+from controller.assembly import Phase, Result
 from controller.assembly.contact import height_above_plate
 from pipebolt.campaign import CampaignSpec, trial_overrides
 from pipebolt.cell_options import parse_stiffness, parse_stiffness_range, stiffness_overrides
@@ -126,3 +126,48 @@ def test_stiff_plate_contact_and_search_hold_5_N():
     assert r["z_scale"] > 10.0  # the touch-down estimate saw a stiff contact
     assert r["touch_N"] < 10.0  # below 2 x the 5 N set point
     assert r["rms_N"] is not None and r["rms_N"] <= 0.5
+
+
+@pytest.mark.slow
+def test_a_stiff_touch_down_on_the_countersink_cone_is_a_contact():
+    """Seed 3 lands on the countersink's 45-degree cone: at 1e6 N/m the slowed x/y spring takes
+    half the load and fz crept to 4.4 N, below 0.9 x 5 N, until contact timed out; on a stiff
+    contact the touch is judged by |f|."""
+    r = _contact_and_search(1e6, seed=3)
+    assert r["phase"] == Phase.HOLE_FOUND
+    assert r["touch_N"] < 10.0
+
+
+@pytest.mark.slow
+def test_the_countersink_rim_is_not_in_the_stiff_search_window():
+    """Seed 2 at 1e6 N/m crosses the countersink's rim: the force goes there before the tip has
+    moved 5 N / k; the RMS window ends at the rim (0.68 N with the rim in, 0.13 N without)."""
+    r = _contact_and_search(1e6, seed=2)
+    assert r["phase"] == Phase.HOLE_FOUND
+    assert r["rms_N"] is not None and r["rms_N"] <= 0.5
+
+
+@pytest.mark.slow
+def test_fasten_at_1e6_clicks_without_a_force_step(make_rig):
+    """Fasten mode at 1e6 N/m, seed 0: the click comes in the backspin after a re-grip. It
+    used to end in force_limit (the thread's upper flank pulled the bolt down with 196 N in
+    one step), and with that fixed the backspin turned on past the start before the slowed z
+    had let the bolt fall the click depth (no click in 1.3 turns). Now it clicks and screws in
+    with the contact force below 15 N."""
+    contact = stiffness_overrides(1e6)["contact"]
+    sim = {"seed": 0, "thread": {"start_phase": "random"}, "contact": contact}
+    fasten = {"screw": {"mode": "fasten", "target_turns": 5.0}}
+    rig = make_rig(sim=sim, controller=fasten, record=False)
+    give_true_payload(rig)
+    cyc, sm = rig.cycle, rig.cycle.sm
+    cyc.start_assembly()
+    paced_step(rig)
+    rig.track_peaks = True
+    t_end = rig.backend.t + 80.0
+    while not sm.finished and rig.backend.t < t_end and sm.fasten.regrips < 3:
+        paced_step(rig)
+    assert sm.fasten.clicked, sm.reason
+    names = [p["name"] for p in sm.phases()]
+    assert "regrip" in names[: names.index("screw_in")]  # it clicked after a re-grip
+    assert sm.result == Result.NONE and rig.peak_force < 15.0
+    assert sm.thread.turned > 1.0  # screwing in
