@@ -53,6 +53,23 @@ def test_cli_refuses_a_bad_stiffness_with_exit_2(capsys):
         assert "contact-stiffness" in err
 
 
+def test_campaign_refuses_conditions_no_trial_can_be_drawn_from(capsys):
+    from pipebolt.cli import main
+
+    for argv, named in (
+        (["--offset-radius-mm", "-1"], "--offset-radius-mm"),
+        (["--max-tilt-deg", "90"], "--max-tilt-deg"),
+        (["--mass-error", "1.2"], "--mass-error"),
+        (["--cross-thread-fraction", "1.5"], "--cross-thread-fraction"),
+        (["--trials", "0"], "--trials"),
+    ):
+        assert main(["campaign", *argv]) == 2  # refused before any trial runs
+        assert named in capsys.readouterr().err.strip().splitlines()[-1]
+    with pytest.raises(ValueError, match="mass error"):
+        CampaignSpec(mass_error=-0.1)
+    assert CampaignSpec(offset_radius_m=0.0, max_tilt_deg=0.0, mass_error=0.0).trials == 200
+
+
 def test_the_thread_axial_stiffness_follows_the_plate():
     app = load_config()
     sim = sim_config_for(app, **{"contact": stiffness_overrides(3e5)["contact"]}).sim
