@@ -374,6 +374,14 @@ class ScrewConfig(Strict):
             "gripper slip and a lost link always release"
         ),
     )
+    back_out_clear_rad: Positive = Field(
+        0.5,
+        description=(
+            "fasten: the back-out ends only this far back past where the thread took the bolt "
+            "[rad]: short of it the bolt can sit in the play of the thread's start ramp with no "
+            "axial force and still be held (a retract there pulled 70 N on a stiff thread)"
+        ),
+    )
     grip_torque_per_N_m: NonNegative = Field(
         0.006,
         description=(

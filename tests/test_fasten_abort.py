@@ -356,7 +356,8 @@ def test_back_out_turns_the_bolt_out_by_re_gripping_and_leaves_with_it():
     assert d.retract_gripper == [True]  # out of the thread, it leaves with the arm
     assert sm.result == Result.CROSS_THREAD and sm.metrics["bolt_left_in_hole"] == 0.0
     # out to the seat, and a little past it before the scripted thread lets go
-    assert sm.metrics["backed_out_turns"] == pytest.approx(engaged / TWO_PI, abs=0.15)
+    clear = sm.cfg.screw.back_out_clear_rad  # it ends this far back past the thread's start
+    assert sm.metrics["backed_out_turns"] == pytest.approx((engaged + clear) / TWO_PI, abs=0.15)
     assert sm.fasten.back_out_failure == ""
 
 

@@ -104,6 +104,20 @@ def test_cross_threading_is_caught_backed_out_and_taken_away(make_rig, after_rad
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("k", [3.8e5, 1e6])
+def test_a_cross_threaded_bolt_on_a_stiff_thread_is_turned_back_past_the_start_ramp(make_rig, k):
+    """The back-out ends back_out_clear_rad past where the thread took the bolt: short of it,
+    in the start ramp's play, the axial force is zero while the thread still holds, and a
+    retract from there pulled 61-70 N on a 3.8e5-5.8e5 N/m thread (campaign trials 101, 125)."""
+    from pipebolt.cell_options import stiffness_overrides
+
+    sim = {**_sim(2, cross_thread=True), **stiffness_overrides(k)}
+    run = _run(make_rig, sim, _fasten())
+    assert run.result == Result.CROSS_THREAD, run.reason
+    _assert_backed_out_and_taken_away(run)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("after_rad", [1.0, 8.0], ids=["first-turn", "1-regrip"])
 def test_a_jam_is_caught_backed_out_and_taken_away(make_rig, after_rad):
     run = _run(make_rig, _sim(5, jam=True, jam_after_rad=after_rad), _fasten())

@@ -83,7 +83,9 @@ def update_back_out(sm: AssemblyStateMachine, st: BackOutState, r: Reading) -> S
     seat = fp.path[0][1]
     sm.metrics["backed_out_turns"] = (st.turned0 - th.turned) / TWO_PI
     pull = sm.cfg.gains.desired_wrench[2]
-    free = r.wrench[2] > -0.3 * pull and s < seat and th.turned < 0.25 * TWO_PI
+    # free: no pull held, above the seat, and back past the thread's start by
+    # back_out_clear_rad (in the start ramp's play the force is zero while the thread still holds)
+    free = r.wrench[2] > -0.3 * pull and s < seat and th.turned < -sc.back_out_clear_rad
     if st.free.held(free, r.t, 0.1):
         return Next(Phase.RETRACT)
     if th.turned <= st.next_check:
