@@ -66,6 +66,23 @@ def _pdos(first_pdo: int, first_object: int) -> tuple[PdoSpec, ...]:
     )
 
 
+def _terminal_sii(
+    name: str, vendor: int, product: int, revision: int, serial: int, sm, **pdos
+) -> SiiDescription:
+    """The SII of a terminal without a mailbox: one process-data SM, fixed PDOs."""
+    return SiiDescription(
+        vendor,
+        product,
+        revision,
+        name=name,
+        serial=serial,
+        mailbox=None,
+        coe_details=0,
+        sync_managers=(sm,),
+        **pdos,
+    )
+
+
 class DigitalOutputs:
     """An EL2008: `value` is the output byte the terminal drives (bit k = channel k + 1)."""
 
@@ -81,15 +98,13 @@ class DigitalOutputs:
     ):
         self.od = FixedPdos(1, 0)
         self.value = 0
-        self.sii = SiiDescription(
+        self.sii = _terminal_sii(
+            self.device_name,
             vendor,
             product,
             revision,
-            name=self.device_name,
-            serial=serial,
-            mailbox=None,
-            coe_details=0,
-            sync_managers=(OUT_SM,),
+            serial,
+            OUT_SM,
             rx_pdos=_pdos(0x1600, 0x7000),
         )
 
@@ -125,15 +140,13 @@ class DigitalInputs:
     ):
         self.od = FixedPdos(0, 1)
         self.value = 0
-        self.sii = SiiDescription(
+        self.sii = _terminal_sii(
+            self.device_name,
             vendor,
             product,
             revision,
-            name=self.device_name,
-            serial=serial,
-            mailbox=None,
-            coe_details=0,
-            sync_managers=(IN_SM,),
+            serial,
+            IN_SM,
             tx_pdos=_pdos(0x1A00, 0x6000),
         )
 
