@@ -569,20 +569,11 @@ import fault_station  # noqa: E402, F401  (the station rows: credentials, operat
 
 
 # ---- the virtual-bus rows (root) ----------------------------------------------------------------
-@contextlib.contextmanager
 def realtime():
-    """SCHED_FIFO 1 for the calling thread, pinned off the emulator's CPU (as the bus tests)."""
-    import os
+    """helpers.realtime (imported here when used, as the other helpers of this module are)."""
+    from helpers import realtime as helpers_realtime
 
-    cpus = os.sched_getaffinity(0)
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-    if len(cpus) > 1:
-        os.sched_setaffinity(0, cpus - {max(cpus)})
-    try:
-        yield
-    finally:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        os.sched_setaffinity(0, cpus)
+    return helpers_realtime()
 
 
 class BusCell:

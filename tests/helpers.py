@@ -357,3 +357,26 @@ def demo_differences(sim: dict, bus: dict) -> dict[str, float]:
         a, b = sim.get(k), bus.get(k)
         out[k] = abs(float(b) - float(a)) if a is not None and b is not None else float("nan")
     return out
+
+
+@contextlib.contextmanager
+def realtime(skip_if_denied: bool = False):
+    """SCHED_FIFO 1 for the calling thread (the controller's loop asks for 50), pinned off the
+    virtual bus emulator's CPU (it pins itself to the last one), as on a cell. Without the
+    permission: PermissionError, or a pytest skip with skip_if_denied."""
+    cpus = os.sched_getaffinity(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except PermissionError:
+        if not skip_if_denied:
+            raise
+        import pytest
+
+        pytest.skip("SCHED_FIFO not permitted")
+    if len(cpus) > 1:
+        os.sched_setaffinity(0, cpus - {max(cpus)})
+    try:
+        yield
+    finally:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        os.sched_setaffinity(0, cpus)

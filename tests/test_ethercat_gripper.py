@@ -10,15 +10,13 @@ fasten-mode headless demo (its open / close sequence) over the bus against the s
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
 import time
 import tomllib
 
 import numpy as np
 import pytest
-from helpers import Bus, headless_demo, shared_box_config, why_no_bus
+from helpers import Bus, headless_demo, realtime, shared_box_config, why_no_bus
 
 from backends.ethercat import EtherCATBackend
 from backends.ethercat.config import DEFAULT_PATH, load_ethercat_config, parse_ethercat_config
@@ -71,20 +69,6 @@ def test_gripper_cause():
 
 
 # ---- over the virtual bus ----------------------------------------------------------------------
-@contextlib.contextmanager
-def realtime():
-    """SCHED_FIFO 1, off the emulator's CPU (as tests/test_ethercat_vbus.py)."""
-    cpus = os.sched_getaffinity(0)
-    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-    if len(cpus) > 1:
-        os.sched_setaffinity(0, cpus - {max(cpus)})
-    try:
-        yield
-    finally:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        os.sched_setaffinity(0, cpus)
-
-
 @pytest.fixture(scope="module")
 def bus():
     b = Bus("egrip")

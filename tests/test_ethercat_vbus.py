@@ -12,7 +12,6 @@ cycles so that the kernel's real-time throttling never stalls it.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import subprocess
@@ -20,7 +19,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers import Bus, cli, shared_box_config, why_no_bus
+from helpers import Bus, cli, realtime, shared_box_config, why_no_bus
 
 from backends.ethercat import EtherCATBackend, build_backend
 from backends.ethercat.config import load_ethercat_config
@@ -30,24 +29,6 @@ from controller.errors import BackendError
 CFG = load_ethercat_config()
 
 pytestmark = pytest.mark.skipif(bool(why_no_bus()), reason=why_no_bus() or "runs")
-
-
-@contextlib.contextmanager
-def realtime():
-    """SCHED_FIFO 1 for the calling thread (the controller's loop asks for 50), pinned off the
-    emulator's CPU."""
-    cpus = os.sched_getaffinity(0)
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-    except PermissionError:
-        pytest.skip("SCHED_FIFO not permitted")
-    if len(cpus) > 1:  # off the emulator's CPU (it pins itself to the last one), as on a cell
-        os.sched_setaffinity(0, cpus - {max(cpus)})
-    try:
-        yield
-    finally:
-        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        os.sched_setaffinity(0, cpus)
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +51,7 @@ def app_kin():
 def backend(bus, app_kin):
     app, kin = app_kin
     b = build_backend(app, kin, bus.ifname)
-    with realtime():
+    with realtime(skip_if_denied=True):
         b.configure()
         t0 = time.perf_counter()
         b.activate()
@@ -119,7 +100,7 @@ def test_configure_reaches_op_and_activate_enables_every_drive(backend):
         f"{(b.timings['open_to_op_s'] + b.test_enable_s) * 1e3:.0f} ms"
     )
     assert b.timings["open_to_op_s"] + b.test_enable_s < 5.0
-    with realtime():
+    with realtime(skip_if_denied=True):
         states = b.slave_states()
         _n, m = hold(b, b.q.copy(), 50)
     assert [s.state for s in states] == ["OP"] * 9
@@ -130,7 +111,7 @@ def test_configure_reaches_op_and_activate_enables_every_drive(backend):
 def test_bounded_target_steps(backend):
     """A 0.5 rad jump in the command moves the joint at most velocity_limit * dt per cycle."""
     b = backend
-    with realtime():
+    with realtime(skip_if_denied=True):
         q0 = b.read().q.copy()
         b.write(q0)
         target = q0.copy()
@@ -174,7 +155,7 @@ FAULTS = [
 )
 def test_fault_ends_in_quick_stop_and_recovers(backend, bus, kind, args, cause, detect, fault_kind):
     b = backend
-    with realtime():
+    with realtime(skip_if_denied=True):
         q0 = b.read().q.copy()
         b.write(q0)
         event = bus.fault(kind, *args)["event"]
@@ -202,7 +183,7 @@ def test_fault_ends_in_quick_stop_and_recovers(backend, bus, kind, args, cause, 
 
 def test_deactivate_then_activate(backend):
     b = backend
-    with realtime():
+    with realtime(skip_if_denied=True):
         b.deactivate()
         assert b.state == BackendState.INACTIVE
         assert all(sw & 0x6F == 0x23 for sw in b.img.sw)  # switched on: operation disabled
@@ -215,7 +196,7 @@ def test_deactivate_then_activate(backend):
 
 def test_activate_says_what_is_still_wrong(backend, bus):
     b = backend
-    with realtime():
+    with realtime(skip_if_denied=True):
         q0 = b.read().q.copy()
         b.write(q0)
         bus.fault("sensor_status", "0x20000000")
@@ -231,7 +212,7 @@ def test_activate_says_what_is_still_wrong(backend, bus):
 
 def test_bias_sensor_tares_the_wrench(backend):
     b = backend
-    with realtime():
+    with realtime(skip_if_denied=True):
         q0 = b.read().q.copy()
         b.write(q0)
         before = b.read()
@@ -257,7 +238,7 @@ def test_full_calibrated_assembly_over_the_bus(app_kin):
     app, kin = app_kin
     fresh = Bus("msta")  # the simulated cell as a fresh demo run starts it: arm at home
     try:
-        with realtime():
+        with realtime(skip_if_denied=True):
             # the shared-machine tolerance (config/ethercat-vbus.toml): this test is about the
             # assembly; the 3-cycle detection of the committed config is tested above
             backend = make_backend(
@@ -308,7 +289,7 @@ def test_distributed_clocks_on(app_kin):
     dc_bus = Bus("mstd")
     try:
         b = EtherCATBackend(cfg, dc_bus.ifname, kin.velocity_limit)
-        with realtime():
+        with realtime(skip_if_denied=True):
             b.configure()
             b.activate()
             t0 = b.dc_time_ns
