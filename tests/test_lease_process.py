@@ -75,7 +75,9 @@ def test_a_killed_renewer_trips_the_hold(tmp_path, watched):
         st = wait(lambda: (s := status(url))["state"] == "paused" and s, 3.0)
         loss = st["lease"]["last_loss"]
         assert loss["action"] == "hold" and loss["last_renewal_monotonic"] <= killed
-        assert 1.0 < loss["age_s"] <= 1.1, loss
+        # expired means older than timeout_s; the reported age is rounded to 0.1 ms, so an
+        # age of 1.00003 s reads 1.0
+        assert 1.0 <= loss["age_s"] <= 1.1, loss
         assert loss["detected_monotonic"] - killed <= 1.1
         assert request_sync(url, "resume", timeout=5.0)["ok"]
         assert status(url)["state"] == "calibrating"  # nobody renews: it trips again
