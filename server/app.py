@@ -35,6 +35,7 @@ from server.credentials import Credentials
 from server.fast_stop import FastStop
 from server.hub import TelemetryHub
 from server.lease import LeaseForwarder, audit_link_event
+from server.malloc_arenas import limit_arenas
 from server.metrics import make_registry
 from server.routes import audit as audit_route
 from server.routes import config, control, gains, lease, metrics, runs, session, status, telemetry
@@ -261,6 +262,7 @@ def run_server(
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     log.debug("web server threads: %s", raise_thread_nice())
     memtrace.install_from_env()  # PIPEBOLT_MEMTRACE=1: tracemalloc, SIGUSR1 (server/memtrace.py)
+    log.debug("web server memory: %s", limit_arenas())  # before the thread pools start
     overrides: dict[str, Any] = {"viser_port": viser_port}
     for key, value in (("link_url", link_url), ("data_dir", data_dir), ("token", token)):
         if value is not None:
