@@ -217,6 +217,7 @@ async def window(v: Variant, client: httpx.AsyncClient, w: Window, seconds: floa
     pids = served.proc.pid, served.controller_pid
     mem0 = rss(pids[0]), rss(pids[1])
     cpu0 = cpu_s(pids[0])
+    gen0 = cpu_s(os.getpid())
     v.timed = w
     t0 = time.perf_counter()
     end = t0 + seconds
@@ -230,11 +231,15 @@ async def window(v: Variant, client: httpx.AsyncClient, w: Window, seconds: floa
     elapsed = time.perf_counter() - t0
     v.timed = None
     cpu1 = cpu_s(pids[0])
+    gen1 = cpu_s(os.getpid())
     after = await loop_stats(client, served.api)
     mem1 = rss(pids[0]), rss(pids[1])
-    print(f"{v.name} {w.name}: window over after {elapsed:.1f} s", file=sys.stderr, flush=True)
     cycles = after["cycles"] - before["cycles"]
     overruns = after["overruns"] - before["overruns"]
+    print(f"{v.name} {w.name}: window over after {elapsed:.1f} s: deadline misses "
+          f"{100.0 * overruns / max(1, cycles):.3f} %, {w.requests} reads, server RSS "
+          f"{mem1[0] - mem0[0]:+.1f} MB, load average {os.getloadavg()[0]:.1f}",
+          file=sys.stderr, flush=True)  # fmt: skip
     return {
         "cycles": cycles,
         "miss_pct": 100.0 * overruns / max(1, cycles),
@@ -242,6 +247,7 @@ async def window(v: Variant, client: httpx.AsyncClient, w: Window, seconds: floa
         "server_mb": (mem0[0], mem1[0]),
         "controller_mb": (mem0[1], mem1[1]),
         "server_cpu_s": cpu1 - cpu0,
+        "generator_cpu_s": gen1 - gen0,
         "elapsed": elapsed,
     }
 
@@ -305,6 +311,7 @@ def merged(v: Variant, name: str) -> tuple[Window, dict]:
         "controller_mb": (rs[0]["controller_mb"][0], rs[-1]["controller_mb"][1]),
         "controller_growth": cgrowth,
         "server_cpu_s": sum(r["server_cpu_s"] for r in rs),
+        "generator_cpu_s": sum(r["generator_cpu_s"] for r in rs),
         "elapsed": elapsed,
     }
 
@@ -317,7 +324,8 @@ def report(name: str, w: Window, r: dict, clients: int) -> list[str]:
     out.append(f"  RSS server {s0:.1f} -> {s1:.1f} MB (largest growth in a window "
                f"{r['server_growth']:+.1f}), controller {c0:.1f} -> {c1:.1f} MB "
                f"({r['controller_growth']:+.1f})")  # fmt: skip
-    out.append(f"  server CPU {r['server_cpu_s'] / r['elapsed']:.2f} cores")
+    out.append(f"  server CPU {r['server_cpu_s'] / r['elapsed']:.2f} cores, load generator "
+               f"{r['generator_cpu_s'] / r['elapsed']:.2f} cores")  # fmt: skip
     if w.status_ms:
         out.append(f"  GET /status p50 {statistics.median(w.status_ms):.1f} ms, p99 "
                    f"{pct(w.status_ms, 99):.1f} ms over {len(w.status_ms)} requests")  # fmt: skip

@@ -7,13 +7,16 @@ request, link frame written), the controller reports when its link read the fram
 (`received_monotonic`), when the flag was set (`requested_monotonic`) and the cycle that applied
 it (`applied_monotonic`). Scenarios, in the same run: no clients; the console with one headless
 Chromium on the dashboard (3D view embedded: the telemetry websocket, viser, the viz thread).
-Baseline measured in the same run: the round trip of GET /api/v1/status. With --browser-nice N
+Baseline measured in the same run: the round trip of GET /api/v1/status. The client keeps one
+keep-alive connection per server, as a browser does (--fresh-connections: a new one per
+request, as this bench did until session 7), and stamps when its request was written, so the
+first stage splits into the client's own send and the wait for the server's read. With --browser-nice N
 the browser scenarios are measured again with the same Chromium at nice N: on this machine the
 browser runs on the robot's own 2 cores with software WebGL, where a real remote station has
 its own computer; the figures at normal priority are always printed first.
 
     python bench/bench_stop_latency.py [--stops 300] [--quick] [--before DIR] [--link]
-        [--browser-nice 19]
+        [--browser-nice 19] [--view3d on|auto]
 
 --before DIR: also serve that checkout (e.g. `git archive main` unpacked) side by side, measured
 in alternating blocks, so that both see the same machine load; the ratio after / before is
@@ -28,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import http.client
 import json
 import os
 import random
@@ -35,8 +39,10 @@ import shutil
 import statistics
 import sys
 import tempfile
+import threading
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -54,6 +60,8 @@ TOKEN = "bench-stop-token-0123"
 # (name, start key, end key): client c0, server stop_trace.py keys, controller reply keys
 STAGES = [
     ("client -> server socket read", "c0", "rx"),
+    ("  of it: client request() returned", "c0", "c_sent"),
+    ("  of it: returned -> server read", "c_sent", "rx"),
     ("HTTP parse -> ASGI app", "rx", "asgi"),
     ("ASGI -> link request", "asgi", "link_req"),
     ("link request -> frame written", "link_req", "link_sent"),
@@ -70,8 +78,45 @@ def pct(values: list[float], q: float) -> float:
     return v[min(len(v) - 1, round(q / 100 * (len(v) - 1)))]
 
 
+_local = threading.local()
+FRESH_CONNECTIONS = [False]  # --fresh-connections: a new TCP connection per request (urllib)
+
+
+def _connection(url: str) -> tuple[http.client.HTTPConnection, str]:
+    """This thread's keep-alive connection to url's server (a browser keeps its connection
+    open too), and the path to ask for."""
+    parts = urllib.parse.urlsplit(url)
+    conns = _local.__dict__.setdefault("conns", {})
+    conn = conns.get(parts.netloc)
+    if conn is None:
+        conn = conns[parts.netloc] = http.client.HTTPConnection(parts.netloc, timeout=10)
+    return conn, parts.path
+
+
 def post(url: str, method: str = "POST") -> tuple[int, dict, dict]:
-    """(status, JSON body, stamps) of one request, stamps c0 (before) and c1 (after) included."""
+    """(status, JSON body, stamps) of one request: c0 before it, c_sent once it is written to
+    the socket (keep-alive connection only), c1 after the answer was read."""
+    if FRESH_CONNECTIONS[0]:
+        return _post_fresh(url, method)
+    headers = {"Authorization": f"Bearer {TOKEN}", "Content-Length": "0"}
+    for attempt in (0, 1):  # once more on a connection the server closed while idle
+        conn, path = _connection(url)
+        t: dict = {"c0": time.monotonic()}
+        try:
+            conn.request(method, path, body=b"" if method == "POST" else None, headers=headers)
+            t["c_sent"] = time.monotonic()
+            r = conn.getresponse()
+            code, raw, trace = r.status, r.read(), r.headers["x-stop-trace"]
+            break
+        except (http.client.HTTPException, OSError):
+            conn.close()
+            if attempt:
+                raise
+    t["c1"] = time.monotonic()
+    return code, *_stamped(t, json.loads(raw or b"{}"), trace)
+
+
+def _post_fresh(url: str, method: str) -> tuple[int, dict, dict]:
     req = urllib.request.Request(url, data=b"" if method == "POST" else None, method=method)
     req.add_header("Authorization", f"Bearer {TOKEN}")
     t: dict = {"c0": time.monotonic()}
@@ -81,12 +126,16 @@ def post(url: str, method: str = "POST") -> tuple[int, dict, dict]:
     except urllib.error.HTTPError as e:
         code, body, trace = e.code, json.loads(e.read() or b"{}"), None
     t["c1"] = time.monotonic()
+    return code, *_stamped(t, body, trace)
+
+
+def _stamped(t: dict, body: dict, trace: str | None) -> tuple[dict, dict]:
     t.update(json.loads(trace) if trace else {})
     data = body.get("data") if isinstance(body, dict) else None
     for key in ("received_monotonic", "requested_monotonic", "applied_monotonic"):
         if isinstance(data, dict) and isinstance(data.get(key), float):
             t[key] = data[key]
-    return code, body, t
+    return body, t
 
 
 def stops(api: str, n: int, rng: random.Random, running: bool = False) -> dict:
@@ -185,7 +234,8 @@ def renice_tree(root: int, nice: int) -> int:
 
 
 def rest_bench(variants: list[tuple[str, Path, bool]], n: int, n_running: int, block: int,
-               browser: bool, browser_nice: int | None = None) -> None:  # fmt: skip
+               browser: bool, browser_nice: int | None = None,
+               view3d: str = "on") -> None:  # fmt: skip
     """All variants served side by side (the same machine load for each), measured in
     alternating blocks of `block` stops; with the browser, one Chromium has a tab on each
     variant's dashboard (3D view embedded): each server has one browser attached, and the
@@ -220,16 +270,19 @@ def rest_bench(variants: list[tuple[str, Path, bool]], n: int, n_running: int, b
                     # (reads need a token since the roles) the page had no telemetry and no
                     # 3D view, and this scenario measured an idle tab
                     page.add_init_script(f"localStorage.setItem('pipebolt.token', '{TOKEN}')")
-                    # #view3d=on: the 3D view drawn, also in software WebGL (else it starts
-                    # paused there, web/view.js): the worst case, as the figures always were
-                    page.goto(f"{v.served.url}/#view3d=on", wait_until="commit", timeout=120e3)
+                    # #view3d=on (the default here): the 3D view drawn, also in software WebGL
+                    # (else it starts paused there, web/view.js): the worst case, as the
+                    # figures always were; --view3d auto: the dashboard as a user gets it
+                    page.goto(f"{v.served.url}/#view3d={view3d}", wait_until="commit",
+                              timeout=120e3)  # fmt: skip
                 page.wait_for_timeout(8000)  # telemetry websockets and 3D views up
                 for tab in [pg for ctx in chromium.contexts for pg in ctx.pages]:
                     shown = tab.evaluate(
                         "[document.getElementById('whoami')?.textContent,"
                         " document.getElementById('viser')?.getAttribute('src')]"
                     )
-                    print(f"  dashboard {tab.url}: logged in as {shown[0]!r}, 3D view {shown[1]!r}")
+                    print(f"  dashboard {tab.url}: logged in as {shown[0]!r}, 3D view "
+                          f"{shown[1]!r} (#view3d={view3d})")  # fmt: skip
             if with_browser and "at nice" in scenario and browser_nice is not None:
                 threads = renice_tree(os.getpid(), browser_nice)
                 print(f"  Chromium: {threads} threads at nice {browser_nice}", file=sys.stderr)
@@ -372,14 +425,28 @@ def main() -> int:
         help="also the browser scenarios with Chromium at nice N (19: it stands for the remote "
         "station, which is not the robot's computer; the figures at normal priority come first)",
     )
+    ap.add_argument(
+        "--fresh-connections",
+        action="store_true",
+        help="a new TCP connection per request (urllib), as this bench did until session 7; "
+        "default: one keep-alive connection per server, as a browser keeps",
+    )
+    ap.add_argument(
+        "--view3d",
+        choices=("on", "auto"),
+        default="on",
+        help="the dashboard's #view3d: on (default) draws the embedded 3D view even in software "
+        "WebGL, the worst case; auto is what a user gets: paused on a software renderer",
+    )
     args = ap.parse_args()
+    FRESH_CONNECTIONS[0] = args.fresh_connections
     n, n_run = (60, 10) if args.quick else (args.stops, args.running)
     variants = [("before", args.before.resolve(), False)] if args.before else []
     if args.old_path:
         variants.append(("old path", args.repo.resolve(), True))
     variants.append(("after", args.repo.resolve(), False))
     block = min(args.block, n)
-    rest_bench(variants, n, n_run, block, not args.no_browser, args.browser_nice)
+    rest_bench(variants, n, n_run, block, not args.no_browser, args.browser_nice, args.view3d)
     if args.link:
         for line in link_bench(n):
             print(line, flush=True)
