@@ -35,6 +35,7 @@ import http.client
 import json
 import os
 import random
+import re
 import shutil
 import statistics
 import sys
@@ -301,10 +302,50 @@ def rest_bench(variants: list[tuple[str, Path, bool]], n: int, n_running: int, b
             v.close()
 
 
+def gc_pauses(v: Variant) -> list[tuple[float, float]]:
+    """(start, end) CLOCK_MONOTONIC of the server's garbage collections longer than 2 ms, from
+    its log (bench/stop_trace.py)."""
+    found = re.findall(r"^gc pause ([\d.]+) ms gen \d at ([\d.]+)$", v.served.output(), re.M)
+    return [(float(at) - float(ms) / 1e3, float(at)) for ms, at in found]
+
+
+def gc_lines(r: dict, pauses: list[tuple[float, float]]) -> list[str]:
+    """How many of the scenario's stops waited > 5 ms for the server's read, and how many of
+    those overlapped a garbage collection of the server."""
+    traces = [t for t in r["traces"] if "c_sent" in t and "rx" in t]
+    if not traces:
+        return []
+    t0, t1 = min(t["c0"] for t in traces), max(t["c1"] for t in traces)
+    during = [(a, b) for a, b in pauses if b >= t0 and a <= t1]
+    slow = [t for t in traces if t["rx"] - t["c_sent"] > 5e-3]
+    hit = [t for t in slow if any(a <= t["rx"] and b >= t["c_sent"] for a, b in during)]
+    longest = max((1e3 * (b - a) for a, b in during), default=0.0)
+    return [f"  server gc pauses > 2 ms during it: {len(during)} (longest {longest:.1f} ms); "
+            f"stops read > 5 ms after they were sent: {len(slow)}, of them during a gc pause: "
+            f"{len(hit)}"]  # fmt: skip
+
+
+def stall_lines(r: dict, log: str) -> list[str]:
+    """The server's event-loop stalls (STOP_TRACE_STALLS=1, bench/stop_trace.py) that ended
+    while a stop of this scenario waited for the server's read."""
+    stalls = re.findall(r"^loop stall (\d+) ms at ([\d.]+): (.*)$", log, re.M)
+    out = []
+    for t in r["traces"]:
+        if "c_sent" not in t or "rx" not in t or t["rx"] - t["c_sent"] < 5e-3:
+            continue
+        for ms, at, where in stalls:
+            if t["c_sent"] - 0.01 <= float(at) <= t["rx"] + 0.05:
+                out.append(f"  stall {ms} ms near a stop read {1e3 * (t['rx'] - t['c_sent']):.0f}"
+                           f" ms late: {where[:1500]}")  # fmt: skip
+    return out
+
+
 def report(scenario: str, served: list[Variant]) -> list[str]:
     out: list[str] = []
     for v in served:
         out += stage_table(f"{scenario} -- {v.name} ({v.repo})", v.results[scenario])
+        out += gc_lines(v.results[scenario], gc_pauses(v))
+        out += stall_lines(v.results[scenario], v.served.output())
     if len(served) > 1:
         first, last = served[0].results[scenario], served[-1].results[scenario]
         a = [1e3 * (t["applied_monotonic"] - t["c0"]) for t in first["traces"]]

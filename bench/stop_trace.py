@@ -22,6 +22,7 @@ import json
 import os
 import sys
 import time
+from pathlib import Path
 
 sys.path.insert(0, os.getcwd())  # the checkout under test (the bench runs it as cwd)
 
@@ -115,7 +116,92 @@ def _select_path() -> None:
     server.app.raise_thread_fifo = lambda *_: "normal"
 
 
+GC_LOG_MS = 2.0  # a cyclic garbage collection longer than this is logged
+
+
+def _log_gc_pauses() -> None:
+    """Every garbage collection of the server process longer than GC_LOG_MS, on stderr as
+    `gc pause <ms> gen <g> at <monotonic>`: it holds the GIL, so every thread (the event loop
+    that reads the stop) waits for it."""
+    import gc
+
+    started = [0.0]
+
+    def callback(phase: str, info: dict) -> None:
+        now = time.monotonic()
+        if phase == "start":
+            started[0] = now
+        elif (ms := 1e3 * (now - started[0])) > GC_LOG_MS:
+            print(f"gc pause {ms:.1f} ms gen {info['generation']} at {now:.4f}",
+                  file=sys.stderr, flush=True)  # fmt: skip
+
+    gc.callbacks.append(callback)
+
+
+STALL_MS = 10.0  # the event loop not back for this long: logged with what it was doing
+
+
+def _watch_stalls() -> None:
+    """A thread that logs `loop stall <ms> ms: <stack>` when the event loop has not run a 2 ms
+    tick for STALL_MS: where the loop's thread was (a callback running, or waiting in select /
+    for the GIL) and what the other threads were doing."""
+    import asyncio
+    import contextlib
+    import threading
+    import traceback
+
+    beat = [time.monotonic()]
+    main = threading.main_thread().ident
+
+    async def tick() -> None:
+        while True:
+            beat[0] = time.monotonic()
+            await asyncio.sleep(0.002)
+
+    def watch() -> None:
+        reported = 0.0
+        while True:
+            time.sleep(0.005)
+            now, last = time.monotonic(), beat[0]
+            if now - last > STALL_MS / 1e3 and last != reported:
+                reported = last
+                names = {t.ident: t.name for t in threading.enumerate()}
+                where = []
+                for ident, frame in sys._current_frames().items():
+                    stack = traceback.extract_stack(frame)[-4:]
+                    text = " < ".join(f"{Path(f.filename).name}:{f.lineno} {f.name}"
+                                      for f in reversed(stack))  # fmt: skip
+                    who = "LOOP" if ident == main else names.get(ident, ident)
+                    where.insert(0 if ident == main else len(where), f"[{who}] {text}")
+                print(f"loop stall {1e3 * (now - last):.0f} ms at {now:.4f}: " + " | ".join(where),
+                      file=sys.stderr, flush=True)  # fmt: skip
+
+    import server.app
+
+    original = server.app.create_app
+
+    def create_app(*args, **kwargs):
+        app = original(*args, **kwargs)
+        lifespan = app.router.lifespan_context
+
+        @contextlib.asynccontextmanager
+        async def with_tick(a):
+            task = asyncio.get_running_loop().create_task(tick())
+            threading.Thread(target=watch, name="stall-watch", daemon=True).start()
+            async with lifespan(a) as state:
+                yield state
+            task.cancel()
+
+        app.router.lifespan_context = with_tick
+        return app
+
+    server.app.create_app = create_app
+
+
 def install() -> None:
+    _log_gc_pauses()
+    if os.environ.get("STOP_TRACE_STALLS") == "1":
+        _watch_stalls()
     from uvicorn.protocols.http.h11_impl import H11Protocol
 
     _patch_rx(H11Protocol)
