@@ -198,8 +198,24 @@ def _watch_stalls() -> None:
     server.app.create_app = create_app
 
 
+def _view_fifo(priority: int) -> None:
+    """STOP_TRACE_VIEW_FIFO=N (experiment): the 3D view's viz thread at SCHED_FIFO N."""
+    import server.viser_view
+    from pipebolt.pacing import raise_thread_fifo
+
+    run = server.viser_view.ViewHandle._run
+
+    def _run(self) -> None:
+        print(f"viz thread: {raise_thread_fifo(priority)}", file=sys.stderr, flush=True)
+        run(self)
+
+    server.viser_view.ViewHandle._run = _run
+
+
 def install() -> None:
     _log_gc_pauses()
+    if os.environ.get("STOP_TRACE_VIEW_FIFO"):
+        _view_fifo(int(os.environ["STOP_TRACE_VIEW_FIFO"]))
     if os.environ.get("STOP_TRACE_STALLS") == "1":
         _watch_stalls()
     from uvicorn.protocols.http.h11_impl import H11Protocol
