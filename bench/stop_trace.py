@@ -212,8 +212,29 @@ def _view_fifo(priority: int) -> None:
     server.viser_view.ViewHandle._run = _run
 
 
+def _view_rate(rate_hz: float) -> None:
+    """STOP_TRACE_VIEW_HZ=R (experiment): the 3D view's scene updates capped at R Hz (the
+    default ViewConfig of start_view replaced)."""
+    import dataclasses
+
+    import server.viser_view
+
+    fn = server.viser_view.start_view
+    swap = lambda v: (  # noqa: E731
+        dataclasses.replace(v, rate_hz=rate_hz)
+        if isinstance(v, server.viser_view.ViewConfig)
+        else v
+    )
+    if fn.__defaults__:
+        fn.__defaults__ = tuple(swap(v) for v in fn.__defaults__)
+    if fn.__kwdefaults__:
+        fn.__kwdefaults__ = {k: swap(v) for k, v in fn.__kwdefaults__.items()}
+
+
 def install() -> None:
     _log_gc_pauses()
+    if os.environ.get("STOP_TRACE_VIEW_HZ"):
+        _view_rate(float(os.environ["STOP_TRACE_VIEW_HZ"]))
     if os.environ.get("STOP_TRACE_VIEW_FIFO"):
         _view_fifo(int(os.environ["STOP_TRACE_VIEW_FIFO"]))
     if os.environ.get("STOP_TRACE_STALLS") == "1":
