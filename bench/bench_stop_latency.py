@@ -276,6 +276,8 @@ def rest_bench(variants: list[tuple[str, Path, bool]], n: int, n_running: int, b
                     # figures always were; --view3d auto: the dashboard as a user gets it
                     page.goto(f"{v.served.url}/#view3d={view3d}", wait_until="commit",
                               timeout=120e3)  # fmt: skip
+                if extra := os.environ.get("STOP_BENCH_EXTRA_TAB"):  # experiment: one more tab
+                    chromium.new_page().goto(extra, wait_until="commit", timeout=120e3)
                 page.wait_for_timeout(8000)  # telemetry websockets and 3D views up
                 for tab in [pg for ctx in chromium.contexts for pg in ctx.pages]:
                     shown = tab.evaluate(

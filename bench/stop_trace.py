@@ -232,6 +232,10 @@ def _view_rate(rate_hz: float) -> None:
 
 
 def install() -> None:
+    if os.environ.get("STOP_TRACE_NO_VIEW") == "1":  # experiment: no 3D view in the server
+        import server.viser_view
+
+        server.viser_view.start_view = lambda *args, **kwargs: None
     _log_gc_pauses()
     if os.environ.get("STOP_TRACE_VIEW_HZ"):
         _view_rate(float(os.environ["STOP_TRACE_VIEW_HZ"]))
