@@ -235,14 +235,14 @@ async def window(v: Variant, client: httpx.AsyncClient, w: Window, seconds: floa
     after = await loop_stats(client, served.api)
     mem1 = rss(pids[0]), rss(pids[1])
     cycles = after["cycles"] - before["cycles"]
-    overruns = after["overruns"] - before["overruns"]
+    miss_pct = 100.0 * (after["overruns"] - before["overruns"]) / max(1, cycles)
     print(f"{v.name} {w.name}: window over after {elapsed:.1f} s: deadline misses "
-          f"{100.0 * overruns / max(1, cycles):.3f} %, {w.requests} reads, server RSS "
+          f"{miss_pct:.3f} %, {w.requests} reads, server RSS "
           f"{mem1[0] - mem0[0]:+.1f} MB, load average {os.getloadavg()[0]:.1f}",
           file=sys.stderr, flush=True)  # fmt: skip
     return {
         "cycles": cycles,
-        "miss_pct": 100.0 * overruns / max(1, cycles),
+        "miss_pct": miss_pct,
         "rate_hz": cycles / elapsed,
         "server_mb": (mem0[0], mem1[0]),
         "controller_mb": (mem0[1], mem1[1]),

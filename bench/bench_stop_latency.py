@@ -10,13 +10,18 @@ Chromium on the dashboard (3D view embedded: the telemetry websocket, viser, the
 Baseline measured in the same run: the round trip of GET /api/v1/status. The client keeps one
 keep-alive connection per server, as a browser does (--fresh-connections: a new one per
 request, as this bench did until session 7), and stamps when its request was written, so the
-first stage splits into the client's own send and the wait for the server's read. With --browser-nice N
-the browser scenarios are measured again with the same Chromium at nice N: on this machine the
+first stage splits into the client's own send and the wait for the server's read; the stops
+read late are matched to the server's garbage collections and (STOP_TRACE_STALLS=1) its
+event-loop stalls. With --browser-nice N the browser scenarios are measured again with the same Chromium at nice N: on this machine the
 browser runs on the robot's own 2 cores with software WebGL, where a real remote station has
 its own computer; the figures at normal priority are always printed first.
 
     python bench/bench_stop_latency.py [--stops 300] [--quick] [--before DIR] [--link]
         [--browser-nice 19] [--view3d on|auto]
+
+Experiments (bench/stop_trace.py's switches reach the server through the environment):
+STOP_TRACE_VIEW_FIFO=N, STOP_TRACE_VIEW_HZ=R, STOP_TRACE_NO_VIEW=1; STOP_BENCH_EXTRA_TAB=URL
+opens one more tab in the bench's Chromium (bench/exp_view_process.py's scene, for one).
 
 --before DIR: also serve that checkout (e.g. `git archive main` unpacked) side by side, measured
 in alternating blocks, so that both see the same machine load; the ratio after / before is
@@ -304,37 +309,44 @@ def rest_bench(variants: list[tuple[str, Path, bool]], n: int, n_running: int, b
             v.close()
 
 
-def gc_pauses(v: Variant) -> list[tuple[float, float]]:
+LATE_READ_S = 5e-3  # a stop whose read came this long after it was sent: looked into
+
+
+def late_reads(r: dict) -> list[dict]:
+    """The scenario's stops that the server read more than LATE_READ_S after they were sent."""
+    sent = [t for t in r["traces"] if "c_sent" in t and "rx" in t]
+    return [t for t in sent if t["rx"] - t["c_sent"] > LATE_READ_S]
+
+
+def gc_pauses(log: str) -> list[tuple[float, float]]:
     """(start, end) CLOCK_MONOTONIC of the server's garbage collections longer than 2 ms, from
     its log (bench/stop_trace.py)."""
-    found = re.findall(r"^gc pause ([\d.]+) ms gen \d at ([\d.]+)$", v.served.output(), re.M)
+    found = re.findall(r"^gc pause ([\d.]+) ms gen \d at ([\d.]+)$", log, re.M)
     return [(float(at) - float(ms) / 1e3, float(at)) for ms, at in found]
 
 
 def gc_lines(r: dict, pauses: list[tuple[float, float]]) -> list[str]:
-    """How many of the scenario's stops waited > 5 ms for the server's read, and how many of
-    those overlapped a garbage collection of the server."""
+    """How many of the scenario's stops were read late, and how many of those overlapped a
+    garbage collection of the server."""
     traces = [t for t in r["traces"] if "c_sent" in t and "rx" in t]
     if not traces:
         return []
     t0, t1 = min(t["c0"] for t in traces), max(t["c1"] for t in traces)
     during = [(a, b) for a, b in pauses if b >= t0 and a <= t1]
-    slow = [t for t in traces if t["rx"] - t["c_sent"] > 5e-3]
+    slow = late_reads(r)
     hit = [t for t in slow if any(a <= t["rx"] and b >= t["c_sent"] for a, b in during)]
     longest = max((1e3 * (b - a) for a, b in during), default=0.0)
     return [f"  server gc pauses > 2 ms during it: {len(during)} (longest {longest:.1f} ms); "
-            f"stops read > 5 ms after they were sent: {len(slow)}, of them during a gc pause: "
-            f"{len(hit)}"]  # fmt: skip
+            f"stops read > {LATE_READ_S * 1e3:g} ms after they were sent: {len(slow)}, of them "
+            f"during a gc pause: {len(hit)}"]  # fmt: skip
 
 
 def stall_lines(r: dict, log: str) -> list[str]:
     """The server's event-loop stalls (STOP_TRACE_STALLS=1, bench/stop_trace.py) that ended
-    while a stop of this scenario waited for the server's read."""
+    while a late-read stop of this scenario waited for the server's read."""
     stalls = re.findall(r"^loop stall (\d+) ms at ([\d.]+): (.*)$", log, re.M)
     out = []
-    for t in r["traces"]:
-        if "c_sent" not in t or "rx" not in t or t["rx"] - t["c_sent"] < 5e-3:
-            continue
+    for t in late_reads(r):
         for ms, at, where in stalls:
             if t["c_sent"] - 0.01 <= float(at) <= t["rx"] + 0.05:
                 out.append(f"  stall {ms} ms near a stop read {1e3 * (t['rx'] - t['c_sent']):.0f}"
@@ -346,8 +358,9 @@ def report(scenario: str, served: list[Variant]) -> list[str]:
     out: list[str] = []
     for v in served:
         out += stage_table(f"{scenario} -- {v.name} ({v.repo})", v.results[scenario])
-        out += gc_lines(v.results[scenario], gc_pauses(v))
-        out += stall_lines(v.results[scenario], v.served.output())
+        log = v.served.output()
+        out += gc_lines(v.results[scenario], gc_pauses(log))
+        out += stall_lines(v.results[scenario], log)
     if len(served) > 1:
         first, last = served[0].results[scenario], served[-1].results[scenario]
         a = [1e3 * (t["applied_monotonic"] - t["c0"]) for t in first["traces"]]

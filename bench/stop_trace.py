@@ -13,6 +13,11 @@ CLOCK_MONOTONIC times [s] taken in the server process:
 The controller's side is in the reply's data (received_monotonic, requested_monotonic,
 applied_monotonic); the client's in the bench. Same clock in all three processes.
 STOP_TRACE_OLD=1 in the environment selects the path as it was before server/fast_stop.py.
+
+Also on stderr (the serve log): every garbage collection longer than GC_LOG_MS, and with
+STOP_TRACE_STALLS=1 every event-loop stall longer than STALL_MS with each thread's stack.
+Experiments: STOP_TRACE_VIEW_FIFO=N (the 3D view's viz thread at SCHED_FIFO N),
+STOP_TRACE_VIEW_HZ=R (its scene updates capped at R Hz), STOP_TRACE_NO_VIEW=1 (no 3D view).
 """
 
 from __future__ import annotations
@@ -220,11 +225,11 @@ def _view_rate(rate_hz: float) -> None:
     import server.viser_view
 
     fn = server.viser_view.start_view
-    swap = lambda v: (  # noqa: E731
-        dataclasses.replace(v, rate_hz=rate_hz)
-        if isinstance(v, server.viser_view.ViewConfig)
-        else v
-    )
+
+    def swap(v):
+        is_view = isinstance(v, server.viser_view.ViewConfig)
+        return dataclasses.replace(v, rate_hz=rate_hz) if is_view else v
+
     if fn.__defaults__:
         fn.__defaults__ = tuple(swap(v) for v in fn.__defaults__)
     if fn.__kwdefaults__:
