@@ -20,8 +20,8 @@ its own computer; the figures at normal priority are always printed first.
         [--browser-nice 19] [--view3d on|auto]
 
 Experiments (bench/stop_trace.py's switches reach the server through the environment):
-STOP_TRACE_VIEW_FIFO=N, STOP_TRACE_VIEW_HZ=R, STOP_TRACE_NO_VIEW=1; STOP_BENCH_EXTRA_TAB=URL
-opens one more tab in the bench's Chromium (bench/exp_view_process.py's scene, for one).
+STOP_TRACE_VIEW_IN_PROCESS=1 (the baseline: the 3D view inside the web server's process),
+STOP_TRACE_NO_VIEW=1; STOP_BENCH_EXTRA_TAB=URL opens one more tab in the bench's Chromium.
 
 --before DIR: also serve that checkout (e.g. `git archive main` unpacked) side by side, measured
 in alternating blocks, so that both see the same machine load; the ratio after / before is

@@ -16,8 +16,8 @@ STOP_TRACE_OLD=1 in the environment selects the path as it was before server/fas
 
 Also on stderr (the serve log): every garbage collection longer than GC_LOG_MS, and with
 STOP_TRACE_STALLS=1 every event-loop stall longer than STALL_MS with each thread's stack.
-Experiments: STOP_TRACE_VIEW_FIFO=N (the 3D view's viz thread at SCHED_FIFO N),
-STOP_TRACE_VIEW_HZ=R (its scene updates capped at R Hz), STOP_TRACE_NO_VIEW=1 (no 3D view).
+Experiments: STOP_TRACE_VIEW_IN_PROCESS=1 (the 3D view inside the web server's process, as
+before server/view_process.py: the baseline of the same run), STOP_TRACE_NO_VIEW=1 (no 3D view).
 """
 
 from __future__ import annotations
@@ -203,49 +203,35 @@ def _watch_stalls() -> None:
     server.app.create_app = create_app
 
 
-def _view_fifo(priority: int) -> None:
-    """STOP_TRACE_VIEW_FIFO=N (experiment): the 3D view's viz thread at SCHED_FIFO N."""
-    import server.viser_view
-    from pipebolt.pacing import raise_thread_fifo
+def _view_in_process() -> None:
+    """STOP_TRACE_VIEW_IN_PROCESS=1 (baseline): run_server starts the 3D view in its own
+    process, as it did before server/view_process.py (its viz and viser threads then share the
+    web server's GIL)."""
+    import asyncio
 
-    run = server.viser_view.ViewHandle._run
+    import server.view_process
+    from server.view_commands import ViewCommands
 
-    def _run(self) -> None:
-        print(f"viz thread: {raise_thread_fifo(priority)}", file=sys.stderr, flush=True)
-        run(self)
+    async def spawn(state, hub, port):
+        from server.viser_view import start_view
 
-    server.viser_view.ViewHandle._run = _run
+        commands = ViewCommands(state, asyncio.get_running_loop())
+        return await asyncio.to_thread(start_view, "127.0.0.1", port, hub.subscribe, commands)
 
-
-def _view_rate(rate_hz: float) -> None:
-    """STOP_TRACE_VIEW_HZ=R (experiment): the 3D view's scene updates capped at R Hz (the
-    default ViewConfig of start_view replaced)."""
-    import dataclasses
-
-    import server.viser_view
-
-    fn = server.viser_view.start_view
-
-    def swap(v):
-        is_view = isinstance(v, server.viser_view.ViewConfig)
-        return dataclasses.replace(v, rate_hz=rate_hz) if is_view else v
-
-    if fn.__defaults__:
-        fn.__defaults__ = tuple(swap(v) for v in fn.__defaults__)
-    if fn.__kwdefaults__:
-        fn.__kwdefaults__ = {k: swap(v) for k, v in fn.__kwdefaults__.items()}
+    server.view_process.spawn = spawn
 
 
 def install() -> None:
-    if os.environ.get("STOP_TRACE_NO_VIEW") == "1":  # experiment: no 3D view in the server
-        import server.viser_view
+    if os.environ.get("STOP_TRACE_NO_VIEW") == "1":  # experiment: no 3D view at all
+        import server.view_process
 
-        server.viser_view.start_view = lambda *args, **kwargs: None
+        async def no_view(state, hub, port):
+            return None
+
+        server.view_process.spawn = no_view
+    if os.environ.get("STOP_TRACE_VIEW_IN_PROCESS") == "1":
+        _view_in_process()
     _log_gc_pauses()
-    if os.environ.get("STOP_TRACE_VIEW_HZ"):
-        _view_rate(float(os.environ["STOP_TRACE_VIEW_HZ"]))
-    if os.environ.get("STOP_TRACE_VIEW_FIFO"):
-        _view_fifo(int(os.environ["STOP_TRACE_VIEW_FIFO"]))
     if os.environ.get("STOP_TRACE_STALLS") == "1":
         _watch_stalls()
     from uvicorn.protocols.http.h11_impl import H11Protocol

@@ -1,8 +1,9 @@
-"""The FastAPI app (factory with a lifespan) and `run_server`, which also starts the 3D view.
+"""The FastAPI app (factory with a lifespan) and `run_server`, which also starts the 3D view
+(in a process of its own, server/view_process.py).
 
 The lifespan owns the controller link: it keeps (re)connecting in the background, so the API
 starts, and answers 503 with the reason, while the controller is down; and it feeds the link's
-telemetry into the `TelemetryHub` that the websocket clients and the viser view read.
+telemetry into the `TelemetryHub` that the websocket clients and the 3D view read.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import contextlib
 import importlib.util
 import logging
 import sys
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
@@ -30,7 +31,7 @@ from server import answers, memtrace, view_proxy
 from server.audit import AuditLog
 from server.audit_middleware import AuditMiddleware
 from server.auth import ForbiddenError, document_roles
-from server.commands import Commands, ControllerRefused, ControllerUnreachable, ViewCommands
+from server.commands import Commands, ControllerRefused, ControllerUnreachable
 from server.credentials import Credentials
 from server.fast_stop import FastStop
 from server.hub import TelemetryHub
@@ -41,11 +42,13 @@ from server.routes import audit as audit_route
 from server.routes import config, control, gains, lease, metrics, runs, session, status, telemetry
 from server.settings import API_VERSION, ServerSettings
 from server.tls import TlsFiles
+from server.view_commands import ViewCommands
 
 log = logging.getLogger("pipebolt.server")
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 PREFIX = "/api/v1"
 StartView = Callable[..., Any]
+SpawnView = Callable[[Any, TelemetryHub, int], Awaitable[Any]]
 SWITCH_INTERVAL_S = 5e-4
 
 
@@ -55,13 +58,16 @@ def create_app(
     runstore: Any = None,
     *,
     start_view: StartView | None = None,
+    spawn_view: SpawnView | None = None,
     host: str = "127.0.0.1",
     opcua: Any = None,
     start_foxglove: Callable[[Any], Any] | None = None,
 ) -> FastAPI:
     """The API. link: a pipebolt.link.LinkClient-like object (default: one to
     settings.link_url); runstore: a pipebolt.runstore.RunStore (default: settings.runs_db,
-    opened on first use); start_view: server.viser_view.start_view, started in the lifespan;
+    opened on first use); spawn_view: server.view_process.spawn, the 3D view in a process of
+    its own (run_server's); start_view: server.viser_view.start_view, the 3D view in this
+    process (tests, bench/bench_view.py), started in the lifespan (not both);
     opcua: a server.opcua.OpcUaSettings: also serve OPC UA (docs/opcua.md) while the app runs;
     start_foxglove(subscribe) -> handle with stop(): the live Foxglove sink
     (server.foxglove_live.start_live), started in the lifespan."""
@@ -85,9 +91,11 @@ def create_app(
         tasks = [asyncio.create_task(_keep_connected(the_link, settings.reconnect_s, hub))]
         tasks += [asyncio.create_task(_feed(the_link, hub, app.state))]
         view = None
-        if start_view is not None:
-            view_commands = ViewCommands(commands, asyncio.get_running_loop())
-            view = await asyncio.to_thread(  # loopback only: browsers come through /view/
+        if spawn_view is not None:  # its own process, loopback only: browsers use /view/
+            view = await spawn_view(app.state, hub, settings.viser_port)
+        elif start_view is not None:
+            view_commands = ViewCommands(app.state, asyncio.get_running_loop())
+            view = await asyncio.to_thread(
                 start_view, "127.0.0.1", settings.viser_port, hub.subscribe, view_commands
             )
         app.state.view = view
@@ -118,7 +126,9 @@ def create_app(
             with contextlib.suppress(Exception):
                 await the_link.close()
             await view_proxy.close(app)
-            if view is not None:
+            if hasattr(view, "aclose"):
+                await view.aclose()
+            elif view is not None:
                 await asyncio.to_thread(view.stop)
             opener.close()
             await asyncio.to_thread(audit.close)
@@ -255,10 +265,12 @@ def run_server(
     is generated and printed."""
     import uvicorn
 
-    # A stop request waits for the event loop: it must get the GIL back from the viz and viser
-    # threads within 0.5 ms, not the default 5 ms, and the CPU before the rest of a busy machine.
-    # All the server's threads get the same priority (they inherit it): a GIL held by a thread
-    # of lower priority would wait for a CPU itself. bench/bench_stop_latency.py measures both.
+    # A stop request waits for the event loop: it must get the GIL back from the other threads
+    # of this process (thread pools, the audit writer, OPC UA's, Foxglove's) within 0.5 ms, not
+    # the default 5 ms, and the CPU before the rest of a busy machine. All the server's threads
+    # get the same priority (they inherit it): a GIL held by a thread of lower priority would
+    # wait for a CPU itself. The 3D view runs in its own process (server/view_process.py) at
+    # normal priority. bench/bench_stop_latency.py measures both.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     log.debug("web server threads: %s", raise_thread_nice())
     memtrace.install_from_env()  # PIPEBOLT_MEMTRACE=1: tracemalloc, SIGUSR1 (server/memtrace.py)
@@ -276,9 +288,9 @@ def run_server(
         settings, generated = settings.with_token()
         if generated:
             print(f"pipebolt server token: {settings.token.get_secret_value()}", flush=True)
-    start_view = None
-    if importlib.util.find_spec("server.viser_view") is not None:
-        from server.viser_view import start_view
+    spawn_view = None
+    if importlib.util.find_spec("viser") is not None:
+        from server.view_process import spawn as spawn_view
     start_foxglove = None
     if foxglove is not None:  # (host, port): the live Foxglove WebSocket sink
         from server.foxglove_live import start_live
@@ -286,7 +298,7 @@ def run_server(
         start_foxglove = start_live(*foxglove)
         print(f"pipebolt Foxglove live on ws://{foxglove[0]}:{foxglove[1]}", flush=True)
     app = create_app(
-        settings, start_view=start_view, host=host, start_foxglove=start_foxglove, opcua=opcua
+        settings, spawn_view=spawn_view, host=host, start_foxglove=start_foxglove, opcua=opcua
     )
     scheme = "https" if tls is not None else "http"
     base = f"{scheme}://{host}:{api_port}"

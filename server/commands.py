@@ -17,12 +17,7 @@ at most 1 / READ_MAX_AGE_S requests per second of each read, a reply at most tha
 command sent" counts the commands of every `Commands` in the process (the OPC UA server's has
 its own link and loop): a REST read after an OPC UA start sees the start.
 
-For the viser view the server calls
-`server.viser_view.start_view(host, port, hub.subscribe, ViewCommands(commands, loop))`:
-- `hub.subscribe(callback) -> unsubscribe` calls `callback(telemetry)` on the server's event
-  loop for every telemetry message (the `TelemetryHub` also has `latest()`), and
-- `ViewCommands` has start/stop/calibrate/reset, blocking, callable from any thread (viser's
-  callbacks), each returning (ok, message): the same guarded `Commands` the REST API uses.
+The 3D view's panel buttons run these same commands through server/view_commands.py.
 """
 
 from __future__ import annotations
@@ -194,49 +189,9 @@ class Commands:
         return data
 
 
-class ViewCommands:
-    """`Commands` for the viser view's button callbacks, which run in viser's threads.
-
-    Each method runs the command on the server's loop, blocks until the reply, and returns
-    (ok, message) as server.viser_view.Commands expects; it never raises.
-    """
-
-    def __init__(self, commands: Commands, loop: asyncio.AbstractEventLoop):
-        self._commands = commands
-        self._loop = loop
-
-    def _run(self, make, timeout: float) -> tuple[bool, str]:
-        future = asyncio.run_coroutine_threadsafe(make(), self._loop)
-        try:
-            data = future.result(timeout + 1.0)
-        except ControllerUnreachable as exc:
-            return False, f"controller unreachable: {exc.reason}"
-        except ControllerRefused as exc:
-            return False, exc.error
-        except TimeoutError:
-            future.cancel()
-            return False, f"no reply within {timeout:g} s"
-        except Exception as exc:  # the view shows it; the button must not die
-            return False, f"{type(exc).__name__}: {exc}"
-        return True, str(data.get("note", "")) if isinstance(data, dict) else ""
-
-    def start(self) -> tuple[bool, str]:
-        return self._run(self._commands.start, self._commands.timeout_s)
-
-    def stop(self) -> tuple[bool, str]:
-        return self._run(self._commands.stop, self._commands.stop_timeout_s)
-
-    def calibrate(self) -> tuple[bool, str]:
-        return self._run(self._commands.calibrate, self._commands.timeout_s)
-
-    def reset(self) -> tuple[bool, str]:
-        return self._run(self._commands.reset, self._commands.timeout_s)
-
-
 __all__ = [
     "Commands",
     "ControllerRefused",
     "ControllerUnreachable",
     "Link",
-    "ViewCommands",
 ]

@@ -15,7 +15,8 @@ with the ``pipebolt_token`` cookie: a page opened with ``?token=`` sets it (Http
 SameSite=Strict, Secure under TLS) and redirects to the same page without the token.
 
 Upstream, the proxy opens ``ws://127.0.0.1:<viser port>/pipebolt/<ticket>``; the ticket tells
-the view the page kind, key and role of that browser (server/view_clients.py). Frames are
+the view the page kind, key, token name, role and address of that browser, signed
+(server/view_clients.py): the view runs in a process of its own (server/view_process.py). Frames are
 relayed as they are (binary stays binary); each direction awaits its send before reading the
 next frame, so a slow browser slows the read from viser (whose buffer coalesces) instead of
 queueing in this process; either side closing closes the other with the same code.
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import inspect
 import re
 from typing import Annotated, Any, Literal
 
@@ -54,6 +56,10 @@ def _view(conn: Any) -> Any:
     view = getattr(conn.app.state, "view", None)
     if view is None:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the 3D view is not running")
+    if not getattr(view, "ready", True):
+        raise HTTPException(
+            status.HTTP_503_SERVICE_UNAVAILABLE, "the 3D view is (re)starting: try again shortly"
+        )
     return view
 
 
@@ -162,10 +168,12 @@ async def _relay(ws: WebSocket, kind: str, key: str) -> None:
         await ws.send_denial_response(Response(reason + "\n", code, media_type="text/plain"))
         return
     view = getattr(ws.app.state, "view", None)
-    if view is None:
-        await ws.send_denial_response(Response("the 3D view is not running\n", 503))
+    if view is None or not getattr(view, "ready", True):
+        why = "not running" if view is None else "(re)starting: try again shortly"
+        await ws.send_denial_response(Response(f"the 3D view is {why}\n", 503))
         return
-    ticket = view.tickets.issue(kind, key, checked.role, checked.name)
+    address = ws.client.host if ws.client is not None else ""
+    ticket = view.tickets.issue(kind, key, checked.role, checked.name, address)
     try:
         protocols = ws.scope.get("subprotocols") or []
         try:
@@ -259,6 +267,8 @@ async def pick_camera(
     tip), for the 3D views opened at /view/embed/<client>/. Viewer role or above."""
     view = getattr(request.app.state, "view", None)
     n = view.pick_camera(None, body.preset, key=body.client) if view is not None else 0
+    if inspect.isawaitable(n):  # the view's own process (server/view_process.py) answers
+        n = await n
     if n == 0:
         raise HTTPException(status.HTTP_404_NOT_FOUND, f"no 3D view open with key {body.client}")
     return CameraPicked(preset=body.preset, clients=n)

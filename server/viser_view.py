@@ -46,7 +46,7 @@ import viser
 from controller.config import ControllerConfig
 from server.auth import Role
 from server.view_camera import FOLLOW_STEP_M, ClientCamera, close_up, overview
-from server.view_clients import LOCAL, Tickets, ViewClient, connection_path
+from server.view_clients import LOCAL, Ticket, Tickets, ViewClient, connection_path
 from server.view_marks import EventMarks
 from server.view_panel import Panel, PlotBuffer, status_markdown
 from server.view_path import TravelledPath
@@ -100,6 +100,7 @@ class ViewHandle:
         config: ControllerConfig,
         urdf_path: Path,
         view: ViewConfig,
+        tickets: Tickets | None = None,
     ) -> None:
         self.server = server
         self.port = server.get_port()
@@ -125,7 +126,7 @@ class ViewHandle:
         cam = server.initial_camera
         self.overview = overview(cam.position, cam.look_at)
         self.scales = [float(view.force_scale_mm_per_N), float(view.torque_scale_mm_per_Nm)]
-        self.tickets = Tickets()
+        self.tickets = tickets if tickets is not None else Tickets()
         self.clients: dict[int, ViewClient] = {}
         self._clients_lock = threading.Lock()
         self._plot_columns: np.ndarray | None = None
@@ -155,7 +156,10 @@ class ViewHandle:
         entry = ViewClient(client, ticket, ClientCamera())
         if ticket.kind == "standalone":
             entry.panel = self.attach_panel(
-                client.gui, ticket.role, lambda preset: self.pick_camera(client.client_id, preset)
+                client.gui,
+                ticket.role,
+                lambda preset: self.pick_camera(client.client_id, preset),
+                commands=self._commands_for(ticket),
             )
             entry.panel.set_status(self.status_text)
             if self._plot_columns is not None:
@@ -169,13 +173,24 @@ class ViewHandle:
         with self._clients_lock:
             self.clients.pop(client.client_id, None)
 
+    def _commands_for(self, ticket: Ticket) -> Commands | None:
+        """The commands of one client's panel: bound to its ticket (who clicked, for the audit)
+        when ``commands`` can be (``for_client``), else shared."""
+        for_client = getattr(self.commands, "for_client", None)
+        return for_client(ticket) if for_client is not None else self.commands
+
     def attach_panel(
-        self, gui: Any, role: Role = Role.ENGINEER, on_camera: Callable[[str], None] | None = None
+        self,
+        gui: Any,
+        role: Role = Role.ENGINEER,
+        on_camera: Callable[[str], None] | None = None,
+        commands: Commands | None = None,
     ) -> Panel:
-        """A command/status/plot panel on ``gui`` (a client's, or the server's in tests)."""
+        """A command/status/plot panel on ``gui`` (a client's, or the server's in tests);
+        commands: this panel's (default: the view's)."""
         return Panel(
-            gui, self.server, self.commands, self.cfg, role=role, on_camera=on_camera,
-            scales=self.scales,
+            gui, self.server, commands if commands is not None else self.commands, self.cfg,
+            role=role, on_camera=on_camera, scales=self.scales,
         )  # fmt: skip
 
     def client_list(self) -> list[ViewClient]:
@@ -294,11 +309,14 @@ def start_view(
     config: ControllerConfig | None = None,
     urdf_path: str | Path | None = None,
     view: ViewConfig = ViewConfig(),
+    tickets: Tickets | None = None,
 ) -> ViewHandle:
     """Start the viser server on the loopback host:port (0: ephemeral) and the viz thread.
 
     subscribe(callback) registers ``callback(telemetry_dict)``; if it returns a callable, that
-    is called on stop() to unregister. commands: start/stop/calibrate/reset -> (ok, message).
+    is called on stop() to unregister. commands: start/stop/calibrate/reset -> (ok, message),
+    and optionally ``for_client(ticket)`` -> such commands for one client's panel (who clicked).
+    tickets: the proxy's signed tickets (server/view_clients.py; default: a new secret).
     Raises RuntimeError if the port is taken (viser would silently move to the next one).
     """
     if subscribe is None or commands is None:
@@ -322,7 +340,7 @@ def start_view(
         server.stop()
         raise RuntimeError(f"viser port {port} on {host} is taken (viser moved to {got})")
     try:
-        return ViewHandle(server, subscribe, commands, config, Path(urdf_path), view)
+        return ViewHandle(server, subscribe, commands, config, Path(urdf_path), view, tickets)
     except Exception:
         server.stop()
         raise

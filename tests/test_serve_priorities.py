@@ -1,6 +1,7 @@
 """`pipebolt serve`'s scheduling where real-time is permitted: the controller's loop SCHED_FIFO
 50, its link thread 10, the web server's event loop 5; every other thread of both processes
-normal (a real-time thread's workers must not inherit its class: pipebolt/pacing.py)."""
+normal (a real-time thread's workers must not inherit its class: pipebolt/pacing.py); the 3D
+view's process (server/view_host.py) normal at nice 0 in every thread."""
 
 from __future__ import annotations
 
@@ -24,13 +25,36 @@ def policies(pid: int) -> dict[int, tuple[int, int]]:
     return out
 
 
+def children(pid: int, marker: bytes) -> list[int]:
+    """The child processes of `pid` whose command line contains `marker`."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat", "rb") as f:
+                ppid = int(f.read().rpartition(b")")[2].split()[1])
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                cmdline = f.read()
+        except OSError:
+            continue
+        if ppid == pid and marker in cmdline:
+            found.append(int(entry))
+    return found
+
+
 def test_the_stop_path_is_real_time_in_priority_order_and_nothing_else_is():
     served = Served(scratch(), secrets.token_hex(16), timeout=120)
     try:
         web = policies(served.proc.pid)
         assert web.pop(served.proc.pid) == (os.SCHED_FIFO, 5)
-        assert len(web) >= 3  # viser's, the 3D view's, the audit log's threads
+        assert len(web) >= 2  # the thread pools', the audit log's threads
         assert all(p == (os.SCHED_OTHER, 0) for p in web.values()), web
+        (view_pid,) = children(served.proc.pid, b"server.view_host")
+        view = policies(view_pid)
+        assert len(view) >= 3  # the channel's, viser's, the viz thread
+        assert all(p == (os.SCHED_OTHER, 0) for p in view.values()), view
+        assert {os.getpriority(os.PRIO_PROCESS, tid) for tid in view} == {0}
         ctl_pid = served.controller_pid
         ctl = policies(ctl_pid)
         assert ctl.pop(ctl_pid) == (os.SCHED_FIFO, 10)

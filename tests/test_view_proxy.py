@@ -35,7 +35,7 @@ from server.app import create_app
 from server.auth import Identity, Role
 from server.settings import ServerSettings
 from server.view_camera import CLOSE_UP_DISTANCE_M, CLOSE_UP_FOV_DEG, close_up
-from server.view_clients import connection_path
+from server.view_clients import REFUSED, connection_path
 from server.viser_view import start_view
 
 TOKEN = "view-proxy-test-token-0123"
@@ -253,7 +253,8 @@ def test_round_trip_kinds_and_close(served):
             assert "start" in entry.panel.buttons
         # closed by the browser: viser's client is gone, the ticket revoked
         assert wait_for(lambda: view.client_list() == [])
-        assert wait_for(lambda: view.tickets.lookup(path) is None)  # the relay's finally: later
+        # the relay's finally revokes it (later): the same ticket now opens a viewer's view only
+        assert wait_for(lambda: view.tickets.lookup(path) is REFUSED)
 
         async with websockets.connect(
             ws_url(served, "/view/embed/abcdef012345"), subprotocols=[PROTOCOL], max_size=None
