@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import collections
 import http.client
 import json
 import os
@@ -318,27 +319,28 @@ def late_reads(r: dict) -> list[dict]:
     return [t for t in sent if t["rx"] - t["c_sent"] > LATE_READ_S]
 
 
-def gc_pauses(log: str) -> list[tuple[float, float]]:
-    """(start, end) CLOCK_MONOTONIC of the server's garbage collections longer than 2 ms, from
-    its log (bench/stop_trace.py)."""
-    found = re.findall(r"^gc pause ([\d.]+) ms gen \d at ([\d.]+)$", log, re.M)
-    return [(float(at) - float(ms) / 1e3, float(at)) for ms, at in found]
+def gc_pauses(log: str) -> list[tuple[float, float, str]]:
+    """(start, end, thread) CLOCK_MONOTONIC of the server's garbage collections longer than
+    2 ms, from its log (bench/stop_trace.py)."""
+    found = re.findall(r"^gc pause ([\d.]+) ms gen \d at ([\d.]+)(?: in (.*))?$", log, re.M)
+    return [(float(at) - float(ms) / 1e3, float(at), who or "?") for ms, at, who in found]
 
 
-def gc_lines(r: dict, pauses: list[tuple[float, float]]) -> list[str]:
+def gc_lines(r: dict, pauses: list[tuple[float, float, str]]) -> list[str]:
     """How many of the scenario's stops were read late, and how many of those overlapped a
     garbage collection of the server."""
     traces = [t for t in r["traces"] if "c_sent" in t and "rx" in t]
     if not traces:
         return []
     t0, t1 = min(t["c0"] for t in traces), max(t["c1"] for t in traces)
-    during = [(a, b) for a, b in pauses if b >= t0 and a <= t1]
+    during = [(a, b, who) for a, b, who in pauses if b >= t0 and a <= t1]
     slow = late_reads(r)
-    hit = [t for t in slow if any(a <= t["rx"] and b >= t["c_sent"] for a, b in during)]
-    longest = max((1e3 * (b - a) for a, b in during), default=0.0)
-    return [f"  server gc pauses > 2 ms during it: {len(during)} (longest {longest:.1f} ms); "
-            f"stops read > {LATE_READ_S * 1e3:g} ms after they were sent: {len(slow)}, of them "
-            f"during a gc pause: {len(hit)}"]  # fmt: skip
+    hit = [t for t in slow if any(a <= t["rx"] and b >= t["c_sent"] for a, b, _ in during)]
+    longest = max((1e3 * (b - a) for a, b, _ in during), default=0.0)
+    threads = collections.Counter(who for _, _, who in during)
+    return [f"  server gc pauses > 2 ms during it: {len(during)} (longest {longest:.1f} ms; "
+            f"by thread {dict(threads.most_common(4))}); stops read > {LATE_READ_S * 1e3:g} ms "
+            f"after they were sent: {len(slow)}, of them during a gc pause: {len(hit)}"]  # fmt: skip
 
 
 def stall_lines(r: dict, log: str) -> list[str]:

@@ -129,6 +129,7 @@ def _log_gc_pauses() -> None:
     `gc pause <ms> gen <g> at <monotonic>`: it holds the GIL, so every thread (the event loop
     that reads the stop) waits for it."""
     import gc
+    import threading
 
     started = [0.0]
 
@@ -137,8 +138,8 @@ def _log_gc_pauses() -> None:
         if phase == "start":
             started[0] = now
         elif (ms := 1e3 * (now - started[0])) > GC_LOG_MS:
-            print(f"gc pause {ms:.1f} ms gen {info['generation']} at {now:.4f}",
-                  file=sys.stderr, flush=True)  # fmt: skip
+            print(f"gc pause {ms:.1f} ms gen {info['generation']} at {now:.4f} in "
+                  f"{threading.current_thread().name}", file=sys.stderr, flush=True)  # fmt: skip
 
     gc.callbacks.append(callback)
 

@@ -132,11 +132,13 @@ class RunStore:
             return len(ids)
 
     # ---- reads (the server, tests) ---------------------------------------------------------
-    def list_runs(self, limit: int = 1000) -> list[dict[str, Any]]:
-        """Runs newest first, without their telemetry (`has_telemetry` says if there is one)."""
+    def list_runs(self, limit: int = 1000, before: int | None = None) -> list[dict[str, Any]]:
+        """Runs newest first, at most `limit`, with id < `before`, without their telemetry
+        (`has_telemetry` says if there is one)."""
+        where, args = ("WHERE id < ? ", (before,)) if before is not None else ("", ())
         with self._lock:
             rows = self._db.execute(
-                f"SELECT {_COLUMNS} FROM runs ORDER BY id DESC LIMIT ?", (limit,)
+                f"SELECT {_COLUMNS} FROM runs {where}ORDER BY id DESC LIMIT ?", (*args, limit)
             ).fetchall()
         return [_row(r) for r in rows]
 

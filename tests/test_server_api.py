@@ -401,6 +401,20 @@ def store(tmp_path):
         yield s
 
 
+def test_runs_come_in_pages(store, link: FakeLink) -> None:
+    ids = [store.create_run() for _ in range(5)]
+    with make_client(link, runstore=store) as c:
+        page = c.get(f"{API}/runs", params={"limit": 2}, headers=AUTH).json()
+        assert [r["id"] for r in page] == ids[:-3:-1]  # the newest two
+        more = c.get(f"{API}/runs", params={"limit": 2, "before": page[-1]["id"]}, headers=AUTH)
+        assert [r["id"] for r in more.json()] == ids[-3:-5:-1]
+        assert len(c.get(f"{API}/runs", headers=AUTH).json()) == 5  # no limit: all (<= 1000)
+        for bad in ({"limit": 0}, {"limit": 1001}, {"before": 0}, {"limit": "many"}):
+            r = c.get(f"{API}/runs", params=bad, headers=AUTH)
+            assert r.status_code == 422, bad
+            assert r.json()["detail"][0]["loc"] == ["query", next(iter(bad))]
+
+
 def test_runs_from_a_real_runstore(store, link: FakeLink) -> None:
     done = store.create_run({"hole_offset_mm": [1.0, 0.5]})
     csv = b"t,phase,fx\n0.0,0,0.1\n0.01,1,0.2\n"

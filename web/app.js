@@ -422,12 +422,13 @@ function fmtTime(v) {
   if (typeof v === "number") return new Date(v * (v < 1e12 ? 1000 : 1)).toLocaleString();
   return v ? String(v).replace("T", " ").slice(0, 19) : "";
 }
+const RUNS_SHOWN = 50;  // the table's rows; GET only those (each run costs the server's GIL)
 async function loadRuns() {
-  const r = await api("GET", "/runs");
+  const r = await api("GET", `/runs?limit=${RUNS_SHOWN}`);
   const body = $("runs-rows");
   if (!r.ok) { body.innerHTML = `<tr><td colspan="5" class="muted">runs: ${r.status === 401 ? "token needed" : detailText(r.data) || r.status}</td></tr>`; return; }
   body.textContent = "";
-  for (const run of (r.data || []).slice(0, 50)) {
+  for (const run of (r.data || []).slice(0, RUNS_SHOWN)) {
     const id = pick(run, ["id", "run_id"]);
     const result = pick(run, ["result"]) || pick(run, ["state"]);
     const dur = pick(run, ["duration_s", "duration"]);

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 from typing import Annotated
 
-from fastapi import APIRouter, HTTPException, Path, Response, status
+from fastapi import APIRouter, HTTPException, Path, Query, Response, status
 from fastapi.responses import FileResponse
 
 from pipebolt.recording.cache import McapMissingError, run_mcap_file
@@ -29,11 +29,25 @@ def _missing(run_id: int) -> HTTPException:
     return HTTPException(status.HTTP_404_NOT_FOUND, detail=f"run {run_id} not found")
 
 
+MAX_LIST = 1000
+
+
 @router.get(
-    "", summary="All runs, newest first", response_model=list[Run], responses=responses(401)
+    "",
+    summary="Runs, newest first (a page of them)",
+    response_model=list[Run],
+    responses=responses(401),
 )
-def list_runs(store: RunStoreDep) -> list[Run]:
-    return [Run.model_validate(r) for r in store.list_runs()]
+def list_runs(
+    store: RunStoreDep,
+    limit: Annotated[int, Query(ge=1, le=MAX_LIST, description="runs per page")] = MAX_LIST,
+    before: Annotated[
+        int | None, Query(ge=1, le=2**63 - 1, description="runs with id < this (the next page)")
+    ] = None,
+) -> list[Run]:
+    """Each run without its telemetry. A dashboard asks for the page it shows (`limit`): every
+    run decoded and validated holds a worker thread, and the GIL, for as long as it takes."""
+    return [Run.model_validate(r) for r in store.list_runs(limit, before)]
 
 
 @router.get(
