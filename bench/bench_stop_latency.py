@@ -343,6 +343,31 @@ def gc_lines(r: dict, pauses: list[tuple[float, float, str]]) -> list[str]:
             f"after they were sent: {len(slow)}, of them during a gc pause: {len(hit)}"]  # fmt: skip
 
 
+def worker_lines(r: dict, log: str) -> list[str]:
+    """The server's thread-pool jobs longer than 5 ms (bench/stop_trace.py) during which a
+    late-read stop of this scenario waited for the server's read."""
+    jobs = re.findall(
+        r"^worker job ([\d.]+) ms cpu ([\d.]+) ms queued ([\d.]+) ms (\S+) at ([\d.]+)$", log, re.M
+    )
+    spans = [(float(at) - float(ms) / 1e3, float(at), float(ms), f"cpu {cpu}, queued {q}", name)
+             for ms, cpu, q, name, at in jobs]  # fmt: skip
+    slow = late_reads(r)
+    out = [f"  thread-pool jobs > 5 ms in the whole run: {len(spans)}"]
+    for name in sorted({j[3] for j in jobs}):
+        mine = [j for j in jobs if j[3] == name]
+        wall, cpu, queued = ([float(j[k]) for j in mine] for k in (0, 1, 2))
+        out.append(f"    {name}: {len(mine)}, median wall {statistics.median(wall):.1f} ms, "
+                   f"on a CPU {statistics.median(cpu):.1f}, queued {statistics.median(queued):.1f}, "
+                   f"max wall {max(wall):.0f}")  # fmt: skip
+    for t in slow:
+        near = [j for j in spans if j[0] <= t["rx"] and j[1] >= t["c_sent"]]
+        text = "; ".join(f"{n} {ms:.0f} ms ({c})" for _, _, ms, c, n in near) or "none"
+        out.append(
+            f"  stop read {1e3 * (t['rx'] - t['c_sent']):.0f} ms late: overlapping jobs: {text}"
+        )
+    return out
+
+
 def stall_lines(r: dict, log: str) -> list[str]:
     """The server's event-loop stalls (STOP_TRACE_STALLS=1, bench/stop_trace.py) that ended
     while a late-read stop of this scenario waited for the server's read."""
@@ -362,6 +387,7 @@ def report(scenario: str, served: list[Variant]) -> list[str]:
         out += stage_table(f"{scenario} -- {v.name} ({v.repo})", v.results[scenario])
         log = v.served.output()
         out += gc_lines(v.results[scenario], gc_pauses(log))
+        out += worker_lines(v.results[scenario], log)
         out += stall_lines(v.results[scenario], log)
     if len(served) > 1:
         first, last = served[0].results[scenario], served[-1].results[scenario]

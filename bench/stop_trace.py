@@ -14,7 +14,8 @@ The controller's side is in the reply's data (received_monotonic, requested_mono
 applied_monotonic); the client's in the bench. Same clock in all three processes.
 STOP_TRACE_OLD=1 in the environment selects the path as it was before server/fast_stop.py.
 
-Also on stderr (the serve log): every garbage collection longer than GC_LOG_MS, and with
+Also on stderr (the serve log): every garbage collection longer than GC_LOG_MS, every
+thread-pool job longer than WORKER_LOG_MS, and with
 STOP_TRACE_STALLS=1 every event-loop stall longer than STALL_MS with each thread's stack.
 Experiments: STOP_TRACE_VIEW_IN_PROCESS=1 (the 3D view inside the web server's process, as
 before server/view_process.py: the baseline of the same run), STOP_TRACE_NO_VIEW=1 (no 3D view).
@@ -145,6 +146,49 @@ def _log_gc_pauses() -> None:
 
 
 STALL_MS = 10.0  # the event loop not back for this long: logged with what it was doing
+WORKER_LOG_MS = 5.0  # a thread-pool job that took longer than this (wall time) is logged
+
+
+def _schedstat() -> tuple[int, int]:
+    """(ns on a CPU, ns runnable but waiting for one) of the calling thread (Linux schedstat)."""
+    try:
+        with open("/proc/thread-self/schedstat") as f:
+            run, wait, _ = f.read().split()
+        return int(run), int(wait)
+    except OSError:
+        return 0, 0
+
+
+def _log_worker_jobs() -> None:
+    """Every job of the server's thread pool (sync routes and dependencies) longer than
+    WORKER_LOG_MS, on stderr as `worker job <wall> ms cpu <ms on a CPU> ms queued <ms runnable
+    without a CPU> ms <name> at <monotonic>` (the rest of the wall time it slept: I/O, or
+    waiting for the GIL): while it runs Python it holds the GIL that the event loop needs."""
+    import functools
+
+    import anyio.to_thread
+
+    original = anyio.to_thread.run_sync
+
+    async def run_sync(func, *args, **kwargs):
+        @functools.wraps(func)
+        def timed(*a):
+            t0, s0 = time.monotonic(), _schedstat()
+            try:
+                return func(*a)
+            finally:
+                t1 = time.monotonic()
+                if (ms := 1e3 * (t1 - t0)) > WORKER_LOG_MS:
+                    s1 = _schedstat()
+                    cpu, queued = (1e-6 * (b - a) for a, b in zip(s0, s1, strict=True))
+                    inner = getattr(func, "func", func)  # starlette's partial
+                    name = getattr(inner, "__qualname__", None) or type(inner).__name__
+                    print(f"worker job {ms:.1f} ms cpu {cpu:.1f} ms queued {queued:.1f} ms "
+                          f"{name} at {t1:.4f}", file=sys.stderr, flush=True)  # fmt: skip
+
+        return await original(timed, *args, **kwargs)
+
+    anyio.to_thread.run_sync = run_sync
 
 
 def _watch_stalls() -> None:
@@ -233,6 +277,7 @@ def install() -> None:
     if os.environ.get("STOP_TRACE_VIEW_IN_PROCESS") == "1":
         _view_in_process()
     _log_gc_pauses()
+    _log_worker_jobs()
     if os.environ.get("STOP_TRACE_STALLS") == "1":
         _watch_stalls()
     from uvicorn.protocols.http.h11_impl import H11Protocol
