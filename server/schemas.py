@@ -74,6 +74,17 @@ class AuditHealth(BaseModel):
     dropped: int = Field(0, description="entries dropped while waiting (queue full)")
 
 
+class ViewHealth(BaseModel):
+    """The 3D view's process (server/view_process.py)."""
+
+    ready: bool = Field(description="its viser listens: /view/ answers")
+    pid: int | None = Field(None, description="its process id")
+    port: int = Field(description="viser's loopback port")
+    starts: int = Field(0, description="how often it was started (1: never restarted)")
+    last_exit: int | None = Field(None, description="the exit status it last ended with")
+    last_error: str | None = Field(None, description="why it last ended or failed to start")
+
+
 class LeaseView(BaseModel):
     """The operator-link lease (docs/link-protocol.md): renewed by every authenticated request,
     POST /heartbeat and each frame a telemetry websocket client sends."""
@@ -102,6 +113,7 @@ class Status(BaseModel):
         None, description="tokens.json turned invalid while running (the last good one is used)"
     )
     lease: LeaseView | None = Field(None, description="the operator-link watchdog")
+    view: ViewHealth | None = Field(None, description="the 3D view's process (server side)")
 
 
 class Accepted(BaseModel):

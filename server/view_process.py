@@ -38,7 +38,8 @@ from server.view_commands import panel_command
 log = logging.getLogger("pipebolt.server")
 ROOT = Path(__file__).resolve().parent.parent
 START_TIMEOUT_S = 120.0  # first start: imports and the robot's meshes, on a slow machine
-RESTART_S = 1.0
+RESTART_S = 1.0  # the first restart's delay; doubled after each start that never got ready
+MAX_RESTART_S = 30.0
 STOP_TIMEOUT_S = 5.0
 CAMERA_TIMEOUT_S = 2.0
 
@@ -62,6 +63,7 @@ class ViewProcess:
         self._replies: dict[int, asyncio.Future[dict[str, Any]]] = {}
         self._ids = itertools.count(1)
         self._stopping = False
+        self._was_ready = False
         self._tasks: list[asyncio.Task] = []
         self._commands: set[asyncio.Task] = set()
 
@@ -104,7 +106,12 @@ class ViewProcess:
                 await task
 
     async def _supervise(self) -> None:
+        """Run the process, again after it exits: after restart_s, doubled (up to
+        MAX_RESTART_S) for every start in a row that never got ready (a view that cannot start,
+        e.g. its port taken, must not load the robot's computer once a second)."""
+        delay = self.restart_s
         while not self._stopping:
+            self._was_ready = False
             try:
                 code = await self._run_once()
             except Exception as exc:  # could not even start it
@@ -113,14 +120,14 @@ class ViewProcess:
             self.last_exit = code
             if self._stopping:
                 return
-            log.warning(
-                "3D view process exited (%s); restarting in %g s",
-                self.last_error or f"exit status {code}",
-                self.restart_s,
-            )
+            delay = self.restart_s if self._was_ready else delay
+            if self.last_error is None:
+                self.last_error = f"exit status {code}"
+            log.warning("3D view process ended (%s); restarting in %g s", self.last_error, delay)
             if self._ready is not None and not self._ready.done():
                 self._ready.set_result(False)  # start() stops waiting; the next one may work
-            await asyncio.sleep(self.restart_s)
+            await asyncio.sleep(delay)
+            delay = min(2.0 * delay, MAX_RESTART_S)
 
     async def _run_once(self) -> int:
         ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_STREAM)
@@ -142,7 +149,6 @@ class ViewProcess:
         assert process is not None
         reader, writer = await asyncio.open_unix_connection(sock=ours, limit=MAX_LINE)
         self._writer = writer
-        self.last_error = None
         try:
             timeout = float(self.state.commands.timeout_s) + 2.0
             hello = {"t": "hello", "secret": self.tickets.secret.hex(), "timeout_s": timeout}
@@ -171,7 +177,8 @@ class ViewProcess:
             kind = message["t"]
             if kind == "ready":
                 self.port = int(message["port"])
-                self.ready = True
+                self.ready = self._was_ready = True
+                self.last_error = None
                 log.info("3D view ready on 127.0.0.1:%d", self.port)
                 if self._ready is not None and not self._ready.done():
                     self._ready.set_result(True)

@@ -57,10 +57,13 @@ def _view(conn: Any) -> Any:
     if view is None:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the 3D view is not running")
     if not getattr(view, "ready", True):
-        raise HTTPException(
-            status.HTTP_503_SERVICE_UNAVAILABLE, "the 3D view is (re)starting: try again shortly"
-        )
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, _restarting(view))
     return view
+
+
+def _restarting(view: Any) -> str:
+    why = getattr(view, "last_error", None)
+    return "the 3D view is (re)starting: try again shortly" + (f" (last: {why})" if why else "")
 
 
 def _check(conn: Any) -> tuple[int, str] | Identity:
@@ -169,8 +172,8 @@ async def _relay(ws: WebSocket, kind: str, key: str) -> None:
         return
     view = getattr(ws.app.state, "view", None)
     if view is None or not getattr(view, "ready", True):
-        why = "not running" if view is None else "(re)starting: try again shortly"
-        await ws.send_denial_response(Response(f"the 3D view is {why}\n", 503))
+        why = "the 3D view is not running" if view is None else _restarting(view)
+        await ws.send_denial_response(Response(why + "\n", 503))
         return
     address = ws.client.host if ws.client is not None else ""
     ticket = view.tickets.issue(kind, key, checked.role, checked.name, address)

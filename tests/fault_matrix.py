@@ -439,7 +439,7 @@ def server_killed(data: Path, after_s: float = 4.0) -> Figures:
     import os
     import signal
 
-    from helpers import Served, api_json
+    from helpers import Served, api_json, children
 
     from pipebolt.runstore import RunStore
 
@@ -447,6 +447,7 @@ def server_killed(data: Path, after_s: float = 4.0) -> Figures:
     srv = Served(data, "fault-matrix-token-0123", timeout=240.0)  # a loaded CI box
     try:
         ctl_pid = srv.controller_pid
+        view_pids = children(srv.proc.pid, b"server.view_host")  # the 3D view's process
         status, body = api_json("POST", srv.api + "/start", srv.token, {})
         assert status == 200, body
         run_id = body["data"]["run_id"]
@@ -456,6 +457,8 @@ def server_killed(data: Path, after_s: float = 4.0) -> Figures:
         srv.proc.wait()
         gone = wait_until(lambda: not _alive(ctl_pid), 20.0)
         exit_ms = (time.monotonic() - t_kill) * 1e3
+        view_gone = wait_until(lambda: not any(_alive(pid) for pid in view_pids), 20.0)
+        view_exit_ms = (time.monotonic() - t_kill) * 1e3
     finally:
         srv.close()
     with RunStore(data / "runs.sqlite") as store:
@@ -467,15 +470,15 @@ def server_killed(data: Path, after_s: float = 4.0) -> Figures:
     stop_ms = (wall_s - after_s) * 1e3  # roughly: the start request took a little
     intact = rec["state"] == "stopped" and len(rows) > 0 and summary.get("result") == "stopped"
     return Figures(
-        bool(gone),
+        bool(gone) and bool(view_gone) and len(view_pids) == 1,
         detection_ms=stop_ms,
         action="stop (hold), record, exit",
         result=rec["result"],
         record=f"{rec['state']}, {len(rows)} CSV rows to t = {last_t:.2f} s; the controller "
-        f"exited {exit_ms:.0f} ms after the kill",
+        f"exited {exit_ms:.0f} ms after the kill, the 3D view's process by {view_exit_ms:.0f} ms",
         record_intact=intact,
         note="detection = the run's end (summary wall time) - the kill, +- the start request",
-        extra={"exit_ms": exit_ms},
+        extra={"exit_ms": exit_ms, "view_exit_ms": view_exit_ms},
     )
 
 
@@ -500,7 +503,8 @@ def _alive(pid: int | None) -> bool:
     injected="SIGKILL to `pipebolt serve` 4 s into a run; the controller is its child",
     detection="the controller's parent watch (--exit-with-parent, every 0.5 s): re-parented",
     safe_state="stop (hold), the run filed `stopped` with its telemetry, the controller exits "
-    "(nobody could stop it any more). A controller whose link client just goes away keeps "
+    "(nobody could stop it any more), and so does the 3D view's process (its channel closed). "
+    "A controller whose link client just goes away keeps "
     "going: the lease watchdog's row ('operator link lost') covers that",
 )
 def _server_killed(ctx) -> Figures:

@@ -380,3 +380,21 @@ def realtime(skip_if_denied: bool = False):
     finally:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         os.sched_setaffinity(0, cpus)
+
+
+def children(pid: int, marker: bytes) -> list[int]:
+    """The child processes of `pid` whose command line contains `marker` (Linux /proc)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat", "rb") as f:
+                ppid = int(f.read().rpartition(b")")[2].split()[1])
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                cmdline = f.read()
+        except OSError:
+            continue
+        if ppid == pid and marker in cmdline:
+            found.append(int(entry))
+    return found

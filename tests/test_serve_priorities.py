@@ -9,7 +9,7 @@ import os
 import secrets
 
 import pytest
-from helpers import Served, scratch
+from helpers import Served, children, scratch
 from test_controller_process import fifo_permitted
 
 pytestmark = pytest.mark.skipif(not fifo_permitted(), reason="SCHED_FIFO not permitted here")
@@ -23,24 +23,6 @@ def policies(pid: int) -> dict[int, tuple[int, int]]:
         except ProcessLookupError:
             continue
     return out
-
-
-def children(pid: int, marker: bytes) -> list[int]:
-    """The child processes of `pid` whose command line contains `marker`."""
-    found = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat", "rb") as f:
-                ppid = int(f.read().rpartition(b")")[2].split()[1])
-            with open(f"/proc/{entry}/cmdline", "rb") as f:
-                cmdline = f.read()
-        except OSError:
-            continue
-        if ppid == pid and marker in cmdline:
-            found.append(int(entry))
-    return found
 
 
 def test_the_stop_path_is_real_time_in_priority_order_and_nothing_else_is():

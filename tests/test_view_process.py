@@ -372,3 +372,46 @@ def test_a_view_process_without_hello_refuses():
     assert proc.wait(30) == 2
     assert b"expected hello" in proc.stderr.read()
     ours.close()
+
+
+def test_status_reports_the_view_process(served):
+    headers = {"Authorization": f"Bearer {VIEWER}"}
+    r = httpx.get(f"http://127.0.0.1:{served.port}/api/v1/status", headers=headers)
+    view = r.json()["view"]
+    assert r.status_code == 200 and view["ready"] is True
+    assert view["pid"] == served.view.process.pid and view["port"] == served.view.port
+
+
+def test_a_view_that_cannot_start_is_retried_ever_more_slowly():
+    """Its port taken: the process says why and exits; the server keeps serving, says why in
+    /status and the 503, and retries after 0.3, 0.6, 1.2 s ... (MAX_RESTART_S at most)."""
+    from server.hub import TelemetryHub
+
+    class State:
+        commands = type("C", (), {"timeout_s": 1.0})()
+
+    taken = socket.socket()
+    taken.bind(("127.0.0.1", 0))
+    taken.listen()
+    port = taken.getsockname()[1]
+
+    async def go() -> tuple[ViewProcess, list[float]]:
+        view = ViewProcess(State(), TelemetryHub(), port, restart_s=0.3)
+        assert await view.start(timeout_s=60) is False
+        assert "taken" in view.health()["last_error"] and not view.ready
+        seen, times = view.starts, [time.monotonic()]
+        while len(times) < 4:
+            await asyncio.sleep(0.02)
+            if view.starts != seen:
+                seen = view.starts
+                times.append(time.monotonic())
+        await view.aclose()
+        return view, times
+
+    try:
+        view, times = asyncio.run(go())
+    finally:
+        taken.close()
+    gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
+    assert gaps[1] > gaps[0] + 0.2 and gaps[2] > gaps[1] + 0.4, gaps  # 0.3, 0.6, 1.2 s waits
+    assert view.last_exit == 1 and gone(view.health()["pid"])

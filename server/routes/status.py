@@ -6,7 +6,7 @@ from fastapi import APIRouter, Request
 
 from server.auth import Viewer
 from server.deps import CommandsDep, responses
-from server.schemas import AuditHealth, Status
+from server.schemas import AuditHealth, Status, ViewHealth
 
 router = APIRouter(tags=["status"], dependencies=Viewer)
 
@@ -22,9 +22,12 @@ async def get_status(request: Request, commands: CommandsDep) -> Status:
     the last run, backend, control-loop statistics and the last fault with its reason.
     503 when the controller cannot be reached. The controller's part may be up to 0.1 s old
     (one reply serves all the reads of that time), never older than a command sent since.
-    `audit` and `credentials_problem` are the server's own: whether the audit log is being
-    written, and a tokens.json gone bad."""
+    `audit`, `credentials_problem` and `view` are the server's own: whether the audit log is
+    being written, a tokens.json gone bad, and the 3D view's process."""
     body = Status.model_validate(await commands.status())
     body.audit = AuditHealth(**request.app.state.audit.health())
     body.credentials_problem = request.app.state.credentials.problem
+    health = getattr(getattr(request.app.state, "view", None), "health", None)
+    if health is not None:
+        body.view = ViewHealth(**health())
     return body
