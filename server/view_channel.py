@@ -14,6 +14,7 @@ One JSON object per line (UTF-8, ``\\n``-terminated), each with ``t``, its kind:
     ready   {port}                     viser listens on 127.0.0.1:port
     command {id, name, ticket}         a panel button (server/view_commands.py); ticket: the
                                        clicking browser's signed ticket, checked by the server
+                                       ("local": a browser on viser's loopback port itself)
     reply   {id, clients}              the answer to camera: how many views took it
     error   {message}                  the view could not start
 

@@ -104,7 +104,10 @@ class ChannelCommands:
         return ChannelCommands(self.channel, self.timeout_s, ticket)
 
     def _run(self, name: str) -> tuple[bool, str]:
-        text = getattr(self.ticket, "text", "")
+        from server.view_clients import LOCAL
+
+        # a browser on viser's own loopback port (no ticket) is LOCAL; a refused ticket is ""
+        text = getattr(self.ticket, "text", "") or ("local" if self.ticket == LOCAL else "")
         reply = self.channel.request({"t": "command", "name": name, "ticket": text}, self.timeout_s)
         if reply is None:
             return False, f"the server did not answer within {self.timeout_s:g} s"

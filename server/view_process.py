@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from server.view_channel import MAX_LINE, decode, encode, telemetry_line
-from server.view_clients import Tickets
+from server.view_clients import LOCAL, Tickets
 from server.view_commands import panel_command
 
 log = logging.getLogger("pipebolt.server")
@@ -165,7 +165,11 @@ class ViewProcess:
                 if not future.done():
                     future.set_exception(ConnectionError("the 3D view process is gone"))
             self._replies.clear()
-        return await asyncio.to_thread(process.wait)
+        try:  # its channel closed: it is exiting (or hangs: then it is killed)
+            return await asyncio.wait_for(asyncio.to_thread(process.wait), STOP_TIMEOUT_S)
+        except TimeoutError:
+            process.kill()
+            return await asyncio.to_thread(process.wait)
 
     # ---- the channel ---------------------------------------------------------------------
     async def _read(self, reader: asyncio.StreamReader) -> None:
@@ -204,8 +208,10 @@ class ViewProcess:
 
     async def _command(self, message: dict[str, Any]) -> None:
         """A panel button: its ticket checked here (signed, not revoked: the browser is still
-        connected), then run as server/view_commands.py says."""
-        ticket = self.tickets.verify(str(message.get("ticket", "")), fresh=False)
+        connected), then run as server/view_commands.py says. "local": a browser on viser's
+        loopback port itself, which the view trusts as the in-process view did (LOCAL)."""
+        text = str(message.get("ticket", ""))
+        ticket = LOCAL if text == "local" else self.tickets.verify(text, fresh=False)
         ok, text = await panel_command(self.state, str(message.get("name")), ticket)
         with contextlib.suppress(Exception):
             await self._send({"t": "reply", "id": message.get("id"), "ok": ok, "message": text})

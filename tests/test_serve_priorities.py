@@ -30,7 +30,7 @@ def test_the_stop_path_is_real_time_in_priority_order_and_nothing_else_is():
     try:
         web = policies(served.proc.pid)
         assert web.pop(served.proc.pid) == (os.SCHED_FIFO, 5)
-        assert len(web) >= 2  # the thread pools', the audit log's threads
+        assert len(web) >= 1  # the thread pool's (the audit writer starts with a POST)
         assert all(p == (os.SCHED_OTHER, 0) for p in web.values()), web
         (view_pid,) = children(served.proc.pid, b"server.view_host")
         view = policies(view_pid)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import itertools
 import os
 import signal
 import socket
@@ -273,6 +274,25 @@ def test_a_click_long_after_the_page_opened_still_runs(served, monkeypatch):
     assert served.link.sent[sent:] == ["reset"]
 
 
+def test_a_browser_on_the_loopback_port_itself_is_local(served):
+    """No ticket: viser's own port, reachable from this computer only (as before the view had
+    its process): the engineer's panel, audited as `local`."""
+    sent = len(served.link.sent)
+
+    async def go():
+        url = f"ws://127.0.0.1:{served.view.port}/"
+        async with websockets.connect(url, subprotocols=[PROTOCOL], max_size=None) as ws:
+            await ws.send(msgspec.msgpack.encode(CAMERA))
+            seen = await _until(ws, panel_built)
+            await ws.send(click(button_uuid(seen, "Calibrate")))
+            await _until(ws, lambda ms: "calibrate: " in texts(ms))
+
+    asyncio.run(go())
+    assert served.link.sent[sent:] == ["calibrate"]
+    (row, *_) = audit_rows(served, "PANEL calibrate")
+    assert (row["who"], row["role"], row["client"]) == ("local", "engineer", "loopback")
+
+
 def test_a_forged_or_revoked_ticket_runs_nothing(served):
     async def go():
         view = served.view
@@ -412,6 +432,6 @@ def test_a_view_that_cannot_start_is_retried_ever_more_slowly():
         view, times = asyncio.run(go())
     finally:
         taken.close()
-    gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
+    gaps = [b - a for a, b in itertools.pairwise(times)]
     assert gaps[1] > gaps[0] + 0.2 and gaps[2] > gaps[1] + 0.4, gaps  # 0.3, 0.6, 1.2 s waits
     assert view.last_exit == 1 and gone(view.health()["pid"])
