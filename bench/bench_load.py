@@ -11,8 +11,9 @@ window only) from a leak (the same growth in every window).
 Reports: the control loop's deadline misses (overruns / cycles) loaded vs unloaded
 [percentage points], p50/p99 of GET /status under load (and of the keeper's polls unloaded),
 the reads the generator got out, the server's CPU per read (its process CPU time over the
-window / the reads answered, the websocket clients' share included), RSS growth of the server
-and the controller process over each window, and bytes per second per websocket client.
+window / the reads answered, the websocket clients' share included; the 3D view's process
+apart), RSS growth of the server, its 3D view's process and the controller process over each
+window, and bytes per second per websocket client.
 Targets: misses within 0.1 pp of unloaded; memory growth <= 10 MB over 60 s (judged on the
 second loaded window when the first one is a ramp: both are printed).
 
@@ -51,7 +52,7 @@ from websockets.exceptions import ConnectionClosed
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))  # helpers.py
 
-from helpers import REPO, SERVE, Served
+from helpers import REPO, SERVE, Served, children
 
 READS = ("/status", "/config", "/runs", "/gains")
 MB = 1024 * 1024
@@ -214,9 +215,10 @@ async def window(v: Variant, client: httpx.AsyncClient, w: Window, seconds: floa
     """One window on v: the loop's counters, memory and CPU before and after."""
     served = v.served
     before = await loop_stats(client, served.api)
-    pids = served.proc.pid, served.controller_pid
-    mem0 = rss(pids[0]), rss(pids[1])
-    cpu0 = cpu_s(pids[0])
+    view = children(served.proc.pid, b"server.view_host")  # the 3D view's process
+    pids = served.proc.pid, served.controller_pid, view[0] if view else None
+    mem0 = rss(pids[0]), rss(pids[1]), rss(pids[2])
+    cpu0, view_cpu0 = cpu_s(pids[0]), cpu_s(pids[2])
     gen0 = cpu_s(os.getpid())
     v.timed = w
     t0 = time.perf_counter()
@@ -230,10 +232,10 @@ async def window(v: Variant, client: httpx.AsyncClient, w: Window, seconds: floa
     await asyncio.sleep(max(0.0, end - time.perf_counter()))
     elapsed = time.perf_counter() - t0
     v.timed = None
-    cpu1 = cpu_s(pids[0])
+    cpu1, view_cpu1 = cpu_s(pids[0]), cpu_s(pids[2])
     gen1 = cpu_s(os.getpid())
     after = await loop_stats(client, served.api)
-    mem1 = rss(pids[0]), rss(pids[1])
+    mem1 = rss(pids[0]), rss(pids[1]), rss(pids[2])
     cycles = after["cycles"] - before["cycles"]
     miss_pct = 100.0 * (after["overruns"] - before["overruns"]) / max(1, cycles)
     print(f"{v.name} {w.name}: window over after {elapsed:.1f} s: deadline misses "
@@ -246,7 +248,9 @@ async def window(v: Variant, client: httpx.AsyncClient, w: Window, seconds: floa
         "rate_hz": cycles / elapsed,
         "server_mb": (mem0[0], mem1[0]),
         "controller_mb": (mem0[1], mem1[1]),
+        "view_mb": (mem0[2], mem1[2]),
         "server_cpu_s": cpu1 - cpu0,
+        "view_cpu_s": view_cpu1 - view_cpu0,
         "generator_cpu_s": gen1 - gen0,
         "elapsed": elapsed,
     }
@@ -302,6 +306,7 @@ def merged(v: Variant, name: str) -> tuple[Window, dict]:
     elapsed = sum(r["elapsed"] for r in rs)
     growth = max(r["server_mb"][1] - r["server_mb"][0] for r in rs)
     cgrowth = max(r["controller_mb"][1] - r["controller_mb"][0] for r in rs)
+    vgrowth = max(r["view_mb"][1] - r["view_mb"][0] for r in rs)
     return w, {
         "cycles": cycles,
         "miss_pct": 100.0 * misses / max(1, cycles),
@@ -310,7 +315,10 @@ def merged(v: Variant, name: str) -> tuple[Window, dict]:
         "server_growth": growth,
         "controller_mb": (rs[0]["controller_mb"][0], rs[-1]["controller_mb"][1]),
         "controller_growth": cgrowth,
+        "view_mb": (rs[0]["view_mb"][0], rs[-1]["view_mb"][1]),
+        "view_growth": vgrowth,
         "server_cpu_s": sum(r["server_cpu_s"] for r in rs),
+        "view_cpu_s": sum(r["view_cpu_s"] for r in rs),
         "generator_cpu_s": sum(r["generator_cpu_s"] for r in rs),
         "elapsed": elapsed,
     }
@@ -321,10 +329,13 @@ def report(name: str, w: Window, r: dict, clients: int) -> list[str]:
     c0, c1 = r["controller_mb"]
     out = [f"{name}: {r['cycles']} cycles at {r['rate_hz']:.0f} Hz, deadline misses "
            f"{r['miss_pct']:.3f} %"]  # fmt: skip
+    v0, v1 = r["view_mb"]
     out.append(f"  RSS server {s0:.1f} -> {s1:.1f} MB (largest growth in a window "
-               f"{r['server_growth']:+.1f}), controller {c0:.1f} -> {c1:.1f} MB "
+               f"{r['server_growth']:+.1f}), its 3D view's process {v0:.1f} -> {v1:.1f} MB "
+               f"({r['view_growth']:+.1f}), controller {c0:.1f} -> {c1:.1f} MB "
                f"({r['controller_growth']:+.1f})")  # fmt: skip
-    out.append(f"  server CPU {r['server_cpu_s'] / r['elapsed']:.2f} cores, load generator "
+    out.append(f"  server CPU {r['server_cpu_s'] / r['elapsed']:.2f} cores (its 3D view's "
+               f"process {r['view_cpu_s'] / r['elapsed']:.2f}), load generator "
                f"{r['generator_cpu_s'] / r['elapsed']:.2f} cores")  # fmt: skip
     if w.status_ms:
         out.append(f"  GET /status p50 {statistics.median(w.status_ms):.1f} ms, p99 "
@@ -356,8 +367,8 @@ def verdicts(v: Variant) -> tuple[dict, list[str]]:
     _, second = merged(v, "loaded 2")
     delta = first["miss_pct"] - quiet["miss_pct"]
     delta2 = second["miss_pct"] - quiet["miss_pct"]
-    g1 = max(first["server_growth"], first["controller_growth"])
-    g2 = max(second["server_growth"], second["controller_growth"])
+    g1 = max(first["server_growth"], first["controller_growth"], first["view_growth"])
+    g2 = max(second["server_growth"], second["controller_growth"], second["view_growth"])
     out = [
         f"{v.name}: deadline misses loaded - unloaded: {delta:+.3f} pp, second loaded window "
         f"{delta2:+.3f} pp (target <= 0.1): {'met' if max(delta, delta2) <= 0.1 else 'MISSED'}",
