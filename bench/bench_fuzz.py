@@ -115,7 +115,8 @@ def main() -> int:
         alive = api_json("GET", served.api + "/status", served.token)[0]
     finally:
         served.close()
-    errors_in_log = served.output().count("Traceback")
+    log = served.output()
+    errors_in_log = log.count("Traceback")
     print(f"requests: {report.requests} in {wall:.0f} s ({report.requests / wall:.1f}/s), "
           f"{examples} per operation and mode, seed {args.seed}")  # fmt: skip
     print(f"status codes: {dict(sorted(report.statuses.items()))}")
@@ -133,6 +134,9 @@ def main() -> int:
         print("  ", line[:400])
     for line in watch.invalid[:5]:
         print("  ", line[:400])
+    if errors_in_log:  # the first one, as the serve log has it
+        start = log.index("Traceback")
+        print("first traceback in serve.log:\n" + log[max(0, start - 300) : start + 2500])
     ok = (
         report.requests >= (2000 if examples >= 130 else 1)
         and not report.server_errors

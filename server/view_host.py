@@ -11,7 +11,8 @@ normal process (the web server's loop is real-time where permitted, its threads 
 
 The main thread reads the channel; the panel's buttons (viser's thread pool) send commands
 and wait for their replies. When the channel closes (the server is gone) the view stops and
-the process exits: it never outlives its server.
+the process exits: it never outlives its server. SIGINT is ignored (a Ctrl-C reaches the
+whole process group; the server then stops the view itself); SIGTERM ends it.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import argparse
 import contextlib
 import itertools
 import os
+import signal
 import socket
 import sys
 import threading
@@ -176,6 +178,9 @@ def serve(sock: socket.socket, port: int) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     priority = normal_priority()  # first: before anything starts a thread
+    # Ctrl-C at a terminal reaches the whole process group: the server decides when the view
+    # stops (the channel's stop, or its closing), so the view does not die mid-answer of it
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     parser = argparse.ArgumentParser(prog="python -m server.view_host")
     parser.add_argument("--fd", type=int, required=True, help="the channel's socket")
     parser.add_argument("--port", type=int, required=True, help="viser's loopback port (0: any)")
