@@ -70,7 +70,27 @@ async def panel_command(state: Any, name: str, ticket: Ticket) -> tuple[bool, st
     return ok, message
 
 
-class ViewCommands:
+class PanelButtons:
+    """start/stop/calibrate/reset -> (ok, message), each `self._run(name)`: the shape of
+    server.viser_view.Commands, for the panel's two ways to the server."""
+
+    def _run(self, name: str) -> tuple[bool, str]:
+        raise NotImplementedError
+
+    def start(self) -> tuple[bool, str]:
+        return self._run("start")
+
+    def stop(self) -> tuple[bool, str]:
+        return self._run("stop")
+
+    def calibrate(self) -> tuple[bool, str]:
+        return self._run("calibrate")
+
+    def reset(self) -> tuple[bool, str]:
+        return self._run("reset")
+
+
+class ViewCommands(PanelButtons):
     """Panel commands for a view inside the server process: `for_client(ticket)` gives an
     object with start/stop/calibrate/reset, blocking, callable from viser's threads, each
     returning (ok, message) as server.viser_view.Commands expects; it never raises."""
@@ -88,15 +108,3 @@ class ViewCommands:
             return future.result()  # panel_command bounds its own wait
         except Exception as exc:
             return False, f"{type(exc).__name__}: {exc}"
-
-    def start(self) -> tuple[bool, str]:
-        return self._run("start")
-
-    def stop(self) -> tuple[bool, str]:
-        return self._run("stop")
-
-    def calibrate(self) -> tuple[bool, str]:
-        return self._run("calibrate")
-
-    def reset(self) -> tuple[bool, str]:
-        return self._run("reset")

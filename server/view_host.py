@@ -95,37 +95,25 @@ class Channel:
                 event.set()
 
 
-class ChannelCommands:
-    """The panel's commands, sent to the web server (server/view_commands.py runs them there).
+def channel_commands(channel: Channel, timeout_s: float, ticket: Any = None) -> Any:
+    """The panel's commands, sent to the web server (server/view_commands.py runs them there);
     `for_client(ticket)`: the commands of one browser's panel."""
+    from server.view_clients import LOCAL
+    from server.view_commands import PanelButtons
 
-    def __init__(self, channel: Channel, timeout_s: float, ticket: Any = None) -> None:
-        self.channel, self.timeout_s, self.ticket = channel, timeout_s, ticket
+    class ChannelCommands(PanelButtons):
+        def for_client(self, other: Any) -> Any:
+            return channel_commands(channel, timeout_s, other)
 
-    def for_client(self, ticket: Any) -> ChannelCommands:
-        return ChannelCommands(self.channel, self.timeout_s, ticket)
+        def _run(self, name: str) -> tuple[bool, str]:
+            # a browser on viser's own loopback port (no ticket) is LOCAL; a refused one ""
+            text = getattr(ticket, "text", "") or ("local" if ticket == LOCAL else "")
+            reply = channel.request({"t": "command", "name": name, "ticket": text}, timeout_s)
+            if reply is None:
+                return False, f"the server did not answer within {timeout_s:g} s"
+            return bool(reply.get("ok")), str(reply.get("message") or "")
 
-    def _run(self, name: str) -> tuple[bool, str]:
-        from server.view_clients import LOCAL
-
-        # a browser on viser's own loopback port (no ticket) is LOCAL; a refused ticket is ""
-        text = getattr(self.ticket, "text", "") or ("local" if self.ticket == LOCAL else "")
-        reply = self.channel.request({"t": "command", "name": name, "ticket": text}, self.timeout_s)
-        if reply is None:
-            return False, f"the server did not answer within {self.timeout_s:g} s"
-        return bool(reply.get("ok")), str(reply.get("message") or "")
-
-    def start(self) -> tuple[bool, str]:
-        return self._run("start")
-
-    def stop(self) -> tuple[bool, str]:
-        return self._run("stop")
-
-    def calibrate(self) -> tuple[bool, str]:
-        return self._run("calibrate")
-
-    def reset(self) -> tuple[bool, str]:
-        return self._run("reset")
+    return ChannelCommands()
 
 
 def serve(sock: socket.socket, port: int) -> int:
@@ -146,7 +134,7 @@ def serve(sock: socket.socket, port: int) -> int:
         callbacks.append(callback)
         return lambda: callbacks.remove(callback) if callback in callbacks else None
 
-    commands = ChannelCommands(channel, float(hello.get("timeout_s", 10.0)))
+    commands = channel_commands(channel, float(hello.get("timeout_s", 10.0)))
     tickets = Tickets(bytes.fromhex(hello["secret"]))
     try:
         view = start_view("127.0.0.1", port, subscribe, commands, tickets=tickets)

@@ -3,7 +3,9 @@
 ``start_view(host, port, subscribe, commands) -> ViewHandle``
 
 viser binds loopback only; browsers reach it through the API server's ``/view/`` proxy
-(server/view_proxy.py), which authenticates them. Every client gets its own GUI
+(server/view_proxy.py), which authenticates them. `pipebolt serve` runs all of this in a
+process of its own (server/view_host.py, started by server/view_process.py); tests and the
+replay run it in theirs. Every client gets its own GUI
 (``ClientHandle.gui``): a standalone page (``/view/``, or viser's port directly) gets the
 panel (server/view_panel.py) with the buttons its role allows, the dashboard's embedded view
 (``/view/embed/<key>/``) gets none. Each client's camera follows the presets of

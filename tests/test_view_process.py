@@ -29,7 +29,7 @@ import uvicorn
 import websockets
 from helpers import scratch
 from test_controller_process import fifo_permitted
-from test_view_proxy import CAMERA, PROTOCOL, QueuedLink, buttons, decode, telemetry
+from test_view_proxy import CAMERA, PROTOCOL, QueuedLink, _messages_until, buttons, telemetry
 
 from pipebolt.pacing import SERVER_FIFO, raise_thread_fifo
 from pipebolt.serve_cmd import free_port
@@ -125,17 +125,7 @@ def gone(pid: int) -> bool:
 
 
 async def _until(ws, pred, timeout=15.0) -> list[dict]:
-    seen: list[dict] = []
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        try:
-            frame = await asyncio.wait_for(ws.recv(), timeout=0.5)
-        except TimeoutError:
-            continue
-        seen += decode(frame)
-        if pred(seen):
-            return seen
-    raise AssertionError(f"not seen in {timeout} s: {sorted({m['type'] for m in seen})}")
+    return await _messages_until(ws, pred, timeout)
 
 
 def texts(seen: list[dict]) -> str:
