@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import itertools
 import os
 import signal
 import socket
@@ -396,7 +395,7 @@ def test_status_reports_the_view_process(served):
     assert view["pid"] == served.view.process.pid and view["port"] == served.view.port
 
 
-def test_a_view_that_cannot_start_is_retried_ever_more_slowly():
+def test_a_view_that_cannot_start_is_retried_ever_more_slowly(monkeypatch):
     """Its port taken: the process says why and exits; the server keeps serving, says why in
     /status and the 503, and retries after 0.3, 0.6, 1.2 s ... (MAX_RESTART_S at most)."""
     from server.hub import TelemetryHub
@@ -404,28 +403,33 @@ def test_a_view_that_cannot_start_is_retried_ever_more_slowly():
     class State:
         commands = type("C", (), {"timeout_s": 1.0})()
 
+    delays: list[float] = []
+    real_sleep = asyncio.sleep
+
+    async def sleep(delay, *args, **kwargs):
+        if delay >= 0.25:  # the supervisor's waits (this test polls at 0.02 s)
+            delays.append(delay)
+        return await real_sleep(delay, *args, **kwargs)
+
+    monkeypatch.setattr(asyncio, "sleep", sleep)
     taken = socket.socket()
     taken.bind(("127.0.0.1", 0))
     taken.listen()
     port = taken.getsockname()[1]
 
-    async def go() -> tuple[ViewProcess, list[float]]:
+    async def go() -> ViewProcess:
         view = ViewProcess(State(), TelemetryHub(), port, restart_s=0.3)
         assert await view.start(timeout_s=60) is False
         assert "taken" in view.health()["last_error"] and not view.ready
-        seen, times = view.starts, [time.monotonic()]
-        while len(times) < 4:
-            await asyncio.sleep(0.02)
-            if view.starts != seen:
-                seen = view.starts
-                times.append(time.monotonic())
+        end = time.monotonic() + 120
+        while len(delays) < 3 and time.monotonic() < end:
+            await real_sleep(0.02)
         await view.aclose()
-        return view, times
+        return view
 
     try:
-        view, times = asyncio.run(go())
+        view = asyncio.run(go())
     finally:
         taken.close()
-    gaps = [b - a for a, b in itertools.pairwise(times)]
-    assert gaps[1] > gaps[0] + 0.2 and gaps[2] > gaps[1] + 0.4, gaps  # 0.3, 0.6, 1.2 s waits
-    assert view.last_exit == 1 and gone(view.health()["pid"])
+    assert delays[:3] == pytest.approx([0.3, 0.6, 1.2]), delays
+    assert view.starts >= 3 and view.last_exit == 1 and gone(view.health()["pid"])
