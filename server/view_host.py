@@ -11,8 +11,9 @@ normal process (the web server's loop is real-time where permitted, its threads 
 
 The main thread reads the channel; the panel's buttons (viser's thread pool) send commands
 and wait for their replies. When the channel closes (the server is gone) the view stops and
-the process exits: it never outlives its server. SIGINT is ignored (a Ctrl-C reaches the
-whole process group; the server then stops the view itself); SIGTERM ends it.
+the process exits: it never outlives its server. SIGINT and SIGTERM are ignored (they reach
+the whole process group when the server is stopped; the server then stops the view itself,
+and kills it if it hangs).
 """
 
 from __future__ import annotations
@@ -166,9 +167,11 @@ def serve(sock: socket.socket, port: int) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     priority = normal_priority()  # first: before anything starts a thread
-    # Ctrl-C at a terminal reaches the whole process group: the server decides when the view
-    # stops (the channel's stop, or its closing), so the view does not die mid-answer of it
+    # Ctrl-C at a terminal, and `timeout` or a service manager stopping the server, signal the
+    # whole process group: the server decides when the view stops (the channel's stop, or its
+    # closing when the server is gone), so the view is not restarted while the server exits
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     parser = argparse.ArgumentParser(prog="python -m server.view_host")
     parser.add_argument("--fd", type=int, required=True, help="the channel's socket")
     parser.add_argument("--port", type=int, required=True, help="viser's loopback port (0: any)")

@@ -82,8 +82,8 @@ class ViewProcess:
         return self.ready
 
     async def aclose(self) -> None:
-        """Ask the process to stop, then terminate and kill it if it does not; the port is
-        free when this returns."""
+        """Ask the process to stop, and kill it if it has not within STOP_TIMEOUT_S; the port
+        is free when this returns."""
         self._stopping = True
         self.ready = False
         with contextlib.suppress(Exception):
@@ -92,13 +92,9 @@ class ViewProcess:
         if process is not None:
             try:
                 await asyncio.wait_for(asyncio.to_thread(process.wait), STOP_TIMEOUT_S)
-            except TimeoutError:
-                process.terminate()
-                try:
-                    await asyncio.wait_for(asyncio.to_thread(process.wait), STOP_TIMEOUT_S)
-                except TimeoutError:
-                    process.kill()
-                    await asyncio.to_thread(process.wait)
+            except TimeoutError:  # it ignores SIGTERM (server/view_host.py)
+                process.kill()
+                await asyncio.to_thread(process.wait)
         for task in self._tasks:
             task.cancel()
         for task in self._tasks:

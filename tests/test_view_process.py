@@ -351,7 +351,7 @@ def test_the_view_process_stops_with_its_server():
 
 def test_the_view_process_exits_when_its_server_dies():
     """Its end of the channel closes (a kill -9 of the server): it stops its view and exits.
-    A SIGINT before that does nothing (the server stops the view)."""
+    A SIGINT or SIGTERM before that does nothing (the server stops the view)."""
     ours, theirs = socket.socketpair()
     command = [sys.executable, "-m", "server.view_host", "--fd", str(theirs.fileno())]
     proc = subprocess.Popen(
@@ -363,9 +363,10 @@ def test_the_view_process_exits_when_its_server_dies():
         ours.settimeout(60)
         ready = ours.makefile("rb").readline()
         assert b'"ready"' in ready
-        proc.send_signal(signal.SIGINT)  # a Ctrl-C reaches the process group: not its end
-        with pytest.raises(subprocess.TimeoutExpired):
-            proc.wait(1.0)
+        for sig in (signal.SIGINT, signal.SIGTERM):  # to the process group: not its end
+            proc.send_signal(sig)
+            with pytest.raises(subprocess.TimeoutExpired):
+                proc.wait(1.0)
         ours.close()  # as when the server is killed
         assert proc.wait(20) == 0
     finally:
