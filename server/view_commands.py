@@ -23,18 +23,12 @@ from typing import Any
 
 from pipebolt.tokens_file import Role
 from server.commands import Commands, ControllerRefused, ControllerUnreachable
+from server.credentials import Identity
 from server.lease import renew
 from server.view_clients import LOCAL, Ticket
 
 NAMES = ("start", "stop", "calibrate", "reset")
 EMPTY_SHA256 = hashlib.sha256(b"").hexdigest()
-
-
-class _Who:
-    """What server.lease's renewal and the audit need of an identity."""
-
-    def __init__(self, name: str, role: Role) -> None:
-        self.name, self.role = name, role
 
 
 async def panel_command(state: Any, name: str, ticket: Ticket) -> tuple[bool, str]:
@@ -47,7 +41,7 @@ async def panel_command(state: Any, name: str, ticket: Ticket) -> tuple[bool, st
     elif name != "stop" and ticket.role < Role.OPERATOR:
         status, message = 403, f"role {ticket.role.label} may only stop"
     else:
-        renew(state, _Who(ticket.who, ticket.role))
+        renew(state, Identity(ticket.who, ticket.role))
         timeout = commands.stop_timeout_s if name == "stop" else commands.timeout_s
         try:
             data = await asyncio.wait_for(getattr(commands, name)(), timeout + 1.0)

@@ -28,6 +28,8 @@ import sys
 import threading
 from typing import Any
 
+from server.view_channel import MAX_LINE, decode, encode  # json only: no threads, no viser
+
 VIEW_NICE = 0
 
 
@@ -59,8 +61,6 @@ class Channel:
         self.closed = False
 
     def send(self, message: dict[str, Any]) -> None:
-        from server.view_channel import encode
-
         with self._write_lock:
             self.sock.sendall(encode(message))
 
@@ -119,7 +119,6 @@ def channel_commands(channel: Channel, timeout_s: float, ticket: Any = None) -> 
 
 def serve(sock: socket.socket, port: int) -> int:
     """Run the view until the channel says stop or closes; the exit status."""
-    from server.view_channel import MAX_LINE, decode
     from server.view_clients import Tickets
     from server.viser_view import start_view
 

@@ -54,14 +54,18 @@ pages = APIRouter(include_in_schema=False)
 
 def _view(conn: Any) -> Any:
     view = getattr(conn.app.state, "view", None)
-    if view is None:
-        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "the 3D view is not running")
-    if not getattr(view, "ready", True):
-        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, _restarting(view))
+    why = _unavailable(view)
+    if why is not None:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, why)
     return view
 
 
-def _restarting(view: Any) -> str:
+def _unavailable(view: Any) -> str | None:
+    """Why the 3D view cannot be reached now (503), or None."""
+    if view is None:
+        return "the 3D view is not running"
+    if getattr(view, "ready", True):
+        return None
     why = getattr(view, "last_error", None)
     return "the 3D view is (re)starting: try again shortly" + (f" (last: {why})" if why else "")
 
@@ -171,8 +175,8 @@ async def _relay(ws: WebSocket, kind: str, key: str) -> None:
         await ws.send_denial_response(Response(reason + "\n", code, media_type="text/plain"))
         return
     view = getattr(ws.app.state, "view", None)
-    if view is None or not getattr(view, "ready", True):
-        why = "the 3D view is not running" if view is None else _restarting(view)
+    why = _unavailable(view)
+    if why is not None:
         await ws.send_denial_response(Response(why + "\n", 503))
         return
     address = ws.client.host if ws.client is not None else ""

@@ -153,6 +153,23 @@ def click(uuid: str) -> bytes:
     )
 
 
+def click_panel(url: str, clicks: list[tuple[str, str]], before_clicks=None) -> None:
+    """Open the standalone view at `url` as a browser does, wait for its whole panel, then
+    (after `before_clicks()`) click each button label and wait until the panel shows text."""
+
+    async def go():
+        async with websockets.connect(url, subprotocols=[PROTOCOL], max_size=None) as ws:
+            await ws.send(msgspec.msgpack.encode(CAMERA))
+            seen = await _until(ws, panel_built)
+            if before_clicks is not None:
+                before_clicks()
+            for label, text in clicks:
+                await ws.send(click(button_uuid(seen, label)))
+                await _until(ws, lambda ms, text=text: text in texts(ms))
+
+    asyncio.run(go())
+
+
 # ---- the process --------------------------------------------------------------------------
 def test_the_view_is_another_process_at_normal_priority(served):
     health = served.view.health()
@@ -205,18 +222,11 @@ def audit_rows(served, route: str) -> list[dict]:
 def test_a_click_is_run_audited_and_answered_by_the_server(served):
     served.link.refuse = {"calibrate": 409}
 
-    async def go():
-        url = served.ws_url("/view", OPERATOR)
-        async with websockets.connect(url, subprotocols=[PROTOCOL], max_size=None) as ws:
-            await ws.send(msgspec.msgpack.encode(CAMERA))
-            seen = await _until(ws, panel_built)
-            await ws.send(click(button_uuid(seen, "Start")))
-            await _until(ws, lambda ms: "start: ok" in texts(ms))
-            await ws.send(click(button_uuid(seen, "Calibrate")))
-            await _until(ws, lambda ms: "calibrate: refused (calibrate: not now)" in texts(ms))
-
     n_before = len(audit_rows(served, "PANEL start"))
-    asyncio.run(go())
+    click_panel(
+        served.ws_url("/view", OPERATOR),
+        [("Start", "start: ok"), ("Calibrate", "calibrate: refused (calibrate: not now)")],
+    )
     assert "start" in served.link.sent and "calibrate" in served.link.sent
     (start, *older) = audit_rows(served, "PANEL start")
     assert len(older) == n_before
@@ -230,15 +240,7 @@ def test_a_click_is_run_audited_and_answered_by_the_server(served):
 def test_a_viewer_may_stop_from_the_panel(served):
     sent = len(served.link.sent)
 
-    async def go():
-        url = served.ws_url("/view", VIEWER)
-        async with websockets.connect(url, subprotocols=[PROTOCOL], max_size=None) as ws:
-            await ws.send(msgspec.msgpack.encode(CAMERA))
-            seen = await _until(ws, panel_built)
-            await ws.send(click(button_uuid(seen, "STOP")))
-            await _until(ws, lambda ms: "stop: ok" in texts(ms))
-
-    asyncio.run(go())
+    click_panel(served.ws_url("/view", VIEWER), [("STOP", "stop: ok")])
     assert served.link.sent[sent:] == ["stop"]
     (stop, *_) = audit_rows(served, "PANEL stop")
     assert (stop["who"], stop["role"], stop["status"]) == ("vic", "viewer", 200)
@@ -249,17 +251,12 @@ def test_a_click_long_after_the_page_opened_still_runs(served, monkeypatch):
     browser, still connected (its relay has not revoked the ticket)."""
     sent = len(served.link.sent)
 
-    async def go():
-        url = served.ws_url("/view", OPERATOR)
-        async with websockets.connect(url, subprotocols=[PROTOCOL], max_size=None) as ws:
-            await ws.send(msgspec.msgpack.encode(CAMERA))
-            seen = await _until(ws, panel_built)
-            later = time.time() + 3600
-            monkeypatch.setattr(served.view.tickets, "clock", lambda: later)
-            await ws.send(click(button_uuid(seen, "Reset")))
-            await _until(ws, lambda ms: "reset: ok" in texts(ms))
-
-    asyncio.run(go())
+    later = time.time() + 3600
+    click_panel(
+        served.ws_url("/view", OPERATOR),
+        [("Reset", "reset: ok")],
+        before_clicks=lambda: monkeypatch.setattr(served.view.tickets, "clock", lambda: later),
+    )
     assert served.link.sent[sent:] == ["reset"]
 
 
@@ -268,15 +265,7 @@ def test_a_browser_on_the_loopback_port_itself_is_local(served):
     its process): the engineer's panel, audited as `local`."""
     sent = len(served.link.sent)
 
-    async def go():
-        url = f"ws://127.0.0.1:{served.view.port}/"
-        async with websockets.connect(url, subprotocols=[PROTOCOL], max_size=None) as ws:
-            await ws.send(msgspec.msgpack.encode(CAMERA))
-            seen = await _until(ws, panel_built)
-            await ws.send(click(button_uuid(seen, "Calibrate")))
-            await _until(ws, lambda ms: "calibrate: " in texts(ms))
-
-    asyncio.run(go())
+    click_panel(f"ws://127.0.0.1:{served.view.port}/", [("Calibrate", "calibrate: ")])
     assert served.link.sent[sent:] == ["calibrate"]
     (row, *_) = audit_rows(served, "PANEL calibrate")
     assert (row["who"], row["role"], row["client"]) == ("local", "engineer", "loopback")

@@ -18,7 +18,8 @@ from server.schemas import Detail, Run
 router = APIRouter(prefix="/runs", tags=["runs"], dependencies=Viewer)
 
 # a run id is a SQLite INTEGER (64-bit): a larger one is a 422, not an OverflowError (500)
-RunId = Annotated[int, Path(ge=0, le=2**63 - 1, description="the run's id")]
+MAX_RUN_ID = 2**63 - 1
+RunId = Annotated[int, Path(ge=0, le=MAX_RUN_ID, description="the run's id")]
 
 NOT_FOUND = {
     404: {"description": "no run with this id, or it has no telemetry yet", "model": Detail}
@@ -42,7 +43,7 @@ def list_runs(
     store: RunStoreDep,
     limit: Annotated[int, Query(ge=1, le=MAX_LIST, description="runs per page")] = MAX_LIST,
     before: Annotated[
-        int | None, Query(ge=1, le=2**63 - 1, description="runs with id < this (the next page)")
+        int | None, Query(ge=1, le=MAX_RUN_ID, description="runs with id < this (the next page)")
     ] = None,
 ) -> list[Run]:
     """Each run without its telemetry. A dashboard asks for the page it shows (`limit`): every
